@@ -1,0 +1,173 @@
+"""The ``ocm`` command line: ros2cli's run / service call / action send_goal shapes, plus
+the learner's train / evaluate / experiment commands.
+
+    ocm run ocm_learner reward_node --ros-args -p task:=b
+    ocm service call /ocm/run_skill ocm_interfaces/srv/RunSkill \
+        "{skill: pick, object_id: red_cube}"
+    ocm action send_goal /ocm/execute_skill ocm_interfaces/action/ExecuteSkill \
+        "{skill: move, object_id: blue_cube}" --feedback
+    ocm train --task a --algo mappo --reward ocm --seed 0
+
+With a full ROS install the same nodes run with ``ros2 run`` and the same calls work with
+``ros2 service call`` / ``ros2 action send_goal``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+_LEARNER_COMMANDS = ('train', 'evaluate', 'experiment')
+_GRAPH_COMMANDS = ('graph', 'demo')
+
+
+def find_executable(package: str, executable: str) -> str:
+    """Path of ``executable`` where ``ros2 run`` looks: ``<prefix>/lib/<package>/``."""
+    from ament_index_python.packages import get_package_prefix, PackageNotFoundError
+
+    try:
+        prefix = get_package_prefix(package)
+    except PackageNotFoundError:
+        raise SystemExit(f"ocm run: package '{package}' not found (is ros2_ws/install "
+                         'sourced? try: source scripts/env.sh)') from None
+    folder = os.path.join(prefix, 'lib', package)
+    path = os.path.join(folder, executable)
+    if not (os.path.isfile(path) and os.access(path, os.X_OK)):
+        available = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
+        raise SystemExit(f"ocm run: no executable '{executable}' in package '{package}'; "
+                         f"available: {', '.join(available) or 'none'}")
+    return path
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='ocm', description='Run ocm nodes, call their services and actions, train.')
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    run = sub.add_parser('run', help='run a node: ocm run <package> <executable> [args]')
+    run.add_argument('package')
+    run.add_argument('executable')
+    run.add_argument('args', nargs=argparse.REMAINDER)
+
+    service = sub.add_parser('service', help='call a service')
+    service_sub = service.add_subparsers(dest='verb', required=True)
+    call = service_sub.add_parser('call', help='ocm service call <name> <type> [values]')
+    call.add_argument('name')
+    call.add_argument('type', help='e.g. ocm_interfaces/srv/RunSkill')
+    call.add_argument('values', nargs='?', default='', help='request as YAML')
+    call.add_argument('--timeout', type=float, default=120.0, help='seconds to wait')
+
+    action = sub.add_parser('action', help='send an action goal')
+    action_sub = action.add_subparsers(dest='verb', required=True)
+    send = action_sub.add_parser('send_goal', help='ocm action send_goal <name> <type> [values]')
+    send.add_argument('name')
+    send.add_argument('type', help='e.g. ocm_interfaces/action/ExecuteSkill')
+    send.add_argument('values', nargs='?', default='', help='goal as YAML')
+    send.add_argument('-f', '--feedback', action='store_true', help='print feedback')
+    send.add_argument('--timeout', type=float, default=300.0, help='seconds to wait')
+
+    for name in _LEARNER_COMMANDS:
+        p = sub.add_parser(name, help=f'learner {name} (see: ocm {name} --help)',
+                           add_help=False)
+        p.add_argument('args', nargs=argparse.REMAINDER)
+    for name in _GRAPH_COMMANDS:
+        p = sub.add_parser(name, help=f'launch-free graph runner: {name}', add_help=False)
+        p.add_argument('args', nargs=argparse.REMAINDER)
+    return parser
+
+
+def _service_call(args: argparse.Namespace) -> int:
+    from ocm_bringup.client import RosCallError, RosSession
+    from ocm_bringup.message_yaml import (
+        import_interface,
+        message_to_flow_yaml,
+        message_to_yaml,
+        MessageFieldError,
+        parse_yaml_values,
+        set_message_fields,
+    )
+
+    try:
+        srv_type = import_interface(args.type)
+        if not hasattr(srv_type, 'Request'):
+            raise MessageFieldError(f"'{args.type}' is not a service type")
+        request = set_message_fields(srv_type.Request(), parse_yaml_values(args.values))
+    except MessageFieldError as err:
+        print(f'ocm service call: {err}', file=sys.stderr)
+        return 2
+    print('requester: making request:', message_to_flow_yaml(request))
+    with RosSession('ocm_cli_service_call') as session:
+        try:
+            response = session.call_service(srv_type, args.name, request,
+                                            timeout_s=args.timeout)
+        except RosCallError as err:
+            print(f'ocm service call: {err}', file=sys.stderr)
+            return 1
+    print('response:')
+    print(message_to_yaml(response), end='')
+    return 0
+
+
+def _action_send_goal(args: argparse.Namespace) -> int:
+    from ocm_bringup.client import RosCallError, RosSession
+    from ocm_bringup.message_yaml import (
+        import_interface,
+        message_to_flow_yaml,
+        message_to_yaml,
+        MessageFieldError,
+        parse_yaml_values,
+        set_message_fields,
+    )
+
+    try:
+        action_type = import_interface(args.type)
+        if not hasattr(action_type, 'Goal'):
+            raise MessageFieldError(f"'{args.type}' is not an action type")
+        goal = set_message_fields(action_type.Goal(), parse_yaml_values(args.values))
+    except MessageFieldError as err:
+        print(f'ocm action send_goal: {err}', file=sys.stderr)
+        return 2
+    print('Sending goal:', message_to_flow_yaml(goal))
+
+    def on_feedback(feedback: object) -> None:
+        print('Feedback:', message_to_flow_yaml(feedback), flush=True)
+
+    with RosSession('ocm_cli_send_goal') as session:
+        try:
+            status, result = session.send_goal(
+                action_type, args.name, goal, timeout_s=args.timeout,
+                feedback=on_feedback if args.feedback else None)
+        except RosCallError as err:
+            print(f'ocm action send_goal: {err}', file=sys.stderr)
+            return 1
+    from action_msgs.msg import GoalStatus
+    names = {v: k[len('STATUS_'):] for k, v in vars(GoalStatus).items()
+             if k.startswith('STATUS_') and isinstance(v, int)}
+    print('Result:')
+    print(message_to_yaml(result), end='')
+    print(f'Goal finished with status: {names.get(status, status)}')
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``ocm`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in _LEARNER_COMMANDS:
+        from ocm_learner.cli import main as learner_main
+        return learner_main(argv)
+    if argv and argv[0] in _GRAPH_COMMANDS:
+        from ocm_bringup.graph import main as graph_main
+        return graph_main(argv)
+    args = _parser().parse_args(argv)
+    if args.command == 'run':
+        path = find_executable(args.package, args.executable)
+        os.execv(path, [path, *args.args])
+    if args.command == 'service':
+        return _service_call(args)
+    if args.command == 'action':
+        return _action_send_goal(args)
+    return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

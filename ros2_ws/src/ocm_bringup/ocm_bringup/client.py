@@ -1,0 +1,209 @@
+"""Client helpers that hide the rclpy goal/result plumbing (as nav2_simple_commander does).
+
+`RosSession` owns an rclpy context, one node and an executor spinning in a background
+thread; calls wait on `threading.Event`s set by future callbacks, never on sleeps, and every
+wait has a timeout. `SkillClient` adds the ocm services and the ExecuteSkill action on top.
+
+    with RosSession('my_client') as session:
+        skills = SkillClient(session)
+        result = skills.execute('pick', 'yellow_cube')
+        if not result.success:
+            print(result.error_code, result.error_msg)
+"""
+from __future__ import annotations
+
+import threading
+from typing import Any, Callable
+
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.task import Future
+
+
+class RosCallError(RuntimeError):
+    """A service or action call did not produce a response (no server, timeout, rejected)."""
+
+
+def wait_future(future: Future, timeout_s: float, what: str) -> Any:
+    """Block until ``future`` is done (spun elsewhere) and return its result."""
+    done = threading.Event()
+    future.add_done_callback(lambda _f: done.set())
+    if not done.wait(timeout_s):
+        future.cancel()
+        raise RosCallError(f'{what}: no answer within {timeout_s:.1f} s')
+    if future.exception() is not None:
+        raise RosCallError(f'{what}: {future.exception()}')
+    return future.result()
+
+
+def _type_name(interface: Any) -> str:
+    """``pkg/kind/Name`` of an interface class, as the ROS graph reports types."""
+    module = interface.__module__.split('.')
+    return f'{module[0]}/{module[1].lstrip("_")}/{interface.__name__}'
+
+
+class RosSession:
+    """An rclpy context with one node spun by a multi-threaded executor in a thread.
+
+    Args:
+        node_name: name of the session's node.
+        domain_id: DDS domain; None uses ROS_DOMAIN_ID from the environment.
+        args: ROS command-line arguments (``--ros-args ...``).
+    """
+
+    def __init__(self, node_name: str = 'ocm_client', domain_id: int | None = None,
+                 args: list[str] | None = None) -> None:
+        self.context = Context()
+        init_kwargs = {'args': args, 'context': self.context}
+        if domain_id is not None:
+            init_kwargs['domain_id'] = domain_id
+        rclpy.init(**init_kwargs)
+        self.node = Node(node_name, context=self.context)
+        self.callback_group = ReentrantCallbackGroup()
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name=f'{node_name}_spin',
+                                        daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - the context is going away on shutdown
+            if self.context.ok():
+                raise
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float,
+                 period_s: float = 0.02) -> bool:
+        """Poll ``predicate`` on an Event with a bounded wait; True once it holds."""
+        tick = threading.Event()
+        deadline = self.node.get_clock().now().nanoseconds + int(timeout_s * 1e9)
+        while not predicate():
+            if self.node.get_clock().now().nanoseconds > deadline:
+                return False
+            tick.wait(period_s)
+        return True
+
+    def call_service(self, srv_type: Any, name: str, request: Any,
+                     timeout_s: float = 10.0, wait_s: float = 5.0) -> Any:
+        """Call a service and return the response; raise RosCallError on no answer."""
+        client = self.node.create_client(srv_type, name, callback_group=self.callback_group)
+        try:
+            if not client.wait_for_service(timeout_sec=wait_s):
+                self._raise_unavailable('service', name, srv_type,
+                                        self.node.get_service_names_and_types(), wait_s)
+            return wait_future(client.call_async(request), timeout_s, f"service '{name}'")
+        finally:
+            self.node.destroy_client(client)
+
+    def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
+                  wait_s: float = 5.0,
+                  feedback: Callable[[Any], None] | None = None) -> tuple[int, Any]:
+        """Send an action goal and wait for its result: returns ``(status, result)``."""
+        client = ActionClient(self.node, action_type, name, callback_group=self.callback_group)
+        try:
+            if not client.wait_for_server(timeout_sec=wait_s):
+                from rclpy.action import get_action_names_and_types
+                self._raise_unavailable('action server', name, action_type,
+                                        get_action_names_and_types(self.node), wait_s)
+            handle = wait_future(
+                client.send_goal_async(
+                    goal, feedback_callback=(lambda m: feedback(m.feedback)) if feedback
+                    else None),
+                wait_s, f"goal to '{name}'")
+            if not handle.accepted:
+                raise RosCallError(f"goal to '{name}' was rejected")
+            response = wait_future(handle.get_result_async(), timeout_s,
+                                   f"result of '{name}'")
+            return response.status, response.result
+        finally:
+            client.destroy()
+
+    def _raise_unavailable(self, kind: str, name: str, wanted: Any,
+                           names_and_types: list[tuple[str, list[str]]],
+                           wait_s: float) -> None:
+        """Explain why nothing answered: no server at all, or one of another type."""
+        wanted_name = _type_name(wanted)
+        full_name = name if name.startswith('/') else self.node.get_namespace().rstrip('/') \
+            + '/' + name
+        for other, types in names_and_types:
+            # The graph lists our own client's type too; any other type is the server's.
+            others = [t for t in types if t != wanted_name]
+            if other == full_name and others:
+                raise RosCallError(f"{kind} '{name}' has type {', '.join(others)}, not "
+                                   f'{wanted_name}: the request type is wrong')
+        raise RosCallError(f"{kind} '{name}' ({wanted_name}) is not available after "
+                           f'{wait_s:.1f} s')
+
+    def close(self) -> None:
+        """Stop spinning and shut the context down (idempotent)."""
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        self._thread.join(timeout=5.0)
+
+    def __enter__(self) -> 'RosSession':
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SkillClient:
+    """The ocm graph's services and the ExecuteSkill action behind plain method calls.
+
+    Names default to the ones the ocm nodes use; a namespace prefix can be given.
+    """
+
+    def __init__(self, session: RosSession, namespace: str = '/ocm',
+                 timeout_s: float = 120.0) -> None:
+        from ocm_interfaces.action import ExecuteSkill
+        from ocm_interfaces.srv import ComputeReward, ResetWorld, RunSkill, SetTask
+
+        self.session = session
+        self.ns = namespace.rstrip('/')
+        self.timeout_s = timeout_s
+        self._types = {'ExecuteSkill': ExecuteSkill, 'RunSkill': RunSkill,
+                       'ResetWorld': ResetWorld, 'SetTask': SetTask,
+                       'ComputeReward': ComputeReward}
+
+    def execute(self, skill: str, object_id: str = '', timeout_s: float = 0.0,
+                feedback: Callable[[Any], None] | None = None) -> Any:
+        """Run a skill through the ExecuteSkill action; returns its result message."""
+        action = self._types['ExecuteSkill']
+        goal = action.Goal(skill=skill, object_id=object_id, timeout_s=float(timeout_s))
+        _status, result = self.session.send_goal(
+            action, f'{self.ns}/execute_skill', goal, timeout_s=self.timeout_s,
+            feedback=feedback)
+        return result
+
+    def run_skill(self, skill: str, object_id: str = '', timeout_s: float = 0.0) -> Any:
+        """Run a skill through the RunSkill service; returns the response."""
+        srv = self._types['RunSkill']
+        return self.session.call_service(
+            srv, f'{self.ns}/run_skill',
+            srv.Request(skill=skill, object_id=object_id, timeout_s=float(timeout_s)),
+            timeout_s=self.timeout_s)
+
+    def reset_world(self, seed: int = -1) -> Any:
+        """Reset the world with a seed; returns the response (with the new scene)."""
+        srv = self._types['ResetWorld']
+        return self.session.call_service(srv, f'{self.ns}/reset_world',
+                                         srv.Request(seed=int(seed)),
+                                         timeout_s=self.timeout_s)
+
+    def set_task(self, task: str = '', task_yaml: str = '') -> Any:
+        """Select the active task on the reward node (built-in name, path or YAML text)."""
+        srv = self._types['SetTask']
+        return self.session.call_service(srv, f'{self.ns}/set_task',
+                                         srv.Request(task=task, task_yaml=task_yaml))
+
+    def compute_reward(self, scene: Any) -> Any:
+        """OCM reward of a SceneState against the active task."""
+        srv = self._types['ComputeReward']
+        return self.session.call_service(srv, f'{self.ns}/compute_reward',
+                                         srv.Request(scene=scene))

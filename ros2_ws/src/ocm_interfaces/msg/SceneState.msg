@@ -1,0 +1,13 @@
+# The Markov state of the paper (section III.A): poses of all objects, end-effector pose
+# and gripper status.
+
+# Stamp and frame (the UR5 base frame, "base_link") of every pose below.
+std_msgs/Header header
+# All objects, task objects first (task-file order), then distractors.
+ObjectState[] objects
+# Pose of the end effector: the suction-cup tip (TCP).
+geometry_msgs/Pose ee_pose
+# True while the suction gripper is on.
+bool gripper_closed
+# Id of the object the gripper holds; empty when it holds nothing.
+string held_object_id

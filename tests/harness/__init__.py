@@ -1,0 +1,1 @@
+"""rclpy test harness: isolated DDS domains, background executors, node processes."""

@@ -1,0 +1,211 @@
+"""The rclpy harness: real node processes on an isolated DDS domain, real round trips."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from ocm_bringup.client import RosCallError, SkillClient
+
+pytestmark = pytest.mark.ros
+
+
+def _wait_for_service(session, srv_type, name, timeout_s=30.0):
+    client = session.node.create_client(srv_type, name)
+    try:
+        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
+    finally:
+        session.node.destroy_client(client)
+
+
+@pytest.fixture
+def skill_server(launch, ros_session):
+    from ocm_interfaces.srv import RunSkill
+
+    proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+                  '-p', 'task:=b', '-p', 'seed:=3')
+    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    return proc
+
+
+@pytest.fixture
+def reward_node(launch, ros_session):
+    from ocm_interfaces.srv import ComputeReward
+
+    proc = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
+    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    return proc
+
+
+def test_action_round_trip_between_two_processes(skill_server, ros_session):
+    """pick then place through the ExecuteSkill action: the scene really changes."""
+    skills = SkillClient(ros_session)
+    feedback = []
+    reset = skills.reset_world(seed=5)
+    assert reset.success and reset.seed == 5
+    ids = [o.id for o in reset.scene.objects]
+    assert ids[:2] == ['red_cube', 'yellow_cube']
+    red = reset.scene.objects[0].pose.position
+
+    picked = skills.execute('pick', 'yellow_cube', feedback=feedback.append)
+    assert picked.success, picked.error_msg
+    assert picked.scene.gripper_closed and picked.scene.held_object_id == 'yellow_cube'
+    placed = skills.execute('place', 'red_cube')
+    assert placed.success, placed.error_msg
+    yellow = placed.scene.objects[1].pose.position
+    assert abs(yellow.x - red.x) < 1e-9 and abs(yellow.y - red.y) < 1e-9
+    assert yellow.z == pytest.approx(red.z + 0.05)
+    assert not placed.scene.gripper_closed
+    assert [f.phase for f in feedback][-1] == 'done'
+
+
+def test_service_round_trip_and_reward_matches_the_core(reward_node, skill_server,
+                                                         ros_session):
+    """The reward node's answer equals ocm_learner.reward for the same scene."""
+    from ocm_learner.msg_conversions import msg_to_scene
+    from ocm_learner.reward import make_reward_fn
+    from ocm_learner.task import load_task
+
+    skills = SkillClient(ros_session)
+    scene_msg = skills.reset_world(seed=11).scene
+    initial = skills.compute_reward(scene_msg)
+    assert initial.success, initial.error_msg
+    assert not initial.task_complete
+    assert initial.member_ids == ['yellow_cube']
+
+    task = load_task('b')
+    scene = msg_to_scene(scene_msg)
+    expected = make_reward_fn('ocm', task, task.instantiate_target(scene))(
+        task.current_configuration(scene))
+    assert initial.reward == pytest.approx(float(expected.reward[0]), abs=1e-9)
+    assert initial.distances == pytest.approx(expected.distances[0].tolist(), abs=1e-9)
+
+    assert skills.run_skill('pick', 'yellow_cube').success
+    done = skills.run_skill('place', 'red_cube')
+    assert done.success
+    final = skills.compute_reward(done.scene)
+    assert final.success and final.task_complete
+    assert final.reward == pytest.approx(task.r_final)
+    assert final.reward > initial.reward
+
+
+def test_bad_requests_get_error_responses_and_the_node_keeps_serving(skill_server,
+                                                                      reward_node,
+                                                                      ros_session):
+    from ocm_interfaces.action import ExecuteSkill
+    from ocm_interfaces.msg import SceneState
+    from ocm_interfaces.srv import ComputeReward, SetTask
+
+    skills = SkillClient(ros_session)
+    unknown = skills.run_skill('pick', 'purple_unicorn')
+    assert not unknown.success
+    assert unknown.error_code == ExecuteSkill.Result.UNKNOWN_OBJECT
+    assert 'purple_unicorn' in unknown.error_msg
+    assert skills.execute('fly', 'red_cube').error_code == ExecuteSkill.Result.UNKNOWN_SKILL
+    empty = skills.run_skill('place', 'red_cube')
+    assert empty.error_code == ExecuteSkill.Result.PLACE_WHILE_EMPTY
+    nan = skills.run_skill('move', 'red_cube', timeout_s=float('nan'))
+    assert nan.error_code == ExecuteSkill.Result.INVALID_REQUEST
+
+    bad_task = skills.set_task(task='no_such_task')
+    assert not bad_task.success and bad_task.error_code == SetTask.Response.UNKNOWN_TASK
+    bad_yaml = skills.set_task(task_yaml='name: x\nobjects: [')
+    assert not bad_yaml.success and bad_yaml.error_code == SetTask.Response.INVALID_TASK
+    no_objects = skills.compute_reward(SceneState())
+    assert not no_objects.success
+    assert no_objects.error_code == ComputeReward.Response.INVALID_SCENE
+    scene = skills.reset_world(seed=1).scene
+    scene.objects[0].pose.position.x = float('nan')
+    nan_scene = skills.compute_reward(scene)
+    assert not nan_scene.success and 'NaN' in nan_scene.error_msg
+
+    # Still serving after all of that.
+    assert skill_server.alive() and reward_node.alive()
+    assert skills.run_skill('move', 'red_cube').success
+    good = skills.compute_reward(skills.reset_world(seed=2).scene)
+    assert good.success
+
+
+def test_one_goal_at_a_time_on_one_arm(launch, ros_session):
+    """While a (slow, physics) skill runs, a second request is refused with BUSY."""
+    from ocm_interfaces.action import ExecuteSkill
+    from ocm_interfaces.srv import RunSkill
+
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=physics',
+           '-p', 'task:=a')
+    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
+    skills = SkillClient(ros_session)
+    first: dict = {}
+    worker = threading.Thread(
+        target=lambda: first.update(r=skills.run_skill('move', 'blue_cube')))
+    worker.start()
+    busy = None
+    deadline = time.monotonic() + 20.0
+    while worker.is_alive() and time.monotonic() < deadline:
+        answer = skills.run_skill('arm_init')
+        if answer.error_code == ExecuteSkill.Result.BUSY:
+            busy = answer
+            break
+    worker.join(120.0)
+    assert busy is not None, 'a concurrent request was not refused while the arm moved'
+    assert 'busy' in busy.error_msg
+    assert first['r'].success, first['r'].error_msg
+
+
+def test_missing_server_times_out_within_its_bound(ros_session):
+    from ocm_interfaces.srv import ComputeReward
+
+    start = time.monotonic()
+    with pytest.raises(RosCallError, match='not available after 1.0 s'):
+        ros_session.call_service(ComputeReward, '/ocm/nobody_here', ComputeReward.Request(),
+                                 wait_s=1.0)
+    elapsed = time.monotonic() - start
+    assert 0.9 <= elapsed < 5.0
+
+
+def test_wrong_request_type_is_refused_with_a_clear_error(skill_server, ros_session):
+    from ocm_interfaces.srv import SetTask
+
+    with pytest.raises(RosCallError, match='has type ocm_interfaces/srv/RunSkill, not '
+                                           'ocm_interfaces/srv/SetTask'):
+        ros_session.call_service(SetTask, '/ocm/run_skill', SetTask.Request(), wait_s=2.0)
+
+
+def test_cli_service_call_and_send_goal_from_the_shell(skill_server, ros_env):
+    base = [sys.executable, '-m', 'ocm_bringup.cli']
+    call = subprocess.run(
+        base + ['service', 'call', '/ocm/run_skill', 'ocm_interfaces/srv/RunSkill',
+                '{skill: pick, object_id: yellow_cube}'],
+        env=ros_env, capture_output=True, text=True, timeout=120)
+    assert call.returncode == 0, call.stderr
+    assert 'success: true' in call.stdout and "held_object_id: yellow_cube" in call.stdout
+    goal = subprocess.run(
+        base + ['action', 'send_goal', '/ocm/execute_skill',
+                'ocm_interfaces/action/ExecuteSkill', '{skill: place, object_id: red_cube}',
+                '--feedback'],
+        env=ros_env, capture_output=True, text=True, timeout=120)
+    assert goal.returncode == 0, goal.stderr
+    assert 'Feedback:' in goal.stdout
+    assert 'Goal finished with status: SUCCEEDED' in goal.stdout
+    refused = subprocess.run(
+        base + ['action', 'send_goal', '/ocm/execute_skill',
+                'ocm_interfaces/action/ExecuteSkill', '{skill: pick, object_id: ghost}'],
+        env=ros_env, capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 0
+    assert 'error_code: 1' in refused.stdout and 'ABORTED' in refused.stdout
+
+
+def test_node_processes_stop_on_ctrl_c_and_leave_nothing(launch, ros_session):
+    from harness.processes import find_marked_processes
+    from ocm_interfaces.srv import ComputeReward
+
+    proc = launch('ocm_learner', 'reward_node')
+    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    code = proc.stop()
+    assert code == 0, f'reward node did not exit cleanly on SIGINT (code {code}):\n' \
+                      f'{proc.output()}'
+    assert 'Traceback' not in proc.output()
+    assert proc.pid not in find_marked_processes(proc.env['OCM_TEST_PROCESS'])
