@@ -196,11 +196,17 @@ class SkillClient:
                                          srv.Request(seed=int(seed)),
                                          timeout_s=self.timeout_s)
 
-    def set_task(self, task: str = '', task_yaml: str = '') -> Any:
-        """Select the active task on the reward node (built-in name, path or YAML text)."""
+    def set_task(self, task: str = '', task_yaml: str = '', initial_scene: Any = None) -> Any:
+        """Select the active task on the reward node (built-in name, path or YAML text).
+
+        ``initial_scene`` (a SceneState) anchors the target configuration's
+        ``anchor: initial`` members; without it the next scene scored does.
+        """
         srv = self._types['SetTask']
-        return self.session.call_service(srv, f'{self.ns}/set_task',
-                                         srv.Request(task=task, task_yaml=task_yaml))
+        request = srv.Request(task=task, task_yaml=task_yaml)
+        if initial_scene is not None:
+            request.initial_scene = initial_scene
+        return self.session.call_service(srv, f'{self.ns}/set_task', request)
 
     def compute_reward(self, scene: Any) -> Any:
         """OCM reward of a SceneState against the active task."""

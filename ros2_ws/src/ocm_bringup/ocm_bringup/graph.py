@@ -1,0 +1,277 @@
+"""Launch-free graph runner: start the ocm nodes from Python, and the end-to-end demo.
+
+    ocm graph --task b --backend physics        # bring the graph up, Ctrl-C stops it
+    ocm demo                                     # train, then run the policy over ROS
+
+``demo`` is the project's main job and the paper's pipeline end to end: train a
+manipulation-set PPO (MAPPO) policy in the fast abstract environment, then start the
+node graph (skill server over the PyBullet UR5, reward node) and run the trained policy
+through the same ROS interfaces a real UR5 cell would use: scene from ``SceneState``,
+actions as ``ExecuteSkill`` goals, rewards from the reward node's OCM service.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+import os
+from pathlib import Path
+import sys
+import tempfile
+import time
+
+_NODE_SERVICES = {
+    # node: (package, executable, service that tells it is up)
+    'skill_server': ('ocm_skills', 'skill_server', '/ocm/run_skill'),
+    'reward_node': ('ocm_learner', 'reward_node', '/ocm/compute_reward'),
+}
+
+
+@dataclass
+class GraphConfig:
+    """What the graph runs."""
+
+    task: str = 'b'
+    """Task of the world and the reward (a..d or a task file)."""
+    backend: str = 'physics'
+    """Skill backend: 'physics' (PyBullet UR5) or 'abstract'."""
+    seed: int = 0
+    """Seed of the first object placement."""
+    reward: str = 'ocm'
+    """Reward of the reward node: 'ocm' or 'linear'."""
+    log_dir: str = ''
+    """Folder for the nodes' logs; empty: a fresh temporary folder."""
+    startup_timeout_s: float = 60.0
+    """How long to wait for each node's services."""
+
+
+class Graph:
+    """The ocm nodes as child processes; a context manager that always stops them."""
+
+    def __init__(self, config: GraphConfig, env: dict | None = None) -> None:
+        self.config = config
+        self.env = dict(os.environ if env is None else env)
+        self.log_dir = Path(config.log_dir or tempfile.mkdtemp(prefix='ocm_graph_'))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.processes = {}
+
+    def start(self, session) -> None:
+        """Start every node and wait until its service answers (or raise)."""
+        from ocm_bringup.processes import NodeProcess
+
+        params = {
+            'skill_server': [f'task:={self.config.task}', f'backend:={self.config.backend}',
+                             f'seed:={self.config.seed}'],
+            'reward_node': [f'task:={self.config.task}', f'reward:={self.config.reward}'],
+        }
+        for name, (package, executable, _service) in _NODE_SERVICES.items():
+            args = ['--ros-args'] + [a for p in params[name] for a in ('-p', p)]
+            cmd = [sys.executable, '-m', 'ocm_bringup.cli', 'run', package, executable, *args]
+            self.processes[name] = NodeProcess(cmd, self.env, self.log_dir / f'{name}.log')
+        for name, (_package, _executable, service) in _NODE_SERVICES.items():
+            self._wait_up(session, name, service)
+
+    def _wait_up(self, session, name: str, service: str) -> None:
+        deadline = time.monotonic() + self.config.startup_timeout_s
+        process = self.processes[name]
+        while time.monotonic() < deadline:
+            if not process.alive():
+                raise RuntimeError(f'{name} exited during start-up:\n{process.output()}')
+            if service in dict(session.node.get_service_names_and_types()):
+                return
+            session.wait_for(lambda: False, 0.2)
+        raise RuntimeError(f'{name} did not offer {service} within '
+                           f'{self.config.startup_timeout_s:.0f} s:\n{process.output()}')
+
+    def check_alive(self) -> None:
+        """Raise when a node died (a peer that dies is an error, not a hang)."""
+        for name, process in self.processes.items():
+            if not process.alive():
+                raise RuntimeError(f'node {name} died (exit {process.popen.returncode}); '
+                                   f'log: {process.log_path}')
+
+    def stop(self) -> None:
+        for process in self.processes.values():
+            process.stop()
+
+    def __enter__(self) -> 'Graph':
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def scene_observation(task, scene_msg):
+    """Observation vector ``(7 N + 8,)`` of a SceneState, in the task's object order."""
+    from ocm_learner.msg_conversions import msg_to_scene
+
+    scene = msg_to_scene(scene_msg)
+    order = [scene.object_ids.index(i) for i in task.object_ids]
+    held = None if scene.held is None else order.index(scene.held)
+    return task.make_scene(scene.positions[order], scene.quaternions[order],
+                           scene.ee_position, scene.ee_quaternion, scene.gripper_closed,
+                           held)
+
+
+def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict:
+    """One episode of a trained policy through the graph's services and action."""
+    import numpy as np
+    import torch
+
+    from ocm_learner import markov
+
+    reset = skills.reset_world(seed=seed)
+    if not reset.success:
+        raise RuntimeError(f'reset_world failed: {reset.error_msg}')
+    # The reward node anchors the target configuration to this episode's initial scene.
+    set_task = skills.set_task(task=str(task.source), initial_scene=reset.scene)
+    if not set_task.success:
+        raise RuntimeError(f'set_task failed: {set_task.error_msg}')
+    scene_msg, total, success, steps = reset.scene, 0.0, False, 0
+    flat = ckpt['algo'] != 'mappo'
+    last_line, repeats = '', 0
+    for step in range(1, task.max_steps + 1):
+        scene = scene_observation(task, scene_msg)
+        obs = torch.as_tensor(scene.observation(), dtype=torch.float32)[None]
+        mask = None
+        if ckpt['config'].get('mask_actions', False):
+            m = markov.action_mask(scene)
+            mask = torch.as_tensor(m.reshape(1, -1) if flat else m[None])
+        with torch.no_grad():
+            action, _ = actor.act(obs, mask, True)
+        a = np.asarray(action[0]).reshape(-1)
+        skill_idx, obj_idx = ((int(a[0]) // task.n_objects, int(a[0]) % task.n_objects)
+                              if flat else (int(a[0]), int(a[1])))
+        skill = markov.SKILLS[skill_idx]
+        object_id = '' if skill == 'arm_init' else task.object_ids[obj_idx]
+        result = skills.execute(skill, object_id)
+        scene_msg = result.scene
+        scored = skills.compute_reward(scene_msg)
+        penalty = task.invalid_action_penalty if markov.is_penalised(result.error_code) else 0
+        if markov.is_execution_failure(result.error_code):
+            penalty += task.execution_failure_penalty
+        total += scored.reward + penalty
+        steps = step
+        success = scored.task_complete
+        line = (f'{skill:8s} {object_id:16s} '
+                f'{"ok" if result.success else markov.Outcome(result.error_code).name:18s} '
+                f'{result.duration_s:5.2f} s sim  reward {scored.reward:+8.3f}'
+                f'{"  task complete" if success else ""}')
+        if line != last_line:
+            if repeats:
+                out(f'  ... the same for {repeats} more step(s)')
+            out(f'  step {step:2d}  {line}')
+            last_line, repeats = line, 0
+        else:
+            repeats += 1
+        if markov.is_execution_failure(result.error_code):
+            break
+        if success and task.terminate_on_success:
+            break
+    if repeats:
+        out(f'  ... the same for {repeats} more step(s)')
+    return {'seed': seed, 'success': bool(success), 'reward': total, 'steps': steps}
+
+
+def _graph_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog='ocm graph', description=__doc__.split('\n\n')[0])
+    parser.add_argument('--task', default='b')
+    parser.add_argument('--backend', default='physics', choices=('physics', 'abstract'))
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
+    parser.add_argument('--log-dir', default='')
+    args = parser.parse_args(argv)
+    from ocm_bringup.client import RosSession
+
+    config = GraphConfig(args.task, args.backend, args.seed, args.reward, args.log_dir)
+    with RosSession('ocm_graph') as session, Graph(config) as graph:
+        graph.start(session)
+        print(f'ocm graph up (task {args.task}, {args.backend} backend); logs in '
+              f'{graph.log_dir}. Ctrl-C stops it.', flush=True)
+        try:
+            while True:
+                graph.check_alive()
+                session.wait_for(lambda: False, 1.0)
+        except KeyboardInterrupt:
+            print('stopping the graph', flush=True)
+    return 0
+
+
+def _demo_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog='ocm demo', description='Train in the abstract env, then run the policy on the '
+        'simulated UR5 through the ROS graph.')
+    parser.add_argument('--task', default='b', help='task a..d (default b: stack yellow on red)')
+    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo', 'a3c'))
+    parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
+    parser.add_argument('--seed', type=int, default=0, help='training seed')
+    parser.add_argument('--episodes', type=int, default=None,
+                        help="training budget in episodes (default: the task's paper budget)")
+    parser.add_argument('--run-dir', default='runs/demo',
+                        help='run folder; an existing finished run is reused')
+    parser.add_argument('--backend', default='physics', choices=('physics', 'abstract'))
+    parser.add_argument('--test-episodes', type=int, default=3,
+                        help='episodes run over ROS after training')
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='learner config override (repeatable)')
+    args = parser.parse_args(argv)
+
+    from ocm_bringup.client import RosSession, SkillClient
+    from ocm_learner.task import load_task
+    from ocm_learner.train import evaluate_checkpoint, load_policy, run_training
+
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition('=')
+        overrides[key] = value
+    task = load_task(args.task)
+    run_dir = Path(args.run_dir) / f'{task.name}_{args.algo}_{args.reward}_s{args.seed}'
+    print(f'[1/3] training {args.algo} with the {args.reward} reward on {task.name} in the '
+          f'abstract environment -> {run_dir}', flush=True)
+    run_training(task.name, args.algo, args.reward, args.seed, run_dir,
+                 episodes=args.episodes, overrides=_parse_overrides(overrides))
+    abstract = evaluate_checkpoint(run_dir, episodes=100, seed=10_000)
+    print(f'      abstract env, 100 episodes: success {abstract.success_rate:.0%}, mean '
+          f'reward {abstract.mean_reward:.2f}, mean steps {abstract.mean_steps:.1f}',
+          flush=True)
+    actor, ckpt = load_policy(run_dir)
+    print(f'[2/3] starting the ROS graph (skill server with the {args.backend} backend, '
+          'reward node)', flush=True)
+    results = []
+    with RosSession('ocm_demo') as session, \
+            Graph(GraphConfig(task.name, args.backend, 0, args.reward)) as graph:
+        graph.start(session)
+        skills = SkillClient(session)
+        print(f'[3/3] running the policy over ROS for {args.test_episodes} episodes',
+              flush=True)
+        for k in range(args.test_episodes):
+            seed = 20_000 + k
+            print(f' episode {k + 1} (world seed {seed})', flush=True)
+            graph.check_alive()
+            results.append(run_policy_over_ros(skills, actor, ckpt, task, seed,
+                                               out=lambda s: print(s, flush=True)))
+    wins = sum(r['success'] for r in results)
+    print(f'done: {wins}/{len(results)} episodes solved in {args.backend} over ROS; '
+          f'node logs in {graph.log_dir}', flush=True)
+    return 0 if results else 1
+
+
+def _parse_overrides(raw: dict) -> dict:
+    import yaml
+
+    return {k: yaml.safe_load(v) for k, v in raw.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``ocm graph ...`` or ``ocm demo ...``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command, rest = (argv[0], argv[1:]) if argv else ('graph', [])
+    try:
+        if command == 'demo':
+            return _demo_main(rest)
+        return _graph_main(rest)
+    except KeyboardInterrupt:
+        print('interrupted', file=sys.stderr)
+        return 130
+    except RuntimeError as err:
+        print(f'ocm {command}: {err}', file=sys.stderr)
+        return 1

@@ -1,0 +1,302 @@
+"""A numpy-batched abstract environment: B episodes stepped by array operations.
+
+Same model as ``AbstractManipulationEnv`` (``markov.transition`` / ``markov.step_result``)
+re-expressed on arrays, for throughput. It is a gymnasium ``VectorEnv`` with SAME_STEP
+autoreset, and sub-env i owns its own generator seeded with ``seed + i``, so with the same
+seed and actions it reproduces ``make_vec_env(..., vectorization='sync')`` exactly
+(tests/learner/test_abstract_env.py checks it).
+"""
+
+import gymnasium as gym
+from gymnasium import spaces
+from gymnasium.utils import seeding
+import numpy as np
+
+from .. import cell
+from ..markov import ARM_INIT, MOVE, Outcome, PICK, PLACE, SKILLS
+from ..reward import make_reward_fn
+from ..scene import SUPPORT_Z_TOL
+from ..task import HOLE_CLEARANCE, load_task
+from .abstract_env import observation_space
+
+_PENALISED = np.zeros(16, dtype=bool)
+_PENALISED[[1, 2, 3, 4, 5, 6, 7, 13]] = True
+_EXEC_FAIL = np.zeros(16, dtype=bool)
+_EXEC_FAIL[[8, 9, 10, 11]] = True
+
+
+class BatchedAbstractEnv(gym.vector.VectorEnv):
+    """B abstract envs in arrays. ``flat=True`` takes Discrete(4 N) actions.
+
+    observations (B, 7 N + 8) float32; actions (B, 2) (skill, object) or (B,) flat;
+    infos: the ``markov.step_result`` keys as arrays (+ ``_key`` masks), ``action_mask``
+    (B, 4, N) (flat: (B, 4 N)), and on autoreset ``final_obs`` / ``final_info``.
+    """
+
+    metadata = {'autoreset_mode': gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, task='a', num_envs=1, reward='ocm', flat=False, max_steps=None):
+        task = load_task(task)
+        if max_steps is not None:
+            from dataclasses import replace
+            task = replace(task, max_steps=int(max_steps))
+        if reward not in ('ocm', 'linear'):
+            raise ValueError(f"reward must be 'ocm' or 'linear', got {reward!r}")
+        self.task = task
+        self.reward_kind = reward
+        self.flat = bool(flat)
+        self.num_envs = int(num_envs)
+        n = self.n_objects = task.n_objects
+        self.single_observation_space = observation_space(n)
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs)
+        if self.flat:
+            self.single_action_space = spaces.Discrete(len(SKILLS) * n)
+        else:
+            self.single_action_space = spaces.MultiDiscrete([len(SKILLS), n])
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space,
+                                                         self.num_envs)
+        self.sizes = task.sizes
+        self.heights = self.sizes[:, 2]
+        self.holes = task.hole_sides
+        self.members = task.member_indices
+        self.bounds = np.asarray(cell.WORKSPACE_BOUNDS, dtype=np.float64)
+        self._reward = make_reward_fn(reward, task, np.zeros((len(self.members), 7)))
+        b = self.num_envs
+        self.pos = np.zeros((b, n, 3))
+        self.quat = np.zeros((b, n, 4))
+        self.ee = np.zeros((b, 3))
+        self.eeq = np.zeros((b, 4))
+        self.closed = np.zeros(b, dtype=bool)
+        self.held = np.full(b, -1, dtype=np.int64)
+        self.steps = np.zeros(b, dtype=np.int64)
+        self.target = np.zeros((b, len(self.members), 7))
+        self.rngs = [seeding.np_random(None)[0] for _ in range(b)]
+        self._fits = np.array([[bool(self.holes[t] > 0 and np.all(
+            self.sizes[o, :2] + 2 * HOLE_CLEARANCE <= self.holes[t]))
+            for t in range(n)] for o in range(n)])
+
+    # -- episodes -------------------------------------------------------------------------
+    def _reset_one(self, i):
+        scene = self.task.sample_initial_scene(self.rngs[i])
+        self.pos[i] = scene.positions
+        self.quat[i] = scene.quaternions
+        self.ee[i] = scene.ee_position
+        self.eeq[i] = scene.ee_quaternion
+        self.closed[i] = scene.gripper_closed
+        self.held[i] = -1 if scene.held is None else scene.held
+        self.steps[i] = 0
+        self.target[i] = self.task.instantiate_target(scene).poses
+
+    def reset(self, *, seed=None, options=None):
+        """Seeds sub-env i with ``seed + i`` (an int) or ``seed[i]`` (a list)."""
+        if seed is not None:
+            seeds = ([seed + i for i in range(self.num_envs)] if isinstance(seed, int)
+                     else list(seed))
+            self.rngs = [seeding.np_random(s)[0] for s in seeds]
+        for i in range(self.num_envs):
+            self._reset_one(i)
+        mask = self._mask()
+        info = {'action_mask': self._shape_mask(mask), 'success': np.zeros(self.num_envs, bool),
+                'is_success': np.zeros(self.num_envs, bool)}
+        for k in list(info):
+            info[f'_{k}'] = np.ones(self.num_envs, dtype=bool)
+        return self._obs(), info
+
+    # -- model ----------------------------------------------------------------------------
+    def _obs(self):
+        b, n = self.num_envs, self.n_objects
+        obs = np.empty((b, 7 * n + 8), dtype=np.float32)
+        obs[:, :7 * n] = np.concatenate([self.pos, self.quat], axis=2).reshape(b, 7 * n)
+        obs[:, 7 * n:7 * n + 3] = self.ee
+        obs[:, 7 * n + 3:7 * n + 7] = self.eeq
+        obs[:, -1] = self.closed
+        # Same rounding guard as Scene.observation: quaternions inside [-1, 1].
+        quat_cols = (np.arange(n + 1)[:, None] * 7 + np.arange(3, 7)[None]).reshape(-1)
+        obs[:, quat_cols] = np.clip(obs[:, quat_cols], -1.0, 1.0)
+        return obs
+
+    def _blocked(self):
+        """(B, N) bool: something rests on or stands inside object i (Scene.blockers)."""
+        n = self.n_objects
+        h = self.heights
+        top = self.pos[:, :, 2] + 0.5 * h
+        bottom = self.pos[:, :, 2] - 0.5 * h
+        dxy = np.abs(self.pos[:, :, None, :2] - self.pos[:, None, :, :2])   # [b, j, i]
+        over = np.all(dxy <= 0.5 * self.sizes[None, None, :, :2], axis=-1)
+        on_top = over & (np.abs(bottom[:, :, None] - top[:, None, :]) <= SUPPORT_Z_TOL)
+        in_hole = (np.all(dxy <= 0.5 * self.holes[None, None, :, None], axis=-1)
+                   & (self.holes > 0)[None, None, :]
+                   & (bottom[:, :, None] < top[:, None, :] - SUPPORT_Z_TOL)
+                   & (top[:, :, None] > bottom[:, None, :] + SUPPORT_Z_TOL))
+        rel = on_top | in_hole
+        rel &= ~np.eye(n, dtype=bool)[None]
+        idx = np.arange(n)
+        held = self.held[:, None]
+        excluded = (idx[None] == held)                                      # (B, N)
+        rel &= ~excluded[:, :, None] & ~excluded[:, None, :]
+        return rel.any(axis=1)
+
+    def _held_height(self):
+        return np.where(self.held >= 0, self.heights[np.maximum(self.held, 0)], 0.0)
+
+    def _hover(self, hh):
+        """(B, N, 3) move/pick/place pose1 over every object."""
+        hov = self.pos.copy()
+        hov[:, :, 2] += 0.5 * self.heights + cell.HOVER_HEIGHT + hh[:, None]
+        return hov
+
+    @staticmethod
+    def _reachable(p):
+        r = np.hypot(p[..., 0], p[..., 1])
+        return ((r >= cell.REACH_RADIUS_MIN) & (r <= cell.REACH_RADIUS_MAX)
+                & (p[..., 2] >= cell.TABLE_Z) & (p[..., 2] <= cell.REACH_Z_MAX))
+
+    def _mask(self):
+        """(B, 4, N) bool, as markov.action_mask."""
+        b, n = self.num_envs, self.n_objects
+        blocked = self._blocked()
+        reach = self._reachable(self._hover(self._held_height()))
+        is_held = np.arange(n)[None] == self.held[:, None]
+        mask = np.zeros((b, len(SKILLS), n), dtype=bool)
+        mask[:, ARM_INIT] = True
+        mask[:, MOVE] = ~is_held & reach
+        mask[:, PICK] = ~self.closed[:, None] & ~blocked & reach
+        holding = self.closed & (self.held >= 0)
+        mask[:, PLACE] = holding[:, None] & ~is_held & ~blocked & reach
+        return mask
+
+    def _shape_mask(self, mask):
+        return mask.reshape(self.num_envs, -1) if self.flat else mask
+
+    def action_masks(self):
+        return self._shape_mask(self._mask())
+
+    def _outcomes(self, skill, obj):
+        """(B,) outcome codes in the order of markov.check_preconditions."""
+        b = self.num_envs
+        rows = np.arange(b)
+        o = np.clip(obj, 0, self.n_objects - 1)
+        blocked = self._blocked()[rows, o]
+        hover = self._hover(self._held_height())[rows, o]
+        reach = self._reachable(hover)
+        is_held = o == self.held
+        out = np.full(b, int(Outcome.SUCCESS), dtype=np.int64)
+        pre = np.full(b, -1, dtype=np.int64)
+        pre = np.where((skill == MOVE) & is_held, Outcome.TARGET_OCCUPIED, pre)
+        pick_pre = np.where(self.closed, Outcome.PICK_WHILE_HOLDING,
+                            np.where(blocked, Outcome.OBJECT_BLOCKED, -1))
+        pre = np.where(skill == PICK, pick_pre, pre)
+        place_pre = np.where(~self.closed | (self.held < 0), Outcome.PLACE_WHILE_EMPTY,
+                             np.where(is_held | blocked, Outcome.TARGET_OCCUPIED, -1))
+        pre = np.where(skill == PLACE, place_pre, pre)
+        pre = np.where((pre < 0) & ~reach, Outcome.UNREACHABLE, pre)
+        out = np.where(pre >= 0, pre, out)
+        out = np.where((obj < 0) | (obj >= self.n_objects), Outcome.UNKNOWN_OBJECT, out)
+        out = np.where(skill == ARM_INIT, Outcome.SUCCESS, out)
+        out = np.where((skill < 0) | (skill >= len(SKILLS)), Outcome.UNKNOWN_SKILL, out)
+        return out, o, hover
+
+    def _carry(self, rows):
+        rows = rows[self.held[rows] >= 0]
+        h = self.held[rows]
+        self.pos[rows, h] = self.ee[rows] - np.stack(
+            [np.zeros(len(rows)), np.zeros(len(rows)), 0.5 * self.heights[h]], axis=1)
+
+    def _apply(self, skill, o, hover, ok):
+        down = np.array(cell.EE_DOWN_QUATERNION)
+        r = np.flatnonzero(ok & (skill == ARM_INIT))
+        self.ee[r] = cell.HOME_EE_POSITION
+        self.eeq[r] = down
+        r2 = np.flatnonzero(ok & (skill == MOVE))
+        self.ee[r2] = hover[r2]
+        self.eeq[r2] = down
+        r3 = np.flatnonzero(ok & (skill == PICK))
+        self.ee[r3] = hover[r3]
+        self.eeq[r3] = down
+        self.closed[r3] = True
+        self.held[r3] = o[r3]
+        self._carry(np.concatenate([r, r2, r3]))
+        r4 = np.flatnonzero(ok & (skill == PLACE))
+        if r4.size:
+            h = self.held[r4]
+            t = o[r4]
+            hh = self.heights[h]
+            tz = self.pos[r4, t, 2]
+            base = np.where(self._fits[h, t], tz - 0.5 * self.heights[t],
+                            tz + 0.5 * self.heights[t])
+            self.pos[r4, h, :2] = self.pos[r4, t, :2]
+            self.pos[r4, h, 2] = base + 0.5 * hh
+            self.ee[r4, :2] = self.pos[r4, t, :2]
+            self.ee[r4, 2] = (self.pos[r4, h, 2] + 0.5 * hh) + cell.HOVER_HEIGHT
+            self.eeq[r4] = down
+            self.held[r4] = -1
+            self.closed[r4] = False
+
+    # -- stepping -------------------------------------------------------------------------
+    def step(self, actions):
+        a = np.asarray(actions, dtype=np.int64)
+        if self.flat:
+            a = a.reshape(self.num_envs)
+            skill, obj = a // self.n_objects, a % self.n_objects
+        else:
+            a = a.reshape(self.num_envs, 2)
+            skill, obj = a[:, 0], a[:, 1]
+        outcome, o, hover = self._outcomes(skill, obj)
+        self._apply(skill, o, hover, outcome == Outcome.SUCCESS)
+        self.steps += 1
+
+        b, n = self.num_envs, self.n_objects
+        poses = np.empty((b, n + 1, 7))
+        poses[:, :n, :3] = self.pos
+        poses[:, :n, 3:] = self.quat
+        poses[:, n, :3] = self.ee
+        poses[:, n, 3:] = self.eeq
+        self._reward.target = self.target
+        terms = self._reward(poses[:, self.members])
+        penalty = (np.where(_PENALISED[outcome], self.task.invalid_action_penalty, 0.0)
+                   + np.where(_EXEC_FAIL[outcome], self.task.execution_failure_penalty, 0.0))
+        reward = terms.reward + penalty
+        success = terms.matched.astype(bool)
+        left = ~np.all((self.pos >= self.bounds[:, 0]) & (self.pos <= self.bounds[:, 1]),
+                       axis=(1, 2))
+        failed = _EXEC_FAIL[outcome]
+        terminated = (success & self.task.terminate_on_success) | failed | left
+        truncated = ~terminated & ((self.steps >= self.task.max_steps)
+                                   | (outcome == Outcome.CANCELED))
+        obs = self._obs()
+        step_info = {'outcome': outcome, 'success': success, 'is_success': success.copy(),
+                     'left_workspace': left, 'base_reward': terms.reward, 'penalty': penalty,
+                     'ocm_distances': terms.distances, 'ocm_correlations': terms.correlations,
+                     'step': self.steps.copy()}
+        done = terminated | truncated
+        infos = {}
+        if done.any():
+            final_obs = np.full(b, None, dtype=object)
+            final_info = {}
+            for i in np.flatnonzero(done):
+                final_obs[i] = obs[i].copy()
+            for k, v in step_info.items():
+                final_info[k] = np.where(done.reshape(-1, *([1] * (v.ndim - 1))), v,
+                                         np.zeros_like(v))
+                final_info[f'_{k}'] = done.copy()
+            infos['final_obs'] = final_obs
+            infos['_final_obs'] = done.copy()
+            infos['final_info'] = final_info
+            infos['_final_info'] = done.copy()
+            mask = self._shape_mask(self._mask())
+            final_info['action_mask'] = np.where(
+                done.reshape(-1, *([1] * (mask.ndim - 1))), mask, False)
+            final_info['_action_mask'] = done.copy()
+            for i in np.flatnonzero(done):
+                self._reset_one(i)
+            obs = self._obs()
+        keep = ~done
+        for k, v in step_info.items():
+            infos[k] = np.where(keep.reshape(-1, *([1] * (v.ndim - 1))), v, np.zeros_like(v))
+            infos[f'_{k}'] = keep.copy()
+        for k in ('success', 'is_success'):
+            infos[f'_{k}'] = np.ones(b, dtype=bool)
+        infos['action_mask'] = self._shape_mask(self._mask())
+        infos['_action_mask'] = np.ones(b, dtype=bool)
+        return obs, reward.astype(np.float64), terminated, truncated, infos

@@ -1,0 +1,8 @@
+"""``python -m ocm_learner.experiment``."""
+
+import sys
+
+from . import experiment_main
+
+if __name__ == '__main__':
+    sys.exit(experiment_main())

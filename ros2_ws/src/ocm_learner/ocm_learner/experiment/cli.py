@@ -1,0 +1,98 @@
+"""Command line of ``ocm-learn experiment`` / ``python -m ocm_learner.experiment``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import shlex
+import sys
+import time
+
+from . import grid
+from .metrics import EVAL_EPISODES, RANDOM_EPISODES
+from .runner import core_budget, DEFAULT_BACKEND, is_complete, run_grid
+
+
+def build_parser(prog: str = 'ocm-learn experiment') -> argparse.ArgumentParser:
+    """The argument parser of the experiment command."""
+    p = argparse.ArgumentParser(
+        prog=prog, description=(
+            'Reproduce Table 1 and Figures 6-8 of Liu et al. 2020 on the abstract env: '
+            'tasks b, c, d with MAPPO and task a with MAPPO, PPO, A3C, each with the OCM and '
+            'the linear reward, over several seeds; resumable (rerun to continue).'))
+    p.add_argument('--results', type=Path, default=Path('results/experiment'),
+                   help='results folder (default: %(default)s)')
+    p.add_argument('--seeds', type=int, default=grid.PAPER_RUNS,
+                   help='seeds per method (default: %(default)s, as the paper)')
+    p.add_argument('--seed-base', type=int, default=0, help='first seed (default: 0)')
+    p.add_argument('--tasks', default='a,b,c,d', help='comma-separated tasks (default: a,b,c,d)')
+    p.add_argument('--only', default='',
+                   help="comma-separated fnmatch patterns on method keys, e.g. 'a/*', "
+                        "'*-ocm', 'b/mappo-linear' (default: all)")
+    p.add_argument('--budget-scale', type=float, default=1.0,
+                   help="multiply the paper's episode budgets (b 900, c 5000, d 10000; "
+                        'a 300/450/650 for MAPPO/PPO/A3C) by this (default: 1)')
+    p.add_argument('--episodes', type=int, default=None,
+                   help='use this episode budget for every run (overrides --budget-scale)')
+    p.add_argument('--peers', action='store_true',
+                   help='add stable-baselines3 PPO and sb3-contrib MaskablePPO rows')
+    p.add_argument('--improvements', action='store_true',
+                   help='add our improvement rows (action masking, GAE, combined) for MAPPO+OCM')
+    p.add_argument('--workers', type=int, default=None,
+                   help=f'core budget (default: min(2, os.cpu_count()) = {core_budget()})')
+    p.add_argument('--eval-episodes', type=int, default=EVAL_EPISODES,
+                   help='seeded evaluation episodes of the final policy (default: %(default)s)')
+    p.add_argument('--random-episodes', type=int, default=RANDOM_EPISODES,
+                   help='seeded episodes for the random / optimal reference returns '
+                        '(default: %(default)s)')
+    p.add_argument('--dry-run', action='store_true', help='list the runs and exit')
+    p.add_argument('--report-only', action='store_true',
+                   help='do not train; rebuild the report from the finished runs')
+    p.add_argument('--no-plots', action='store_true', help='skip the figures')
+    p.add_argument('--backend', default=DEFAULT_BACKEND, help=argparse.SUPPRESS)
+    return p
+
+
+def _split(s: str) -> list[str]:
+    """Comma-separated list without empties."""
+    return [x.strip() for x in s.split(',') if x.strip()]
+
+
+def experiment_main(argv: list[str] | None = None) -> int:
+    """Run the experiment; returns 0 (all runs complete), 1 (failures) or 130 (interrupted)."""
+    args = build_parser().parse_args(argv)
+    argv_list = sys.argv[1:] if argv is None else list(argv)
+    command = 'ocm-learn experiment ' + shlex.join(argv_list)
+    specs = grid.build_grid(
+        tasks=_split(args.tasks), seeds=args.seeds, seed_base=args.seed_base,
+        budget_scale=args.budget_scale, episodes=args.episodes, only=_split(args.only) or None,
+        peers=args.peers, improvements=args.improvements)
+    if not specs:
+        print('no runs match the filters', file=sys.stderr)
+        return 2
+    if args.dry_run:
+        for s in specs:
+            state = 'complete' if is_complete(args.results, s) else 'pending'
+            print(f'{s.run_id:40s} episodes={s.episodes:<6d} {state}'
+                  + (f' overrides={s.overrides_dict}' if s.overrides else ''))
+        print(f'{len(specs)} run(s)')
+        return 0
+    rc = 0
+    if not args.report_only:
+        t0 = time.time()
+        summary = run_grid(specs, args.results, workers=args.workers, backend=args.backend,
+                           eval_episodes=args.eval_episodes,
+                           random_episodes=args.random_episodes)
+        print(f'grid: {len(summary.finished)} finished, {len(summary.skipped)} skipped, '
+              f'{len(summary.failed)} failed in {time.time() - t0:.0f} s')
+        for name, why in summary.failed.items():
+            print(f'  FAILED {name}: {why}', file=sys.stderr)
+        if summary.interrupted:
+            print('interrupted; rerun the same command to resume', file=sys.stderr)
+            return 130
+        rc = 1 if summary.failed else 0
+    from .report import write_report
+    paths = write_report(args.results, specs, command, plots=not args.no_plots)
+    print((Path(paths['table.md'])).read_text())
+    print('wrote ' + ', '.join(str(p) for p in paths.values()))
+    return rc

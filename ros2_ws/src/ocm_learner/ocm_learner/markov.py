@@ -1,0 +1,259 @@
+"""The robot Markov model of Liu et al. 2020, section III.A, shared by both environments.
+
+* :data:`SKILLS` and :class:`Outcome` (the ``error_code`` numbers of
+  ``ocm_interfaces/action/ExecuteSkill``).
+* :func:`check_preconditions`: the precondition outcome of an action on a scene; the
+  physics env calls it before moving the arm so both envs refuse the same actions.
+* :func:`transition`: the outcome of a skill *without the motion* (abstract env).
+* :func:`step_result`: reward, termination and info after every action (both envs).
+
+Transition table (docs/architecture.md, "Skill semantics"), with the two cases the
+contract leaves open decided here: ``move(held object)`` and placing onto / picking an
+object with a cylinder inside its hole are refused (TARGET_OCCUPIED / OBJECT_BLOCKED).
+
+==========  ========================================================================
+arm_init    EE -> HOME_EE_POSITION, EE_DOWN_QUATERNION; holding unchanged.
+move(o)     o held -> TARGET_OCCUPIED. Unreachable -> UNREACHABLE. EE -> xy(o),
+            z = top(o) + HOVER_HEIGHT (+ height(held) when holding).
+pick(o)     gripper closed -> PICK_WHILE_HOLDING; something on/in o -> OBJECT_BLOCKED;
+            unreachable -> UNREACHABLE. EE -> xy(o), top(o) + HOVER_HEIGHT (pose1),
+            o hangs below: centre = ee - (0, 0, height(o)/2); gripper closed.
+place(t)    gripper open -> PLACE_WHILE_EMPTY; t held or something on/in t ->
+            TARGET_OCCUPIED; unreachable -> UNREACHABLE. Held cylinder that fits a holed
+            cube t: centre = (xy(t), bottom(t) + h/2) (into the hole); else
+            (xy(t), top(t) + h/2). Orientation kept. EE -> top(placed) + HOVER_HEIGHT,
+            gripper open.
+==========  ========================================================================
+
+The held object always follows the EE: centre = ee - (0, 0, height/2).
+"""
+
+import enum
+
+import numpy as np
+
+from . import cell
+from .scene import Scene
+from .task import HOLE_CLEARANCE
+
+SKILLS = ('arm_init', 'move', 'pick', 'place')
+ARM_INIT, MOVE, PICK, PLACE = range(4)
+
+
+class Outcome(enum.IntEnum):
+    """Skill outcome codes = ``ExecuteSkill.error_code`` constants."""
+
+    SUCCESS = 0
+    UNKNOWN_OBJECT = 1
+    UNKNOWN_SKILL = 2
+    INVALID_REQUEST = 3
+    PICK_WHILE_HOLDING = 4
+    PLACE_WHILE_EMPTY = 5
+    OBJECT_BLOCKED = 6
+    TARGET_OCCUPIED = 7
+    UNREACHABLE = 8
+    NOTHING_GRASPED = 9
+    OBJECT_DROPPED = 10
+    TIMEOUT = 11
+    CANCELED = 12
+    BUSY = 13
+
+
+REQUEST_ERRORS = frozenset({Outcome.UNKNOWN_OBJECT, Outcome.UNKNOWN_SKILL,
+                            Outcome.INVALID_REQUEST, Outcome.BUSY})
+PRECONDITION_FAILURES = frozenset({Outcome.PICK_WHILE_HOLDING, Outcome.PLACE_WHILE_EMPTY,
+                                   Outcome.OBJECT_BLOCKED, Outcome.TARGET_OCCUPIED})
+EXECUTION_FAILURES = frozenset({Outcome.UNREACHABLE, Outcome.NOTHING_GRASPED,
+                                Outcome.OBJECT_DROPPED, Outcome.TIMEOUT})
+
+
+def is_penalised(outcome) -> bool:
+    """Refused actions (request errors and precondition failures): penalised, go on."""
+    return Outcome(outcome) in REQUEST_ERRORS or Outcome(outcome) in PRECONDITION_FAILURES
+
+
+def is_execution_failure(outcome) -> bool:
+    return Outcome(outcome) in EXECUTION_FAILURES
+
+
+# ---------------------------------------------------------------------------------------
+# Transitions
+# ---------------------------------------------------------------------------------------
+
+def _held_height(scene: Scene) -> float:
+    return 0.0 if scene.held is None else scene.height(scene.held)
+
+
+def hover_position(scene: Scene, obj: int) -> np.ndarray:
+    """EE target (3,) of move(obj): above the top face, clear of the held object."""
+    return np.array([scene.positions[obj, 0], scene.positions[obj, 1],
+                     scene.top(obj) + cell.HOVER_HEIGHT + _held_height(scene)])
+
+
+def place_position(scene: Scene, target: int, fits_into: bool) -> np.ndarray:
+    """Centre (3,) of the held object after place(target)."""
+    h = scene.height(scene.held)
+    z = scene.bottom(target) + 0.5 * h if fits_into else scene.top(target) + 0.5 * h
+    return np.array([scene.positions[target, 0], scene.positions[target, 1], z])
+
+
+def fits_into(scene: Scene, obj: int, target: int) -> bool:
+    """Whether object obj (a cylinder) goes into the hole of target (from the geometry:
+    its xy size plus clearance below the hole side)."""
+    hole = scene.hole_sides[target]
+    return bool(hole > 0.0 and np.all(scene.sizes[obj, :2] + 2 * HOLE_CLEARANCE <= hole))
+
+
+def check_preconditions(scene: Scene, skill: int, obj: int) -> Outcome:
+    """The outcome decided before any motion: SUCCESS when the action may be executed,
+    a request error / precondition failure, or UNREACHABLE (pose out of reach)."""
+    if not isinstance(skill, (int, np.integer)) or not 0 <= skill < len(SKILLS):
+        return Outcome.UNKNOWN_SKILL
+    if skill == ARM_INIT:
+        return Outcome.SUCCESS
+    if not isinstance(obj, (int, np.integer)) or not 0 <= obj < scene.n_objects:
+        return Outcome.UNKNOWN_OBJECT
+    if skill == MOVE:
+        if obj == scene.held:
+            return Outcome.TARGET_OCCUPIED
+        target = hover_position(scene, obj)
+    elif skill == PICK:
+        if scene.gripper_closed:
+            return Outcome.PICK_WHILE_HOLDING
+        if scene.blockers(obj):
+            return Outcome.OBJECT_BLOCKED
+        target = hover_position(scene, obj)
+    else:
+        if not scene.gripper_closed or scene.held is None:
+            return Outcome.PLACE_WHILE_EMPTY
+        if obj == scene.held or scene.blockers(obj):
+            return Outcome.TARGET_OCCUPIED
+        target = hover_position(scene, obj)
+    if not cell.reachable(target):
+        return Outcome.UNREACHABLE
+    return Outcome.SUCCESS
+
+
+def action_mask(scene: Scene) -> np.ndarray:
+    """bool (4, N): True where check_preconditions gives SUCCESS (vectorised)."""
+    n = scene.n_objects
+    blocked = scene.blocked()
+    hover = scene.positions.copy()
+    hover[:, 2] += 0.5 * scene.sizes[:, 2] + cell.HOVER_HEIGHT + _held_height(scene)
+    r = np.hypot(hover[:, 0], hover[:, 1])
+    reach = ((r >= cell.REACH_RADIUS_MIN) & (r <= cell.REACH_RADIUS_MAX)
+             & (hover[:, 2] >= cell.TABLE_Z) & (hover[:, 2] <= cell.REACH_Z_MAX))
+    is_held = np.arange(n) == (-1 if scene.held is None else scene.held)
+    holding = scene.gripper_closed and scene.held is not None
+    mask = np.zeros((len(SKILLS), n), dtype=bool)
+    mask[ARM_INIT] = True
+    mask[MOVE] = ~is_held & reach
+    mask[PICK] = (not scene.gripper_closed) & ~blocked & reach
+    mask[PLACE] = holding & ~is_held & ~blocked & reach
+    return mask
+
+
+def _carry(scene: Scene) -> None:
+    if scene.held is not None:
+        scene.positions[scene.held] = scene.ee_position - (0.0, 0.0, 0.5 * _held_height(scene))
+
+
+def transition(scene: Scene, skill: int, obj: int) -> tuple:
+    """Apply an action without motion: ``(scene_after, outcome)``; scene is not modified.
+
+    On anything but SUCCESS the returned scene equals the input (a failed precondition
+    changes nothing; an execution failure ends the episode anyway).
+    """
+    outcome = check_preconditions(scene, skill, obj)
+    if outcome != Outcome.SUCCESS:
+        return scene.copy(), outcome
+    s = scene.copy()
+    if skill == ARM_INIT:
+        s.ee_position = np.array(cell.HOME_EE_POSITION, dtype=np.float64)
+        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
+        _carry(s)
+    elif skill == MOVE:
+        s.ee_position = hover_position(s, obj)
+        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
+        _carry(s)
+    elif skill == PICK:
+        s.ee_position = hover_position(s, obj)
+        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
+        s.gripper_closed = True
+        s.held = int(obj)
+        _carry(s)
+    else:
+        held = s.held
+        s.positions[held] = place_position(s, obj, fits_into(s, held, obj))
+        s.held = None
+        s.gripper_closed = False
+        s.ee_position = np.array([s.positions[held, 0], s.positions[held, 1],
+                                  s.top(held) + cell.HOVER_HEIGHT])
+        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
+    return s, Outcome.SUCCESS
+
+
+# ---------------------------------------------------------------------------------------
+# Reward and termination
+# ---------------------------------------------------------------------------------------
+
+def objects_in_workspace(scene: Scene) -> bool:
+    """False when some object centre left cell.WORKSPACE_BOUNDS (episode ends)."""
+    b = np.asarray(cell.WORKSPACE_BOUNDS, dtype=np.float64)
+    p = scene.positions
+    return bool(np.all((p >= b[:, 0]) & (p <= b[:, 1])))
+
+
+def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -> tuple:
+    """Reward, termination and info after the action number ``step_index`` (1-based).
+
+    Parameters
+    ----------
+    task : Task
+    reward_fn : reward.OCMReward | reward.LinearReward
+        Bound to the episode's instantiated target.
+    scene_after : Scene
+        The scene after the action.
+    outcome : Outcome | int
+    step_index : int
+        Number of actions taken in the episode, this one included.
+
+    Returns
+    -------
+    (reward: float, terminated: bool, truncated: bool, info: dict)
+        reward = reward_fn(scene_after) + invalid_action_penalty (request error or
+        precondition failure) + execution_failure_penalty (execution failure).
+        terminated: success (if task.terminate_on_success), execution failure, an object
+        out of the workspace. truncated: step_index >= max_steps (or CANCELED) and not
+        terminated. info: outcome, outcome_name, success / is_success (OTC = OCC),
+        left_workspace, base_reward, penalty, ocm_distances (K-1,),
+        ocm_correlations (K-1,), step.
+
+    """
+    outcome = Outcome(int(outcome))
+    terms = reward_fn(task.current_configuration(scene_after))
+    base = float(terms.reward[0])
+    success = bool(terms.matched[0])
+    penalty = 0.0
+    if is_penalised(outcome):
+        penalty += task.invalid_action_penalty
+    failed = is_execution_failure(outcome)
+    if failed:
+        penalty += task.execution_failure_penalty
+    left = not objects_in_workspace(scene_after)
+    terminated = bool((success and task.terminate_on_success) or failed or left)
+    truncated = bool(not terminated and (step_index >= task.max_steps
+                                         or outcome == Outcome.CANCELED))
+    info = {
+        'outcome': int(outcome),
+        'outcome_name': outcome.name,
+        'success': success,
+        'is_success': success,
+        'left_workspace': left,
+        'base_reward': base,
+        'penalty': penalty,
+        'ocm_distances': terms.distances[0].copy(),
+        'ocm_correlations': terms.correlations[0].copy(),
+        'step': int(step_index),
+    }
+    return base + penalty, terminated, truncated, info

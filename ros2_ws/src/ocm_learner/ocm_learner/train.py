@@ -1,0 +1,423 @@
+"""Programmatic training / evaluation API (used by `cli.py` and the experiment runner).
+
+Stable API::
+
+    run_training(task, algo, reward, seed, run_dir, episodes=None, overrides=None,
+                 resume=True, progress=True, *, should_stop=None) -> Path
+    evaluate_checkpoint(checkpoint, episodes=100, seed=10_000, backend='abstract',
+                        deterministic=True) -> EvalResult
+
+`run_training` writes the run folder of docs/architecture.md (config.yaml, metrics.csv,
+updates.csv, checkpoints/latest.pt + final.pt, learning_curve.png, tb/, DONE last). With
+`resume=True` a finished run (DONE present) returns at once and an unfinished one
+continues from checkpoints/latest.pt on exactly the same curve (MAPPO / PPO; A3C
+continues from the saved model). With `resume=False` the run folder's artefacts are
+deleted first. Ctrl-C (SIGINT) or `should_stop()` returning True stops at the next update
+boundary, writes checkpoints/latest.pt and raises `TrainingInterrupted` (a
+KeyboardInterrupt); rerunning the same call resumes.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+import functools
+import math
+import os
+from pathlib import Path
+import shutil
+import signal
+import threading
+
+import numpy as np
+import torch
+
+from .algos.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint, to_plain
+from .algos.config import config_from_dict, config_to_dict, make_config, paper_episodes
+from .algos.logger import plot_learning_curve, RunLogger
+from .seeding import get_rng_state, seed_everything, set_rng_state
+
+ALGOS = ('mappo', 'ppo', 'a3c')
+REWARDS = ('ocm', 'linear')
+BACKENDS = ('abstract', 'physics')
+_BUDGET_KEYS = ('total_episodes', 'total_timesteps')
+_ARTEFACTS = ('config.yaml', 'metrics.csv', 'updates.csv', 'checkpoints', 'tb',
+              'learning_curve.png', 'DONE')
+
+
+class ConfigError(ValueError):
+    """Bad task / algo / reward / config key or value (the CLI exits with code 2)."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped on request; checkpoints/latest.pt holds everything so far."""
+
+    def __init__(self, run_dir: Path, checkpoint: Path, episodes: int):
+        super().__init__(f'training interrupted after {episodes} episodes; checkpoint '
+                         f'written to {checkpoint}; rerun the same command to resume')
+        self.run_dir, self.checkpoint, self.episodes = run_dir, checkpoint, episodes
+
+
+@dataclass
+class EvalResult:
+    """Outcome of `evaluate_checkpoint` over `episodes` seeded episodes."""
+
+    success_rate: float
+    """Fraction of episodes with info['success']."""
+    mean_reward: float
+    """Mean undiscounted episode reward."""
+    std_reward: float
+    """Standard deviation of the episode reward."""
+    mean_steps: float
+    """Mean episode length in decisions."""
+    episodes: int
+    """Number of evaluated episodes."""
+    rewards: list = field(default_factory=list)
+    """Per-episode rewards."""
+    successes: list = field(default_factory=list)
+    """Per-episode success flags."""
+
+
+# -- environment construction (indirection so tests can substitute toy envs) ---------------
+def _make_vec_env(task, num_envs, seed, reward, flat, backend):
+    from . import envs
+
+    return envs.make_vec_env(task, num_envs, seed, reward=reward, flat=flat, backend=backend)
+
+
+def _make_env(task, reward, flat, backend):
+    from . import envs
+
+    return envs.make_env(task, reward=reward, flat=flat, backend=backend)
+
+
+def _check_task(task: str) -> None:
+    """Raise ConfigError when `task` cannot be loaded."""
+    try:
+        from .task import load_task
+    except ImportError:  # task module not available: env creation reports the problem
+        return
+    try:
+        load_task(task)
+    except Exception as err:  # noqa: BLE001 - any loader error means "bad task"
+        raise ConfigError(f'unknown or invalid task {task!r}: {err}') from None
+
+
+def resolve_config(task: str, algo: str, reward: str, episodes=None, overrides=None):
+    """Validate the arguments and return the algorithm config (budget resolved)."""
+    if algo not in ALGOS:
+        raise ConfigError(f'unknown algo {algo!r}; choose one of {", ".join(ALGOS)}')
+    if reward not in REWARDS:
+        raise ConfigError(f'unknown reward {reward!r}; choose one of {", ".join(REWARDS)}')
+    _check_task(task)
+    try:
+        config = make_config(algo, overrides)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if episodes is not None:
+        config.total_episodes = int(episodes)
+    if config.total_episodes is None:
+        config.total_episodes = paper_episodes(task, algo)
+    if config.total_episodes <= 0:
+        raise ConfigError('the episode budget must be positive')
+    return config
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f'.{path.name}.tmp.{os.getpid()}')
+    with open(tmp, 'w') as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _write_config_yaml(run_dir: Path, meta: dict, config) -> None:
+    import yaml
+
+    data = dict(meta)
+    data['config'] = config_to_dict(config)
+    _write_text_atomic(run_dir / 'config.yaml', yaml.safe_dump(data, sort_keys=False))
+
+
+class _StopFlag:
+    """SIGINT -> flag (checked at update boundaries); a second Ctrl-C aborts at once."""
+
+    def __init__(self, extra=None):
+        self.requested = False
+        self.extra = extra
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __call__(self) -> bool:
+        if not self.requested and self.extra is not None and self.extra():
+            self.requested = True
+        return self.requested
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
+def _space_sizes(vec) -> tuple[int, int]:
+    """(obs_dim, n_objects) from a vector env's single spaces."""
+    obs_dim = int(np.prod(vec.single_observation_space.shape))
+    space = vec.single_action_space
+    if hasattr(space, 'nvec'):
+        return obs_dim, int(np.asarray(space.nvec).reshape(-1)[1])
+    return obs_dim, int(space.n) // 4
+
+
+def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes=None,
+                 overrides=None, resume: bool = True, progress: bool = True, *,
+                 should_stop=None) -> Path:
+    """Train `algo` on `task` with `reward` and `seed`, writing the run folder `run_dir`.
+
+    Args:
+        episodes: episode budget (default: config `total_episodes`, else the paper's; a
+            resumed run keeps its checkpoint's budget unless one is given).
+        overrides: config field -> value (strings are parsed like `--set` values).
+        resume: continue from checkpoints/latest.pt (return at once when DONE exists);
+            False deletes the folder's previous artefacts.
+        progress: tqdm progress bar on stderr.
+        should_stop: optional predicate polled at update boundaries; True acts like Ctrl-C.
+
+    Returns the run folder. Raises ConfigError for bad arguments and TrainingInterrupted
+    after a requested stop (checkpoint written).
+    """
+    run_dir = Path(run_dir)
+    config = resolve_config(task, algo, reward, episodes, overrides)
+    ckpt_dir = run_dir / 'checkpoints'
+    latest = ckpt_dir / 'latest.pt'
+    if resume and (run_dir / 'DONE').exists():
+        return run_dir
+    if not resume:
+        for name in _ARTEFACTS:
+            path = run_dir / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+    state = load_checkpoint(latest) if resume and latest.exists() else None
+    meta = {'task': task, 'algo': algo, 'reward': reward, 'seed': int(seed)}
+    if state is not None:
+        for key, value in meta.items():
+            if state[key] != value:
+                raise ConfigError(f'{latest} was written for {key}={state[key]!r}, not '
+                                  f'{value!r}; use another run dir or resume=False')
+        saved = config_from_dict(algo, state['config'])
+        diff = [f.name for f in dataclasses.fields(saved) if f.name not in _BUDGET_KEYS
+                and getattr(saved, f.name) != getattr(config, f.name)]
+        if diff and overrides:
+            raise ConfigError(f'config differs from the checkpoint in {diff}; use another '
+                              'run dir or resume=False')
+        explicit = set(overrides or {}) | ({'total_episodes'} if episodes is not None else set())
+        for key in _BUDGET_KEYS:  # a resumed run keeps its budget unless given a new one
+            if key in explicit:
+                setattr(saved, key, getattr(config, key))
+        config = saved
+    run_dir.mkdir(parents=True, exist_ok=True)
+    _write_config_yaml(run_dir, meta, config)
+    torch.set_num_threads(config.torch_threads)
+    seed_everything(seed)
+    counters = state['runner'] if state is not None else {}
+    logger = RunLogger(run_dir, counters.get('episodes', 0), counters.get('updates', 0),
+                       counters.get('global_step', 0))
+    bar = _progress_bar(progress, config.total_episodes, counters.get('episodes', 0),
+                        f'{algo} {reward} task {task} seed {seed}')
+    flat = algo != 'mappo'
+    vec = None
+    try:
+        with _StopFlag(should_stop) as stop:
+            if algo == 'a3c':
+                probe = _make_env(task, reward, True, config.backend)
+                obs_dim = int(np.prod(probe.observation_space.shape))
+                n_objects = int(probe.action_space.n) // 4
+                probe.close()
+                from .algos.a3c import A3CRunner
+
+                runner = A3CRunner(
+                    functools.partial(_make_env, task, reward, True, config.backend),
+                    obs_dim, n_objects, config, logger, int(seed), config.total_episodes,
+                    config.total_timesteps, bar.on_episode)
+                if state is not None:
+                    runner.load_learner_state(state['learner'])
+                    runner.load_state_dict(state['runner'])
+
+                def payload(status):
+                    return _payload(meta, config, obs_dim, n_objects, runner.learner_state(),
+                                    runner.state_dict(), status)
+
+                status = runner.run(stop, lambda r: _save(logger, latest, payload('running')))
+            else:
+                from .algos.mappo import MAPPO
+                from .algos.onpolicy import OnPolicyRunner
+                from .algos.ppo import PPO
+
+                vec = _make_vec_env(task, config.num_envs, int(seed), reward, flat,
+                                    config.backend)
+                obs_dim, n_objects = _space_sizes(vec)
+                learner = (PPO if flat else MAPPO)(obs_dim, n_objects, config)
+                runner = OnPolicyRunner(learner, vec, config, logger, int(seed),
+                                        config.total_episodes, config.total_timesteps,
+                                        bar.on_episode)
+                if state is not None:
+                    learner.load_state_dict(state['learner'])
+                    runner.load_state_dict(state['runner'])
+                    set_rng_state(state['rng'])
+                else:
+                    runner.reset()
+
+                def payload(status):
+                    return _payload(meta, config, obs_dim, n_objects, learner.state_dict(),
+                                    runner.state_dict(), status)
+
+                def on_update(r):
+                    if r.updates % config.checkpoint_interval == 0:
+                        _save(logger, latest, payload('running'))
+
+                status = runner.run(stop, on_update)
+            if status == 'interrupted':
+                _save(logger, latest, payload('interrupted'))
+                raise TrainingInterrupted(run_dir, latest, runner.episodes)
+            final = payload('done')
+            _save(logger, latest, final)
+            save_checkpoint(ckpt_dir / 'final.pt', final)
+    finally:
+        bar.close()
+        logger.close()
+        if vec is not None:
+            vec.close()
+    plot_learning_curve(run_dir, f'{algo.upper()} + {reward}, task {task}, seed {seed}')
+    _write_text_atomic(run_dir / 'DONE', f'episodes: {runner.episodes}\n'
+                       f'global_step: {runner.global_step}\n')
+    return run_dir
+
+
+def _payload(meta, config, obs_dim, n_objects, learner_state, runner_state, status) -> dict:
+    return {
+        'format': FORMAT_VERSION, **meta, 'config': config_to_dict(config),
+        'obs_dim': obs_dim, 'n_objects': n_objects, 'status': status,
+        'learner': learner_state, 'runner': to_plain_tree(runner_state),
+        'rng': get_rng_state(),
+    }
+
+
+def to_plain_tree(state: dict) -> dict:
+    """Runner state with tensors kept and everything else made plain."""
+    return {k: v if isinstance(v, torch.Tensor) else to_plain(v) for k, v in state.items()}
+
+
+def _save(logger, path: Path, payload: dict) -> None:
+    logger.flush()  # the CSVs on disk must cover at least what the checkpoint counts
+    save_checkpoint(path, payload)
+
+
+class _Bar:
+    def __init__(self, bar):
+        self.bar = bar
+        self.recent = []
+
+    def on_episode(self, row) -> None:
+        self.recent = (self.recent + [(row['episode_reward'], row['success'])])[-50:]
+        if self.bar is not None:
+            self.bar.update(1)
+            if row['episode'] % 10 == 0:
+                r, s = np.mean(self.recent, 0)
+                self.bar.set_postfix(reward=f'{r:.2f}', success=f'{s:.2f}')
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _progress_bar(enabled: bool, total: int, initial: int, desc: str) -> _Bar:
+    if not enabled:
+        return _Bar(None)
+    from tqdm.auto import tqdm
+
+    tqdm.monitor_interval = 0  # no monitor thread: A3C forks this process
+    return _Bar(tqdm(total=total, initial=initial, desc=desc, unit='ep', dynamic_ncols=True))
+
+
+# -- evaluation ------------------------------------------------------------------------------
+def _resolve_checkpoint(path) -> Path:
+    path = Path(path)
+    if path.is_dir():
+        for cand in (path / 'checkpoints' / 'final.pt', path / 'checkpoints' / 'latest.pt',
+                     path / 'final.pt', path / 'latest.pt'):
+            if cand.exists():
+                return cand
+    if not path.exists():
+        raise FileNotFoundError(f'no checkpoint at {path}')
+    return path
+
+
+def load_policy(checkpoint):
+    """(actor module, checkpoint dict) of a checkpoint file or run folder."""
+    from .algos.networks import FactoredActor, FlatActor, NUM_SKILLS
+
+    ckpt = load_checkpoint(_resolve_checkpoint(checkpoint))
+    cfg = ckpt['config']
+    hidden, act = tuple(cfg['hidden_sizes']), cfg['activation']
+    if ckpt['algo'] == 'mappo':
+        actor = FactoredActor(ckpt['obs_dim'], ckpt['n_objects'], hidden, act)
+    else:
+        actor = FlatActor(ckpt['obs_dim'], NUM_SKILLS * ckpt['n_objects'], hidden, act)
+    actor.load_state_dict(ckpt['learner']['actor'])
+    actor.eval()
+    return actor, ckpt
+
+
+def evaluate_checkpoint(checkpoint, episodes: int = 100, seed: int = 10_000,
+                        backend: str = 'abstract', deterministic: bool = True) -> EvalResult:
+    """Run the checkpoint's policy for `episodes` episodes, episode k reset with seed + k.
+
+    `checkpoint` is a .pt file or a run folder (final.pt, else latest.pt). The policy acts
+    greedily (argmax) when `deterministic`, else samples (seeded by `seed`).
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f'unknown env backend {backend!r}; choose one of {BACKENDS}')
+    actor, ckpt = load_policy(checkpoint)
+    mask_actions = bool(ckpt['config'].get('mask_actions', False))
+    flat = ckpt['algo'] != 'mappo'
+    env = _make_env(ckpt['task'], ckpt['reward'], flat, backend)
+    gen_state = torch.get_rng_state()
+    torch.manual_seed(seed)
+    rewards, steps, successes = [], [], []
+    try:
+        for k in range(episodes):
+            obs, info = env.reset(seed=seed + k)
+            total, n, done = 0.0, 0, False
+            while not done:
+                o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)[None]
+                mask = None
+                if mask_actions and 'action_mask' in info:
+                    m = np.asarray(info['action_mask'], bool)
+                    mask = torch.as_tensor(m.reshape(1, -1) if flat else m[None])
+                with torch.no_grad():
+                    a, _ = actor.act(o, mask, deterministic)
+                action = int(a[0, 0]) if flat else a[0].numpy()
+                obs, r, term, trunc, info = env.step(action)
+                total += float(r)
+                n += 1
+                done = bool(term or trunc)
+            rewards.append(total)
+            steps.append(n)
+            successes.append(bool(info.get('success', False)))
+    finally:
+        env.close()
+        torch.set_rng_state(gen_state)
+    return EvalResult(
+        success_rate=float(np.mean(successes)) if successes else math.nan,
+        mean_reward=float(np.mean(rewards)) if rewards else math.nan,
+        std_reward=float(np.std(rewards)) if rewards else math.nan,
+        mean_steps=float(np.mean(steps)) if steps else math.nan,
+        episodes=len(rewards), rewards=rewards, successes=successes)

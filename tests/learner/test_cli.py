@@ -1,0 +1,89 @@
+"""Command line: errors (exit 2, no traceback), train + evaluate, Ctrl-C."""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ocm_learner.cli import main
+
+SRC = Path(__file__).resolve().parents[2] / 'ros2_ws' / 'src' / 'ocm_learner'
+
+
+@pytest.mark.parametrize('argv,message', [
+    (['train', '--task', 'no_such_task', '--algo', 'mappo'], 'no_such_task'),
+    (['train', '--task', 'a', '--algo', 'dqn'], "unknown algo 'dqn'"),
+    (['train', '--task', 'a', '--algo', 'ppo', '--reward', 'sparse'], 'unknown reward'),
+    (['train', '--task', 'a', '--algo', 'ppo', '--set', 'bogus_key=1'], "'bogus_key'"),
+    (['train', '--task', 'a', '--algo', 'ppo', '--set', 'clip_coef'], 'key=value'),
+    (['train', '--task', 'a', '--algo', 'ppo', '--set', 'num_envs=two'], 'num_envs'),
+    (['train', '--task', 'a', '--algo', 'ppo', '--set', 'advantage=td'], 'advantage'),
+    (['evaluate', '--checkpoint', '/nonexistent/run'], 'no checkpoint'),
+    (['train', '--algo', 'ppo'], '--task'),
+])
+def test_errors_exit_2_without_traceback(argv, message, capsys, tmp_path):
+    assert main(argv + (['--run-dir', str(tmp_path)] if argv[0] == 'train' else [])) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    assert 'Traceback' not in err
+
+
+def test_train_then_evaluate(tmp_path, capsys):
+    run = tmp_path / 'run'
+    code = main(['train', '--task', 'a', '--algo', 'mappo', '--reward', 'linear', '--seed', '1',
+                 '--episodes', '8', '--run-dir', str(run), '--quiet',
+                 '--set', 'num_steps=20', '--set', 'advantage=gae'])
+    assert code == 0
+    for name in ('config.yaml', 'metrics.csv', 'updates.csv', 'checkpoints/latest.pt',
+                 'checkpoints/final.pt', 'learning_curve.png', 'tb', 'DONE'):
+        assert (run / name).exists(), name
+    assert 'advantage: gae' in (run / 'config.yaml').read_text()
+    assert list((run / 'tb').glob('events.out.tfevents.*'))
+    capsys.readouterr()
+    assert main(['evaluate', '--checkpoint', str(run), '--episodes', '4', '--seed', '3']) == 0
+    out = capsys.readouterr().out
+    assert 'success rate:' in out and 'mean reward:' in out and 'mean steps:' in out
+
+
+def test_config_lists_documented_fields(capsys):
+    assert main(['config', '--algo', 'mappo']) == 0
+    out = capsys.readouterr().out
+    assert 'update_epochs = 4' in out and 'critic_epochs' in out and 'gae_lambda' in out
+
+
+def _processes_mentioning(text):
+    """pids whose command line contains `text` (forked workers share the parent's)."""
+    out = subprocess.run(['pgrep', '-f', text], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+@pytest.mark.parametrize('algo', ['ppo', 'a3c'])
+def test_ctrl_c_writes_checkpoint_and_exits_cleanly(tmp_path, algo):
+    run = tmp_path / f'run_{algo}'
+    env = dict(os.environ, PYTHONPATH=str(SRC), PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'ocm_learner.cli', 'train', '--task', 'a', '--algo', algo,
+         '--episodes', '100000', '--run-dir', str(run), '--quiet'],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        metrics = run / 'metrics.csv'
+        while time.monotonic() < deadline:
+            if metrics.exists() and len(metrics.read_text().splitlines()) > 5:
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert 'checkpoint written to' in err and 'Traceback' not in err
+    assert (run / 'checkpoints' / 'latest.pt').exists()
+    assert not (run / 'DONE').exists()
+    assert _processes_mentioning(str(run)) == []  # no worker left behind
