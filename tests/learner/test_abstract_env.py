@@ -395,3 +395,24 @@ def test_batched_env_spaces():
     assert info['action_mask'].shape == (3, 4, 8)
     with pytest.raises(ValueError, match='batched'):
         make_vec_env('c', 2, vectorization='batched', backend='physics')
+
+
+def test_picking_a_holed_cube_fails_as_in_physics():
+    """The cup cannot seal on a holed cube's top ring: NOTHING_GRASPED ends the episode,
+    in the abstract env exactly as on the simulated UR5; masks rule that pick out."""
+    from ocm_learner.envs import make_env, make_vec_env
+
+    env = make_env('c')
+    _obs, info = env.reset(seed=4)
+    holed = [i for i, o in enumerate(env.unwrapped.task.all_objects) if o.shape == 'holed_cube']
+    assert holed
+    assert not info['action_mask'][PICK, holed].any()
+    _obs, reward, terminated, _trunc, info = env.step((PICK, holed[0]))
+    assert info['outcome'] == Outcome.NOTHING_GRASPED and terminated
+    assert not env.unwrapped.scene.gripper_closed
+
+    batched = make_vec_env('c', num_envs=2, seed=4, vectorization='batched')
+    batched.reset(seed=4)
+    _obs, _r, term, _t, binfo = batched.step(np.array([[PICK, holed[0]], [PICK, holed[0]]]))
+    assert term.all()
+    assert not batched.action_masks()[:, PICK, holed[0]].any()

@@ -17,7 +17,7 @@ import argparse
 import os
 import sys
 
-_LEARNER_COMMANDS = ('train', 'evaluate', 'experiment')
+_LEARNER_COMMANDS = ('train', 'evaluate', 'config', 'experiment')
 _GRAPH_COMMANDS = ('graph', 'demo')
 
 
@@ -152,6 +152,9 @@ def _action_send_goal(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ocm`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == 'experiment':
+        from ocm_learner.experiment import experiment_main
+        return experiment_main(argv[1:])
     if argv and argv[0] in _LEARNER_COMMANDS:
         from ocm_learner.cli import main as learner_main
         return learner_main(argv)

@@ -104,6 +104,12 @@ def fits_into(scene: Scene, obj: int, target: int) -> bool:
     return bool(hole > 0.0 and np.all(scene.sizes[obj, :2] + 2 * HOLE_CLEARANCE <= hole))
 
 
+def graspable(scene: Scene, obj: int) -> bool:
+    """Whether the suction cup can seal on the top face of obj: not on a holed cube,
+    whose top face is a ring narrower than the cup around the through-hole."""
+    return bool(scene.hole_sides[obj] <= 0.0)
+
+
 def check_preconditions(scene: Scene, skill: int, obj: int) -> Outcome:
     """The outcome decided before any motion: SUCCESS when the action may be executed,
     a request error / precondition failure, or UNREACHABLE (pose out of reach)."""
@@ -135,7 +141,8 @@ def check_preconditions(scene: Scene, skill: int, obj: int) -> Outcome:
 
 
 def action_mask(scene: Scene) -> np.ndarray:
-    """bool (4, N): True where check_preconditions gives SUCCESS (vectorised)."""
+    """bool (4, N): True where check_preconditions gives SUCCESS (vectorised) and, for
+    pick, the object is graspable (a doomed pick of a holed cube is masked too)."""
     n = scene.n_objects
     blocked = scene.blocked()
     hover = scene.positions.copy()
@@ -149,6 +156,7 @@ def action_mask(scene: Scene) -> np.ndarray:
     mask[ARM_INIT] = True
     mask[MOVE] = ~is_held & reach
     mask[PICK] = (not scene.gripper_closed) & ~blocked & reach
+    mask[PICK] &= scene.hole_sides <= 0.0  # see graspable()
     mask[PLACE] = holding & ~is_held & ~blocked & reach
     return mask
 
@@ -167,6 +175,10 @@ def transition(scene: Scene, skill: int, obj: int) -> tuple:
     outcome = check_preconditions(scene, skill, obj)
     if outcome != Outcome.SUCCESS:
         return scene.copy(), outcome
+    if skill == PICK and not graspable(scene, obj):
+        # The suction cup has no face to seal on (a holed cube's top is a thin ring
+        # around the hole): the physical pick fails the same way.
+        return scene.copy(), Outcome.NOTHING_GRASPED
     s = scene.copy()
     if skill == ARM_INIT:
         s.ee_position = np.array(cell.HOME_EE_POSITION, dtype=np.float64)

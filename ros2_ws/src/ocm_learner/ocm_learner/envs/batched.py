@@ -162,6 +162,7 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         mask[:, ARM_INIT] = True
         mask[:, MOVE] = ~is_held & reach
         mask[:, PICK] = ~self.closed[:, None] & ~blocked & reach
+        mask[:, PICK] &= (self.holes <= 0.0)[None, :]  # see markov.graspable()
         holding = self.closed & (self.held >= 0)
         mask[:, PLACE] = holding[:, None] & ~is_held & ~blocked & reach
         return mask
@@ -192,6 +193,9 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         pre = np.where(skill == PLACE, place_pre, pre)
         pre = np.where((pre < 0) & ~reach, Outcome.UNREACHABLE, pre)
         out = np.where(pre >= 0, pre, out)
+        # markov.graspable(): the suction cup cannot seal on a holed cube's top ring.
+        out = np.where((out == Outcome.SUCCESS) & (skill == PICK) & (self.holes[o] > 0.0),
+                       Outcome.NOTHING_GRASPED, out)
         out = np.where((obj < 0) | (obj >= self.n_objects), Outcome.UNKNOWN_OBJECT, out)
         out = np.where(skill == ARM_INIT, Outcome.SUCCESS, out)
         out = np.where((skill < 0) | (skill >= len(SKILLS)), Outcome.UNKNOWN_SKILL, out)

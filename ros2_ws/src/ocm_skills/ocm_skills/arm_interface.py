@@ -1,0 +1,102 @@
+"""The robot-agnostic arm interface the skills talk to.
+
+A skill only ever executes joint trajectories, switches the gripper and reads state
+through this ABC. `ocm_skills.sim_arm.SimArm` implements it on the PyBullet world; a real
+UR5 driver (ur_robot_driver's joint trajectory controller + an I/O-driven vacuum valve
+with a pressure switch) implements the same few methods.
+"""
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+import enum
+
+import numpy as np
+
+from ocm_skills.trajectory import JointTrajectory
+
+
+class ExecutionStatus(enum.Enum):
+    """How a trajectory execution ended."""
+
+    DONE = 'done'  # reached the final point and settled
+    TIMEOUT = 'timeout'  # the deadline came first
+    CANCELED = 'canceled'  # the cancel flag was raised
+    TRACKING_ERROR = 'tracking_error'  # did not settle at the final point (blocked arm)
+
+
+@dataclass
+class ExecutionResult:
+    """Result of `ArmInterface.execute_trajectory`."""
+
+    status: ExecutionStatus
+    duration: float  # seconds of robot time spent
+    final_error: float = 0.0  # max |q - q_final| (rad)
+
+    @property
+    def ok(self) -> bool:
+        """True when the trajectory was completed."""
+        return self.status is ExecutionStatus.DONE
+
+
+class CancelFlag:
+    """Cooperative cancellation: the owner raises it, the skill checks it between phases.
+
+    Plain attribute, no lock: setting a bool is atomic in CPython, and the skill core only
+    reads it.
+    """
+
+    def __init__(self):
+        self._set = False
+
+    def cancel(self) -> None:
+        """Ask the running skill to stop at the next check."""
+        self._set = True
+
+    def clear(self) -> None:
+        """Re-arm the flag."""
+        self._set = False
+
+    @property
+    def is_set(self) -> bool:
+        """True once `cancel` was called."""
+        return self._set
+
+
+class ArmInterface(ABC):
+    """What a skill needs from a robot arm with a suction gripper."""
+
+    @abstractmethod
+    def now(self) -> float:
+        """Robot clock (s): simulated time in simulation, wall time on hardware."""
+
+    @abstractmethod
+    def joint_positions(self) -> np.ndarray:
+        """Current joint angles (6,), rad."""
+
+    @abstractmethod
+    def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Current TCP (suction-cup tip) pose: position (3,), quaternion wxyz (4,)."""
+
+    @abstractmethod
+    def execute_trajectory(self, trajectory: JointTrajectory, *, deadline: float | None = None,
+                           cancel: CancelFlag | None = None) -> ExecutionResult:
+        """Run a joint trajectory under position control and wait until settled.
+
+        Stops early at robot time `deadline` (TIMEOUT) or when `cancel` is set (CANCELED).
+        """
+
+    @abstractmethod
+    def set_gripper(self, on: bool) -> None:
+        """Vacuum on (`True`) or off (vent)."""
+
+    @abstractmethod
+    def gripper_on(self) -> bool:
+        """Commanded vacuum state."""
+
+    @abstractmethod
+    def grasp_detected(self) -> bool:
+        """Vacuum switch: an object seals the cup."""
+
+    @abstractmethod
+    def wait(self, seconds: float) -> None:
+        """Let `seconds` of robot time pass (vacuum build-up, settling)."""

@@ -1,0 +1,284 @@
+"""The four skills of Liu et al. 2020 (section III.A, Figure 1) over an `ArmInterface`.
+
+`SkillExecutor.execute(skill, object_id, scene)` is the whole API: plain objects in (the
+skill name, an object id, the current `ocm_learner.scene.Scene` as perceived), a
+`SkillResult` out (an `Outcome` code, a message, the robot seconds it took). The executor
+holds no locks and no globals; a ROS action server wraps it and adds the one-goal-at-a-time
+lock. Cancellation is cooperative: a `CancelFlag` is checked between phases and while a
+trajectory runs.
+
+Motions (all with the tool pointing down, `cell.EE_DOWN_QUATERNION`):
+
+- vertical segments (pick/place approach and retreat, lifting before a transit, lowering
+  after it) are straight TCP lines sampled every `line_step` and solved by IK;
+- transits between hover poses are joint-space moves at the hover height, lifted first /
+  lowered last so a carried object never sweeps through a stack.
+
+Preconditions come from `ocm_learner.markov.check_preconditions`, the same function the
+abstract environment uses, so both refuse the same actions.
+"""
+
+from dataclasses import dataclass, field
+import math
+import time
+
+import numpy as np
+
+from ocm_learner import cell
+from ocm_learner.markov import check_preconditions, fits_into, Outcome, SKILLS
+from ocm_sim import ur5_description as ur5
+from ocm_skills.arm_interface import ArmInterface, CancelFlag, ExecutionStatus
+from ocm_skills.ik import IKSolver
+from ocm_skills.trajectory import time_path
+
+
+@dataclass
+class SkillConfig:
+    """Motion and gripper parameters of the skills."""
+
+    hover_height: float = cell.HOVER_HEIGHT
+    joint_speed_scale: float = 0.6  # fraction of the URDF velocity limits
+    joint_acceleration: float = 4.0  # rad/s^2, every joint
+    line_speed: float = 0.25  # m/s, straight TCP segments
+    line_step: float = 0.01  # m between IK samples of a straight segment
+    press_depth: float = 0.0005  # m below the top face at pose2 (cup lip compresses)
+    vacuum_time: float = 0.15  # s for the vacuum to build before checking the switch
+    release_time: float = 0.25  # s after venting, the object settles
+    place_clearance: float = 0.003  # m above the rest pose where the object is let go
+    time_budget: float = 30.0  # robot seconds per skill before TIMEOUT
+    vertical_tolerance: float = 0.01  # m: smaller height changes need no lift/lower
+
+
+@dataclass
+class SkillResult:
+    """What a skill reports (the ExecuteSkill action's result)."""
+
+    skill: str
+    object_id: str | None
+    outcome: Outcome
+    message: str
+    duration: float  # robot (simulated) seconds
+    wall_time: float = 0.0  # seconds of computer time
+    phases: list = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        """True for Outcome.SUCCESS."""
+        return self.outcome == Outcome.SUCCESS
+
+
+class _AbortError(Exception):
+    """Internal: a phase failed with an outcome."""
+
+    def __init__(self, outcome: Outcome, message: str):
+        super().__init__(message)
+        self.outcome = outcome
+        self.message = message
+
+
+class SkillExecutor:
+    """Runs arm_init / move / pick / place on an arm; stateless between calls."""
+
+    def __init__(self, arm: ArmInterface, ik: IKSolver | None = None,
+                 config: SkillConfig | None = None):
+        self.arm = arm
+        self.ik = ik if ik is not None else IKSolver()
+        self.config = config or SkillConfig()
+        self.down = np.array(cell.EE_DOWN_QUATERNION, dtype=float)
+        self.home = np.array(cell.HOME_EE_POSITION, dtype=float)
+
+    # --- entry point ------------------------------------------------------------------------
+    def execute(self, skill: str, object_id: str | None, scene, *,
+                cancel: CancelFlag | None = None,
+                time_budget: float | None = None) -> SkillResult:
+        """Run one skill on the scene the robot believes in; never raises on failure."""
+        wall0 = time.perf_counter()
+        t0 = self.arm.now()
+        budget = self.config.time_budget if time_budget is None else float(time_budget)
+        self._deadline = t0 + budget
+        self._cancel = cancel
+        self._phases = []
+        try:
+            outcome, message = self._dispatch(skill, object_id, scene)
+        except _AbortError as e:
+            outcome, message = e.outcome, e.message
+        return SkillResult(skill, object_id, outcome, message, self.arm.now() - t0,
+                           time.perf_counter() - wall0, list(self._phases))
+
+    def _dispatch(self, skill, object_id, scene):
+        if skill not in SKILLS:
+            return Outcome.UNKNOWN_SKILL, f'unknown skill {skill!r} (known: {list(SKILLS)})'
+        if not (np.all(np.isfinite(scene.positions)) and np.all(np.isfinite(scene.quaternions))
+                and np.all(np.isfinite(scene.ee_position))):
+            return Outcome.INVALID_REQUEST, 'scene contains NaN or inf'
+        k = SKILLS.index(skill)
+        obj = 0
+        if skill != 'arm_init':
+            if object_id not in scene.object_ids:
+                return Outcome.UNKNOWN_OBJECT, (f'unknown object {object_id!r} '
+                                                f'(known: {list(scene.object_ids)})')
+            obj = scene.object_ids.index(object_id)
+        pre = check_preconditions(scene, k, obj)
+        if pre != Outcome.SUCCESS:
+            return pre, self._precondition_message(pre, skill, object_id, scene)
+        return getattr(self, f'_{skill}')(scene, obj)
+
+    @staticmethod
+    def _precondition_message(pre, skill, object_id, scene) -> str:
+        held = None if scene.held is None else scene.object_ids[scene.held]
+        return {
+            Outcome.PICK_WHILE_HOLDING: f'pick({object_id}): already holding {held}',
+            Outcome.PLACE_WHILE_EMPTY: f'place({object_id}): nothing held',
+            Outcome.OBJECT_BLOCKED: f'pick({object_id}): something rests on or in it',
+            Outcome.TARGET_OCCUPIED: f'{skill}({object_id}): target occupied or held',
+            Outcome.UNREACHABLE: f'{skill}({object_id}): hover pose outside the reach',
+        }.get(pre, f'{skill}({object_id}): {pre.name}')
+
+    # --- skills ---------------------------------------------------------------------------
+    def _arm_init(self, scene, _obj):
+        holding = self.arm.grasp_detected()
+        self._transit(self.home, 'home')
+        self._check_holding(holding, 'arm_init')
+        return Outcome.SUCCESS, 'at home'
+
+    def _move(self, scene, obj):
+        holding = scene.held is not None
+        hover = self._hover(scene, obj)
+        self._transit(hover, f'hover over {scene.object_ids[obj]}')
+        self._check_holding(holding, 'move')
+        return Outcome.SUCCESS, f'above {scene.object_ids[obj]}'
+
+    def _pick(self, scene, obj):
+        oid = scene.object_ids[obj]
+        pose1 = self._hover(scene, obj)
+        pose2 = np.array([pose1[0], pose1[1], scene.top(obj) - self.config.press_depth])
+        self._require_reachable(pose2, f'pick({oid}) grasp pose')
+        self._transit(pose1, f'pose1 over {oid}')
+        self._line(pose2, f'down to the top face of {oid}', guarded=True)
+        self.arm.set_gripper(True)
+        self._wait(self.config.vacuum_time)
+        if not self.arm.grasp_detected():
+            self.arm.set_gripper(False)
+            self._line(pose1, 'retreat (nothing grasped)', fail_on_abort=False)
+            return Outcome.NOTHING_GRASPED, (f'pick({oid}): no vacuum seal on the top face '
+                                             'of the object')
+        self._line(pose1, f'lift {oid} to pose1')
+        self._check_holding(True, f'pick({oid})')
+        return Outcome.SUCCESS, f'holding {oid}'
+
+    def _place(self, scene, tgt):
+        held = scene.held
+        tid, hid = scene.object_ids[tgt], scene.object_ids[held]
+        into = fits_into(scene, held, tgt)
+        h = scene.height(held)
+        rest_z = (scene.bottom(tgt) if into else scene.top(tgt)) + 0.5 * h
+        # Keep the grasp offset the cup actually has (ee - centre of the held object).
+        offset = scene.ee_position - scene.positions[held]
+        rest = np.array([scene.positions[tgt, 0], scene.positions[tgt, 1], rest_z])
+        pose1 = self._hover(scene, tgt)
+        pose1[:2] = rest[:2] + offset[:2]
+        release = rest + offset + np.array([0.0, 0.0, self.config.place_clearance])
+        retreat = np.array([rest[0], rest[1], rest_z + 0.5 * h + self.config.hover_height])
+        retreat[:2] += offset[:2]
+        self._require_reachable(release, f'place({tid}) release pose')
+        self._transit(pose1, f'pose1 over {tid}')
+        self._check_holding(True, f'place({tid})')
+        self._line(release, f'lower {hid} {"into" if into else "onto"} {tid}', guarded=True)
+        self._check_holding(True, f'place({tid})')
+        self.arm.set_gripper(False)
+        self._wait(self.config.release_time)
+        self._line(retreat, 'retreat to pose1')
+        return Outcome.SUCCESS, f'{hid} {"in" if into else "on"} {tid}'
+
+    # --- helpers --------------------------------------------------------------------------
+    def _hover(self, scene, obj) -> np.ndarray:
+        held_h = 0.0 if scene.held is None else scene.height(scene.held)
+        return np.array([scene.positions[obj, 0], scene.positions[obj, 1],
+                         scene.top(obj) + self.config.hover_height + held_h])
+
+    @staticmethod
+    def _require_reachable(position, what) -> None:
+        if not cell.reachable(position):
+            r = math.hypot(position[0], position[1])
+            raise _AbortError(Outcome.UNREACHABLE, f'{what} {np.round(position, 3).tolist()} is '
+                                              f'outside the reach (radius {r:.3f} m)')
+
+    def _check_holding(self, expected: bool, what: str) -> None:
+        if expected and not self.arm.grasp_detected():
+            self.arm.set_gripper(False)  # vent: the cup must not grab whatever it meets next
+            raise _AbortError(Outcome.OBJECT_DROPPED, f'{what}: vacuum lost, object dropped')
+
+    def _check_cancel(self) -> None:
+        if self._cancel is not None and self._cancel.is_set:
+            raise _AbortError(Outcome.CANCELED, 'canceled')
+
+    def _wait(self, seconds: float) -> None:
+        self._check_cancel()
+        remaining = self._deadline - self.arm.now()
+        if remaining < seconds:
+            self.arm.wait(max(0.0, remaining))
+            raise _AbortError(Outcome.TIMEOUT, 'time budget exhausted')
+        self.arm.wait(seconds)
+
+    def _limits(self):
+        v = ur5.JOINT_VELOCITY_LIMITS * self.config.joint_speed_scale
+        a = np.full(6, self.config.joint_acceleration)
+        return v, a
+
+    def _solve(self, position, seed, what):
+        res = self.ik.solve(position, self.down, seed)
+        if not res.success:
+            raise _AbortError(Outcome.UNREACHABLE, f'{what}: {res.message}')
+        return res.q
+
+    def _run(self, waypoints, tcp_points, what, line: bool, fail_on_abort: bool = True,
+             guarded: bool = False):
+        self._check_cancel()
+        v, a = self._limits()
+        traj = time_path(waypoints, v, a, tcp_points=tcp_points,
+                         max_tcp_speed=self.config.line_speed if line else None)
+        self._phases.append(what)
+        res = self.arm.execute_trajectory(traj, deadline=self._deadline, cancel=self._cancel)
+        if res.ok or not fail_on_abort:
+            return
+        if guarded and res.status is ExecutionStatus.TRACKING_ERROR:
+            return  # a guarded move may end in contact short of its goal (cup on the face)
+        if res.status is ExecutionStatus.CANCELED:
+            raise _AbortError(Outcome.CANCELED, f'canceled during {what}')
+        if res.status is ExecutionStatus.TIMEOUT:
+            raise _AbortError(Outcome.TIMEOUT, f'time budget exhausted during {what}')
+        raise _AbortError(Outcome.TIMEOUT, f'{what}: arm did not reach the goal '
+                                      f'(error {res.final_error:.4f} rad)')
+
+    def _line(self, goal, what, fail_on_abort: bool = True, guarded: bool = False) -> None:
+        """Straight TCP segment from the current pose to `goal` (`guarded`: contact may
+        stop it short of the goal, e.g. the cup pressing on a top face)."""
+        start, _ = self.arm.tcp_pose()
+        goal = np.asarray(goal, dtype=float)
+        n = max(1, int(math.ceil(np.linalg.norm(goal - start) / self.config.line_step)))
+        q = self.arm.joint_positions()
+        qs, xs = [q], [start]
+        for i in range(1, n + 1):
+            x = start + (goal - start) * i / n
+            q = self._solve(x, q, what)
+            qs.append(q)
+            xs.append(x)
+        self._run(np.array(qs), np.array(xs), what, line=True, fail_on_abort=fail_on_abort,
+                  guarded=guarded)
+
+    def _transit(self, goal, what) -> None:
+        """Lift first / lower last, joint-space move at the higher of the two heights."""
+        start, _ = self.arm.tcp_pose()
+        goal = np.asarray(goal, dtype=float)
+        self._require_reachable(goal, what)
+        tol = self.config.vertical_tolerance
+        if goal[2] > start[2] + tol:
+            self._line(np.array([start[0], start[1], goal[2]]), f'lift before {what}')
+            start, _ = self.arm.tcp_pose()
+        via = np.array([goal[0], goal[1], start[2]]) if start[2] > goal[2] + tol else goal
+        q0 = self.arm.joint_positions()
+        if np.linalg.norm(via[:2] - start[:2]) > 1e-3 or abs(via[2] - start[2]) > 1e-3:
+            q1 = self._solve(via, q0, what)
+            self._run(np.array([q0, q1]), None, what, line=False)
+        if via is not goal:
+            self._line(goal, f'lower to {what}')
