@@ -130,7 +130,7 @@ def test_bad_requests_get_error_responses_and_the_node_keeps_serving(skill_serve
 
 
 def test_one_goal_at_a_time_on_one_arm(launch, ros_session):
-    """While a (slow, physics) skill runs, a second request is refused with BUSY."""
+    """Requests that arrive while a (physics) skill runs are refused with BUSY."""
     from ocm_interfaces.action import ExecuteSkill
     from ocm_interfaces.srv import RunSkill
 
@@ -138,21 +138,29 @@ def test_one_goal_at_a_time_on_one_arm(launch, ros_session):
            '-p', 'task:=a')
     _wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
     skills = SkillClient(ros_session)
-    first: dict = {}
-    worker = threading.Thread(
-        target=lambda: first.update(r=skills.run_skill('move', 'blue_cube')))
-    worker.start()
-    busy = None
-    deadline = time.monotonic() + 20.0
-    while worker.is_alive() and time.monotonic() < deadline:
-        answer = skills.run_skill('arm_init')
-        if answer.error_code == ExecuteSkill.Result.BUSY:
-            busy = answer
-            break
-    worker.join(120.0)
-    assert busy is not None, 'a concurrent request was not refused while the arm moved'
-    assert 'busy' in busy.error_msg
-    assert first['r'].success, first['r'].error_msg
+    # Each arm motion takes > 0.1 s of computer time; four requests released together
+    # overlap, so all but the one that got the arm must be refused.
+    answers: list = []
+    barrier = threading.Barrier(4)
+
+    def request(skill: str, object_id: str) -> None:
+        barrier.wait(10.0)
+        answers.append(skills.run_skill(skill, object_id))
+
+    workers = [threading.Thread(target=request, args=args) for args in
+               [('move', 'blue_cube'), ('arm_init', ''), ('move', 'blue_cube'),
+                ('arm_init', '')]]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(120.0)
+    codes = sorted(a.error_code for a in answers)
+    busy = [a for a in answers if a.error_code == ExecuteSkill.Result.BUSY]
+    assert len(answers) == 4
+    assert busy, f'no concurrent request was refused: codes {codes}'
+    assert all('busy' in a.error_msg for a in busy)
+    assert all(a.success for a in answers if a not in busy), codes
+    assert len(busy) < 4
 
 
 def test_missing_server_times_out_within_its_bound(ros_session):
@@ -181,7 +189,7 @@ def test_cli_service_call_and_send_goal_from_the_shell(skill_server, ros_env):
                 '{skill: pick, object_id: yellow_cube}'],
         env=ros_env, capture_output=True, text=True, timeout=120)
     assert call.returncode == 0, call.stderr
-    assert 'success: true' in call.stdout and "held_object_id: yellow_cube" in call.stdout
+    assert 'success: true' in call.stdout and 'held_object_id: yellow_cube' in call.stdout
     goal = subprocess.run(
         base + ['action', 'send_goal', '/ocm/execute_skill',
                 'ocm_interfaces/action/ExecuteSkill', '{skill: place, object_id: red_cube}',
@@ -209,3 +217,31 @@ def test_node_processes_stop_on_ctrl_c_and_leave_nothing(launch, ros_session):
                       f'{proc.output()}'
     assert 'Traceback' not in proc.output()
     assert proc.pid not in find_marked_processes(proc.env['OCM_TEST_PROCESS'])
+
+
+def test_a_peer_that_dies_gives_a_clear_error_not_a_hang(launch, ros_session, ros_env):
+    """Kill the skill server: the next call fails fast, and the graph runner names it."""
+    import signal
+
+    from ocm_bringup.graph import Graph, GraphConfig
+    from ocm_interfaces.srv import RunSkill
+
+    proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract')
+    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    proc.signal(signal.SIGKILL)
+    proc.popen.wait(10.0)
+    start = time.monotonic()
+    # DDS may still list the dead server for a while: then the call times out instead.
+    with pytest.raises(RosCallError, match='not available|no answer within 2.0 s'):
+        ros_session.call_service(RunSkill, '/ocm/run_skill', RunSkill.Request(skill='arm_init'),
+                                 timeout_s=2.0, wait_s=2.0)
+    assert time.monotonic() - start < 10.0
+
+    graph = Graph(GraphConfig(task='b', backend='abstract'), env=ros_env)
+    with graph:
+        graph.start(ros_session)
+        graph.processes['reward_node'].signal(signal.SIGKILL)
+        graph.processes['reward_node'].popen.wait(10.0)
+        with pytest.raises(RuntimeError, match='node reward_node died'):
+            graph.check_alive()
+    assert not any(p.alive() for p in graph.processes.values())

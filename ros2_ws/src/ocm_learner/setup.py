@@ -1,4 +1,4 @@
-"""ament_python build of ocm_learner (colcon installs the console scripts to lib/ocm_learner)."""
+"""ament_python build of ocm_learner (console scripts go to lib/<package>)."""
 from glob import glob
 
 from setuptools import find_packages, setup

@@ -1,4 +1,4 @@
-"""ament_python build of ocm_perception (colcon installs the console scripts to lib/ocm_perception)."""
+"""ament_python build of ocm_perception (console scripts go to lib/<package>)."""
 from setuptools import find_packages, setup
 
 package_name = 'ocm_perception'

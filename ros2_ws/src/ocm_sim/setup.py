@@ -1,4 +1,4 @@
-"""ament_python build of ocm_sim (colcon installs the console scripts to lib/ocm_sim)."""
+"""ament_python build of ocm_sim (console scripts go to lib/<package>)."""
 from setuptools import find_packages, setup
 
 package_name = 'ocm_sim'

@@ -1,4 +1,4 @@
-"""ament_python build of ocm_skills (colcon installs the console scripts to lib/ocm_skills)."""
+"""ament_python build of ocm_skills (console scripts go to lib/<package>)."""
 from setuptools import find_packages, setup
 
 package_name = 'ocm_skills'
