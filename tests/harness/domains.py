@@ -10,8 +10,9 @@ import os
 import random
 
 LOCK_DIR = '/tmp/ocm-ros-domains'
-# Fast DDS maps domain d to UDP ports 7400 + 250 d + ...; 1..200 stay below 65535.
-DOMAIN_RANGE = range(1, 201)
+# Fast DDS maps domain d to UDP ports 7400 + 250 d + ...; on Linux, ids up to 101 stay
+# clear of the ephemeral port range.
+DOMAIN_RANGE = range(1, 102)
 
 
 class DomainLease:
@@ -47,4 +48,4 @@ def lease_domain(rng: random.Random | None = None) -> DomainLease:
             os.close(fd)
             continue
         return DomainLease(domain_id, fd)
-    raise RuntimeError('no free ROS_DOMAIN_ID in 1..200')
+    raise RuntimeError('no free ROS_DOMAIN_ID in 1..101')

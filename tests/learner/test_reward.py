@@ -8,7 +8,6 @@ import pytest
 from ocm_learner.reward import (
     align_quaternions,
     canonical_quaternions,
-    gripper_penalty,
     linear_reward,
     make_reward_fn,
     ocm_reward,
@@ -184,11 +183,23 @@ def test_shape_errors():
 def test_linear_reward_and_paper_penalties():
     np.testing.assert_array_equal(linear_reward([False, True], (-1, 1)), [-1.0, 1.0])
     np.testing.assert_array_equal(linear_reward([False, True], (-20, 20)), [-20.0, 20.0])
-    # pick while closed, place while open: penalised; the others not.
-    skill = np.array([2, 2, 3, 3, 0, 1])
-    closed = np.array([True, False, False, True, True, False])
-    np.testing.assert_array_equal(gripper_penalty(skill, closed, -1.0),
-                                  [-1.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    # The paper's extra penalties, as the environments apply them (markov.step_result):
+    # place while the gripper is open and pick while it is closed cost the task's
+    # invalid_action_penalty on top of the reward of the (unchanged) scene.
+    from ocm_learner.envs import make_env
+    from ocm_learner.markov import Outcome, PICK, PLACE
+
+    for kind in ('ocm', 'linear'):
+        env = make_env('b', reward=kind)
+        env.reset(seed=0)
+        _o, r_open_place, _t, _tr, info = env.step((PLACE, 0))
+        assert info['outcome'] == Outcome.PLACE_WHILE_EMPTY
+        assert info['penalty'] == env.unwrapped.task.invalid_action_penalty == -1.0
+        assert r_open_place == pytest.approx(info['base_reward'] - 1.0)
+        env.step((PICK, 1))
+        _o, r_closed_pick, _t, _tr, info = env.step((PICK, 0))
+        assert info['outcome'] == Outcome.PICK_WHILE_HOLDING
+        assert r_closed_pick == pytest.approx(info['base_reward'] - 1.0)
 
 
 def test_bound_reward_functions_use_the_task():

@@ -2,23 +2,73 @@
 from __future__ import annotations
 
 import re
+import signal
 import subprocess
 import sys
 
 import pytest
 
+from harness.processes import find_marked_processes, wait_until
+
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _run_demo(ros_env, args, timeout_s):
+    """Run `ocm demo` and always stop it and its nodes (none may be left behind)."""
+    proc = subprocess.Popen([sys.executable, '-m', 'ocm_bringup.cli', 'demo', *args],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)  # the graph runner stops its nodes
+            try:
+                proc.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        token = ros_env['OCM_TEST_PROCESS']
+        assert wait_until(lambda: not find_marked_processes(token), 10.0), \
+            f'demo left processes behind: {find_marked_processes(token)}'
+    return proc.returncode, out
 
 
 @pytest.mark.timeout(600)
 def test_demo_trains_and_solves_task_a_on_the_simulated_ur5_over_ros(ros_env, tmp_path):
-    proc = subprocess.run(
-        [sys.executable, '-m', 'ocm_bringup.cli', 'demo', '--task', 'a',
-         '--run-dir', str(tmp_path / 'runs'), '--test-episodes', '2'],
-        env=ros_env, capture_output=True, text=True, timeout=580)
-    out = proc.stdout
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    code, out = _run_demo(ros_env, ['--task', 'a', '--run-dir', str(tmp_path / 'runs'),
+                                    '--test-episodes', '2'], timeout_s=560)
+    assert code == 0, out[-4000:]
     assert '[3/3] running the policy over ROS' in out
     # The policy reaches the blue cube in physics, through ExecuteSkill goals.
     assert re.search(r'move\s+blue_cube\s+ok', out), out[-3000:]
     assert 'done: 2/2 episodes solved in physics over ROS' in out, out[-3000:]
+
+
+def test_demo_rejects_bad_arguments_with_a_clear_error(ros_env, tmp_path):
+    code, out = _run_demo(ros_env, ['--task', 'zzz', '--run-dir', str(tmp_path)], 120)
+    assert code == 2
+    assert "ocm demo: unknown task 'zzz'" in out and 'Traceback' not in out
+    code, out = _run_demo(ros_env, ['--task', 'a', '--run-dir', str(tmp_path),
+                                    '--set', 'no_such_field=1'], 120)
+    assert code == 2 and 'no_such_field' in out and 'Traceback' not in out
+
+
+def test_graph_runner_stops_its_nodes_on_sigterm(ros_env, tmp_path):
+    proc = subprocess.Popen([sys.executable, '-m', 'ocm_bringup.cli', 'graph', '--task', 'b',
+                             '--backend', 'abstract', '--log-dir', str(tmp_path)],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    token = ros_env['OCM_TEST_PROCESS']
+    try:
+        line = ''
+        while 'ocm graph up' not in line:
+            line = proc.stdout.readline()
+            assert line, 'graph runner exited before it was up'
+        assert len(find_marked_processes(token)) >= 3  # runner + two nodes
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert wait_until(lambda: not find_marked_processes(token), 10.0), \
+        f'graph left processes behind: {find_marked_processes(token)}'

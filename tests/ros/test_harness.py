@@ -143,13 +143,14 @@ def test_one_goal_at_a_time_on_one_arm(launch, ros_session):
     answers: list = []
     barrier = threading.Barrier(4)
 
-    def request(skill: str, object_id: str) -> None:
+    def request(call, skill: str, object_id: str) -> None:
         barrier.wait(10.0)
-        answers.append(skills.run_skill(skill, object_id))
+        answers.append(call(skill, object_id))
 
+    # Two through the RunSkill service, two as ExecuteSkill action goals.
     workers = [threading.Thread(target=request, args=args) for args in
-               [('move', 'blue_cube'), ('arm_init', ''), ('move', 'blue_cube'),
-                ('arm_init', '')]]
+               [(skills.run_skill, 'move', 'blue_cube'), (skills.execute, 'arm_init', ''),
+                (skills.execute, 'move', 'blue_cube'), (skills.run_skill, 'arm_init', '')]]
     for worker in workers:
         worker.start()
     for worker in workers:
@@ -245,3 +246,53 @@ def test_a_peer_that_dies_gives_a_clear_error_not_a_hang(launch, ros_session, ro
         with pytest.raises(RuntimeError, match='node reward_node died'):
             graph.check_alive()
     assert not any(p.alive() for p in graph.processes.values())
+
+
+def test_reward_node_reanchors_the_target_after_a_world_reset(launch, ros_session):
+    """Task c anchors the holed cubes where they start: after a reset the reward node
+    must score against the new episode's initial scene, not the old one."""
+    from ocm_interfaces.srv import ComputeReward, RunSkill
+    from ocm_learner.markov import SKILLS
+    from ocm_learner.planner import optimal_plan
+    from ocm_learner.task import load_task
+
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+           '-p', 'task:=c')
+    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=c')
+    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    skills = SkillClient(ros_session)
+    task = load_task('c')
+    first = skills.reset_world(seed=0)
+    assert not skills.compute_reward(first.scene).task_complete
+    second = skills.reset_world(seed=1)
+    assert second.scene.episode == first.scene.episode + 1
+    scene = None
+    for skill, obj in optimal_plan(task):
+        answer = skills.run_skill(SKILLS[skill], task.object_ids[obj])
+        assert answer.success, answer.error_msg
+        scene = answer.scene
+    scored = skills.compute_reward(scene)
+    assert scored.success and scored.task_complete, scored
+    assert scored.reward == pytest.approx(task.r_final)
+
+
+def test_ctrl_c_while_a_skill_runs_stops_the_skill_server_cleanly(launch, ros_session):
+    from ocm_interfaces.action import ExecuteSkill
+    from ocm_interfaces.srv import RunSkill
+
+    proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=physics',
+                  '-p', 'task:=b')
+    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
+    from rclpy.action import ActionClient
+
+    client = ActionClient(ros_session.node, ExecuteSkill, '/ocm/execute_skill',
+                          callback_group=ros_session.callback_group)
+    assert client.wait_for_server(timeout_sec=10.0)
+    client.send_goal_async(ExecuteSkill.Goal(skill='pick', object_id='yellow_cube'))
+    time.sleep(0.15)  # let the pick start moving the arm, then Ctrl-C the node
+    code = proc.stop()
+    client.destroy()
+    log = proc.output()
+    assert code == 0, log
+    assert 'Traceback' not in log and 'TypeError' not in log, log

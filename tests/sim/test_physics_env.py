@@ -29,6 +29,11 @@ def _compare(abstract, physics, tol=0.006):
         pa = np.concatenate([xa[7 * i:7 * i + 3] for i in range(n + 1)])
         pp = np.concatenate([xp[7 * i:7 * i + 3] for i in range(n + 1)])
         assert np.max(np.abs(pa - pp)) < tol, np.round(pa - pp, 4)
+        qa = np.stack([xa[7 * i + 3:7 * i + 7] for i in range(n + 1)])
+        qp = np.stack([xp[7 * i + 3:7 * i + 7] for i in range(n + 1)])
+        # q and -q are the same rotation: compare up to sign.
+        q_err = np.minimum(np.abs(qa - qp).max(axis=1), np.abs(qa + qp).max(axis=1))
+        assert np.max(q_err) < 0.02, np.round(q_err, 4)
         assert xa[-1] == xp[-1]  # gripper state
         if ra is not None:
             assert ra == pytest.approx(rp, abs=0.35)

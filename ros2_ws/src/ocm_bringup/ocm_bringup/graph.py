@@ -113,11 +113,17 @@ def scene_observation(task, scene_msg):
 
 
 def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict:
-    """One episode of a trained policy through the graph's services and action."""
+    """One episode of a trained policy through the graph's services and action.
+
+    Reward, termination and penalties come from `ocm_learner.markov.step_result`, the
+    same function both environments use, on the scene the skill server reports; the
+    reward node's OCM value for the same scene is printed beside it and must agree.
+    """
     import numpy as np
     import torch
 
     from ocm_learner import markov
+    from ocm_learner.reward import make_reward_fn
 
     reset = skills.reset_world(seed=seed)
     if not reset.success:
@@ -126,7 +132,9 @@ def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict
     set_task = skills.set_task(task=str(task.source), initial_scene=reset.scene)
     if not set_task.success:
         raise RuntimeError(f'set_task failed: {set_task.error_msg}')
-    scene_msg, total, success, steps = reset.scene, 0.0, False, 0
+    initial = scene_observation(task, reset.scene)
+    reward_fn = make_reward_fn(ckpt['reward'], task, task.instantiate_target(initial))
+    scene_msg, total, info, steps = reset.scene, 0.0, {'success': False}, 0
     flat = ckpt['algo'] != 'mappo'
     last_line, repeats = '', 0
     for step in range(1, task.max_steps + 1):
@@ -146,16 +154,19 @@ def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict
         result = skills.execute(skill, object_id)
         scene_msg = result.scene
         scored = skills.compute_reward(scene_msg)
-        penalty = task.invalid_action_penalty if markov.is_penalised(result.error_code) else 0
-        if markov.is_execution_failure(result.error_code):
-            penalty += task.execution_failure_penalty
-        total += scored.reward + penalty
+        if not scored.success:
+            raise RuntimeError(f'compute_reward failed: {scored.error_msg}')
+        reward, terminated, truncated, info = markov.step_result(
+            task, reward_fn, scene_observation(task, scene_msg), result.error_code, step)
+        if abs(info['base_reward'] - scored.reward) > 1e-6:
+            raise RuntimeError(f'reward node says {scored.reward}, the core '
+                               f"{info['base_reward']}: the target configurations differ")
+        total += reward
         steps = step
-        success = scored.task_complete
         line = (f'{skill:8s} {object_id:16s} '
                 f'{"ok" if result.success else markov.Outcome(result.error_code).name:18s} '
                 f'{result.duration_s:5.2f} s sim  reward {scored.reward:+8.3f}'
-                f'{"  task complete" if success else ""}')
+                f'{"  task complete" if info["success"] else ""}')
         if line != last_line:
             if repeats:
                 out(f'  ... the same for {repeats} more step(s)')
@@ -163,13 +174,11 @@ def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict
             last_line, repeats = line, 0
         else:
             repeats += 1
-        if markov.is_execution_failure(result.error_code):
-            break
-        if success and task.terminate_on_success:
+        if terminated or truncated:
             break
     if repeats:
         out(f'  ... the same for {repeats} more step(s)')
-    return {'seed': seed, 'success': bool(success), 'reward': total, 'steps': steps}
+    return {'seed': seed, 'success': bool(info['success']), 'reward': total, 'steps': steps}
 
 
 def _graph_main(argv: list[str]) -> int:
@@ -261,10 +270,21 @@ def _parse_overrides(raw: dict) -> dict:
     return {k: yaml.safe_load(v) for k, v in raw.items()}
 
 
+def _raise_keyboard_interrupt(signum, _frame) -> None:
+    # SIGTERM / SIGHUP stop the graph like Ctrl-C does, so the nodes are stopped too.
+    raise KeyboardInterrupt(f'signal {signum}')
+
+
 def main(argv: list[str] | None = None) -> int:
     """``ocm graph ...`` or ``ocm demo ...``."""
+    import signal
+
+    from ocm_learner.train import ConfigError
+
     argv = list(sys.argv[1:] if argv is None else argv)
     command, rest = (argv[0], argv[1:]) if argv else ('graph', [])
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _raise_keyboard_interrupt)
     try:
         if command == 'demo':
             return _demo_main(rest)
@@ -272,6 +292,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print('interrupted', file=sys.stderr)
         return 130
+    except (ConfigError, FileNotFoundError, ValueError) as err:
+        print(f'ocm {command}: {err}', file=sys.stderr)
+        return 2
     except RuntimeError as err:
         print(f'ocm {command}: {err}', file=sys.stderr)
         return 1

@@ -1,6 +1,9 @@
 # The Markov state of the paper (section III.A): poses of all objects, end-effector pose
 # and gripper status.
 
+# Number of world resets so far: a new value means a new episode (the reward node
+# re-anchors the target configuration to the first scene of each episode).
+uint32 episode
 # Stamp and frame (the UR5 base frame, "base_link") of every pose below.
 std_msgs/Header header
 # All objects, task objects first (task-file order), then distractors.

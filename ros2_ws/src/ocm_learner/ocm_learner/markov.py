@@ -57,6 +57,7 @@ class Outcome(enum.IntEnum):
     TIMEOUT = 11
     CANCELED = 12
     BUSY = 13
+    INTERNAL_ERROR = 14
 
 
 REQUEST_ERRORS = frozenset({Outcome.UNKNOWN_OBJECT, Outcome.UNKNOWN_SKILL,
@@ -64,7 +65,8 @@ REQUEST_ERRORS = frozenset({Outcome.UNKNOWN_OBJECT, Outcome.UNKNOWN_SKILL,
 PRECONDITION_FAILURES = frozenset({Outcome.PICK_WHILE_HOLDING, Outcome.PLACE_WHILE_EMPTY,
                                    Outcome.OBJECT_BLOCKED, Outcome.TARGET_OCCUPIED})
 EXECUTION_FAILURES = frozenset({Outcome.UNREACHABLE, Outcome.NOTHING_GRASPED,
-                                Outcome.OBJECT_DROPPED, Outcome.TIMEOUT})
+                                Outcome.OBJECT_DROPPED, Outcome.TIMEOUT,
+                                Outcome.INTERNAL_ERROR})
 
 
 def is_penalised(outcome) -> bool:

@@ -35,11 +35,13 @@ def arrays_to_pose(position, quaternion):
 
 
 def scene_to_msg(scene: Scene, shapes=None, colors=None, frame_id: str = 'base_link',
-                 stamp=None):
-    """Scene -> ocm_interfaces/SceneState. ``shapes``/``colors`` map object id -> name."""
+                 stamp=None, episode: int = 0):
+    """Scene -> ocm_interfaces/SceneState. ``shapes``/``colors`` map object id -> name;
+    ``episode`` is the world's reset counter."""
     from ocm_interfaces.msg import ObjectState, SceneState
 
     msg = SceneState()
+    msg.episode = int(episode)
     msg.header.frame_id = frame_id
     if stamp is not None:
         msg.header.stamp = stamp

@@ -149,16 +149,6 @@ def linear_reward(matched, values) -> np.ndarray:
     return np.where(np.asarray(matched, dtype=bool), float(success), float(step))
 
 
-def gripper_penalty(skill, gripper_closed, penalty: float) -> np.ndarray:
-    """The paper's extra penalties: pick while the gripper is closed or place while it is
-    open earn ``penalty`` (negative), else 0. skill (B,) ints (2 = pick, 3 = place),
-    gripper_closed (B,) bool, the state *before* the action."""
-    skill = np.asarray(skill)
-    closed = np.asarray(gripper_closed, dtype=bool)
-    bad = ((skill == 2) & closed) | ((skill == 3) & ~closed)
-    return np.where(bad, float(penalty), 0.0)
-
-
 @dataclass
 class RewardTerms:
     """What a bound reward function returns: all (B,) or (B, K-1)."""

@@ -92,6 +92,10 @@ EE_ID = 'ee'
 _QUAT_TOL = 1e-3
 
 
+#: Upper bound of ``placement.max_attempts`` (rejection-sampling tries per object).
+MAX_PLACEMENT_ATTEMPTS = 100_000
+
+
 class TaskValidationError(ValueError):
     """A task file is malformed. ``file``, ``field`` (dotted path) and ``problem``."""
 
@@ -532,6 +536,10 @@ def _placement(chk, raw, objects) -> PlacementSpec:
     yaw = chk.number(raw.get('yaw_range', 0.0), 'placement.yaw_range', nonneg=True)
     attempts = chk.integer(raw.get('max_attempts', 2000), 'placement.max_attempts',
                            positive=True)
+    if attempts > MAX_PLACEMENT_ATTEMPTS:
+        # Sampling runs inside service callbacks (SetTask): keep it bounded.
+        chk.fail('placement.max_attempts',
+                 f'{attempts} is more than the limit {MAX_PLACEMENT_ATTEMPTS}')
     widest = max(objects, key=lambda o: o.footprint_radius)
     if sep < 2.0 * widest.footprint_radius:
         chk.fail('placement.min_separation',

@@ -17,11 +17,14 @@ object, NaN timeout, impossible skill) get an error result and the node keeps se
 from __future__ import annotations
 
 from dataclasses import dataclass
+import sys
 import threading
+import traceback
 
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -34,6 +37,7 @@ from ocm_learner.msg_conversions import scene_to_msg
 from ocm_learner.node_config import declare_config, doc_field, guarded
 from ocm_skills.arm_interface import CancelFlag
 from ocm_skills.backends import BACKENDS, make_backend
+from ocm_skills.skills import SkillResult
 
 #: Latched state: late subscribers get the last scene.
 LATCHED_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -80,6 +84,7 @@ class SkillServerNode(Node):
         self.create_service(ResetWorld, 'ocm/reset_world', self._on_reset_world,
                             callback_group=group)
         self._seed = int(self.config.seed)
+        self._episode = 0  # world resets so far; SceneState.episode
         with self._arm_lock:
             self.backend.reset(self._seed)
             self._publish_scene()
@@ -89,21 +94,32 @@ class SkillServerNode(Node):
     # -- helpers ------------------------------------------------------------------------
     def _scene_msg(self):
         return scene_to_msg(self.backend.scene, self._shapes, self._colors,
-                            self.config.frame_id, self.get_clock().now().to_msg())
+                            self.config.frame_id, self.get_clock().now().to_msg(),
+                            episode=self._episode)
 
     def _publish_scene(self) -> None:
-        self.scene_pub.publish(self._scene_msg())
+        # On Ctrl-C the context goes down while a skill may still be finishing.
+        if self.context.ok():
+            self.scene_pub.publish(self._scene_msg())
 
     def _run(self, skill: str, object_id: str, timeout_s: float, feedback=None):
         """Execute one skill with the arm lock held; returns a SkillResult."""
         budget = float(timeout_s) if timeout_s else self.config.default_timeout_s
         self._cancel.clear()
-        result = self.backend.execute(skill, object_id, time_budget=budget,
-                                      cancel=self._cancel, feedback=feedback)
+        try:
+            result = self.backend.execute(skill, object_id, time_budget=budget,
+                                          cancel=self._cancel, feedback=feedback)
+        except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
+            self.get_logger().error(f'{skill}({object_id}) raised: {err}\n'
+                                    + traceback.format_exc())
+            result = SkillResult(skill, object_id or None, Outcome.INTERNAL_ERROR,
+                                 f'internal error: {type(err).__name__}: {err}', 0.0)
         self._publish_scene()
         text = f'{skill}({object_id}): {result.outcome.name} {result.message}'.rstrip()
         # rclpy fixes a call site's severity at its first call: one site per level.
-        if result.success:
+        if not self.context.ok():
+            pass
+        elif result.success:
             self.get_logger().info(text)
         else:
             self.get_logger().warning(text)
@@ -118,16 +134,15 @@ class SkillServerNode(Node):
 
     def _busy(self, response):
         response.success = False
-        response.error_code = int(Outcome.BUSY)
+        response.error_code = int(Outcome.BUSY)  # ResetWorld.Response.BUSY is the same
         response.error_msg = 'the arm is busy with another skill; try again later'
         response.scene = self._scene_msg()
         return response
 
     # -- action -------------------------------------------------------------------------
     def _on_goal(self, goal_request) -> GoalResponse:
-        if self._arm_lock.locked():
-            self.get_logger().warning('goal rejected: the arm is busy')
-            return GoalResponse.REJECT
+        # Accept every goal: a busy arm is answered with a BUSY result (with a code and a
+        # message) rather than a bare rejection.
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, _goal_handle) -> CancelResponse:
@@ -142,13 +157,16 @@ class SkillServerNode(Node):
             return self._busy(result_msg)
         try:
             def feedback(phase: str, progress: float) -> None:
-                goal_handle.publish_feedback(
-                    ExecuteSkill.Feedback(phase=phase, progress=float(progress)))
+                if self.context.ok():
+                    goal_handle.publish_feedback(
+                        ExecuteSkill.Feedback(phase=phase, progress=float(progress)))
 
             result = self._run(goal.skill, goal.object_id, goal.timeout_s, feedback)
-            goal_handle.publish_feedback(ExecuteSkill.Feedback(phase='done', progress=1.0))
+            feedback('done', 1.0)
         finally:
             self._arm_lock.release()
+        if not self.context.ok():
+            return result_msg  # shutting down: nobody is left to tell
         self._fill(result_msg, result)
         if result.outcome == Outcome.CANCELED and goal_handle.is_cancel_requested:
             goal_handle.canceled()
@@ -177,6 +195,7 @@ class SkillServerNode(Node):
         try:
             self._seed = self._seed + 1 if request.seed < 0 else int(request.seed)
             self.backend.reset(self._seed)
+            self._episode += 1
             self._publish_scene()
         except Exception as err:  # noqa: BLE001 - report, keep serving
             response.success = False
@@ -190,7 +209,15 @@ class SkillServerNode(Node):
         response.scene = self._scene_msg()
         return response
 
+    def stop_skill(self) -> None:
+        """Ask a running skill to stop at its next check (cooperative cancel)."""
+        self._cancel.cancel()
+
     def destroy_node(self) -> None:
+        # Stop a running skill and wait for it before the world goes away.
+        self.stop_skill()
+        if self._arm_lock.acquire(timeout=10.0):
+            self._arm_lock.release()
         self.backend.close()
         super().destroy_node()
 
@@ -198,14 +225,21 @@ class SkillServerNode(Node):
 def main(args=None) -> None:
     rclpy.init(args=args)
     node = None
+    executor = MultiThreadedExecutor(num_threads=3)
     try:
         node = SkillServerNode()
-        executor = MultiThreadedExecutor(num_threads=3)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ValueError, FileNotFoundError, ParameterException) as err:
+        print(f'skill_server: {err}', file=sys.stderr)
+        sys.exit(2)
     finally:
+        if node is not None:
+            node.stop_skill()
+        # Let a skill in flight see the cancel and return before the world is closed.
+        executor.shutdown(timeout_sec=10.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -102,6 +102,10 @@ class SkillExecutor:
             outcome, message = self._dispatch(skill, object_id, scene)
         except _AbortError as e:
             outcome, message = e.outcome, e.message
+        if outcome != Outcome.SUCCESS and self.arm.gripper_on() and not self.arm.grasp_detected():
+            # Aborted with suction on and nothing held (e.g. a timeout while the vacuum
+            # built): vent, or the cup grabs whatever it touches next.
+            self.arm.set_gripper(False)
         return SkillResult(skill, object_id, outcome, message, self.arm.now() - t0,
                            time.perf_counter() - wall0, list(self._phases))
 

@@ -8,6 +8,7 @@ events past the checkpoint's global step, so the curve continues without duplica
 
 import csv
 import math
+import os
 from pathlib import Path
 
 METRIC_COLUMNS = ('episode', 'global_step', 'episode_reward', 'episode_length', 'success',
@@ -28,10 +29,15 @@ def _truncate_csv(path: Path, columns, keep_rows: int) -> None:
                 if len(rows) >= keep_rows:
                     break
                 rows.append(row)
-    with open(path, 'w', newline='') as fh:
+    # Atomic: an interrupt while rewriting must not lose the curve.
+    tmp = path.with_name(path.name + '.tmp')
+    with open(tmp, 'w', newline='') as fh:
         writer = csv.writer(fh)
         writer.writerow(columns)
         writer.writerows(rows)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
 
 
 def _fmt(value):

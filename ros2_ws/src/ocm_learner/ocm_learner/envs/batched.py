@@ -13,16 +13,27 @@ from gymnasium.utils import seeding
 import numpy as np
 
 from .. import cell
-from ..markov import ARM_INIT, MOVE, Outcome, PICK, PLACE, SKILLS
+from ..markov import (
+    ARM_INIT,
+    EXECUTION_FAILURES,
+    MOVE,
+    Outcome,
+    PICK,
+    PLACE,
+    PRECONDITION_FAILURES,
+    REQUEST_ERRORS,
+    SKILLS,
+)
 from ..reward import make_reward_fn
 from ..scene import SUPPORT_Z_TOL
 from ..task import HOLE_CLEARANCE, load_task
 from .abstract_env import observation_space
 
-_PENALISED = np.zeros(16, dtype=bool)
-_PENALISED[[1, 2, 3, 4, 5, 6, 7, 13]] = True
-_EXEC_FAIL = np.zeros(16, dtype=bool)
-_EXEC_FAIL[[8, 9, 10, 11]] = True
+# Lookup tables over outcome codes, from the one definition in markov.
+_PENALISED = np.zeros(len(Outcome), dtype=bool)
+_PENALISED[[int(o) for o in REQUEST_ERRORS | PRECONDITION_FAILURES]] = True
+_EXEC_FAIL = np.zeros(len(Outcome), dtype=bool)
+_EXEC_FAIL[[int(o) for o in EXECUTION_FAILURES]] = True
 
 
 class BatchedAbstractEnv(gym.vector.VectorEnv):

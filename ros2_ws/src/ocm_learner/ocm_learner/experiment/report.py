@@ -97,11 +97,14 @@ def collect(results: Path, specs: list[RunSpec]) -> list[RunResult]:
             cols['episode_reward'], cols['success'], cols['wall_time'],
             ref['random_return'] if ref else None, ref['optimal_return'] if ref else None,
             ev['success_rate'] if ev else None)
-        out.append(RunResult(s, m.as_dict(), cols['episode_reward'], ref, ev))
+        md = m.as_dict()
+        md['eval_steps'] = float(ev['mean_steps']) if ev and 'mean_steps' in ev else None
+        out.append(RunResult(s, md, cols['episode_reward'], ref, ev))
     return out
 
 
 METRIC_NAMES = ('learning_time', 'abs_learning_time', 'average_reward', 'success_rate',
+                'eval_steps',
                 'final_reward', 'wall_time')
 """Metrics aggregated per method."""
 
@@ -142,7 +145,8 @@ def _paper_cells(ms: MethodSummary) -> tuple[str, str]:
 TABLE_HEADER = (
     '| Task | Algorithm | Reward | Episodes | Runs | Learning time, ours | Learning time, '
     'paper | Average reward, ours | Average reward, paper | Absolute learning time, ours '
-    '(reached) | Success rate, final policy | Wall time per run (s) |')
+    '(reached) | Success rate, final policy | Steps per episode, final policy | '
+    'Wall time per run (s) |')
 
 
 def _row(ms: MethodSummary) -> str:
@@ -157,7 +161,7 @@ def _row(ms: MethodSummary) -> str:
             f'{_fmt(*ms.stat("learning_time"))} | {lt_p} | '
             f'{_fmt(*ms.stat("average_reward"), digits=2)} | {ar_p} | '
             f'{_fmt(abs_m, abs_s)} ({reached}/{ms.n}) | {sr} | '
-            f'{_fmt(*ms.stat("wall_time"), digits=0)} |')
+            f'{_fmt(*ms.stat("eval_steps"))} | {_fmt(*ms.stat("wall_time"), digits=0)} |')
 
 
 def table_markdown(summaries: dict[str, MethodSummary], command: str = '',
@@ -190,6 +194,7 @@ def table_markdown(summaries: dict[str, MethodSummary], command: str = '',
         lines += [_row(ms) for ms in rows]
         lines.append('')
     lines += _leaders(summaries)
+    lines += _degenerate(summaries)
     return '\n'.join(lines) + '\n'
 
 
@@ -201,15 +206,46 @@ def _leaders(summaries: dict[str, MethodSummary]) -> list[str]:
         rows = [ms for ms in summaries.values() if ms.task == task and ms.reward == reward]
         if len(rows) < 2 or len({ms.group for ms in rows}) < 2:
             continue
-        best_sr = max(rows, key=lambda m: _nz(m.stat('success_rate')[0], -1))
+        best = max(_nz(m.stat('success_rate')[0], -1) for m in rows)
+        tied = [m.method for m in rows if _nz(m.stat('success_rate')[0], -1) == best]
         best_abs = min(rows, key=lambda m: (-m.count('abs_learning_time') / max(m.n, 1),
                                             _nz(m.stat('abs_learning_time')[0], math.inf)))
+        fastest = (f'**{best_abs.method}**' if best_abs.count('abs_learning_time')
+                   else 'none (no row got near-optimal)')
         out.append(f'- task {task}, {reward} reward: best final success rate '
-                   f'**{best_sr.method}** ({100 * _nz(best_sr.stat("success_rate")[0], 0):.0f}%)'
-                   f'; fastest to near-optimal (absolute learning time) **{best_abs.method}**.')
+                   f'({100 * max(best, 0):.0f}%): ' + ', '.join(f'**{m}**' for m in tied)
+                   + f'; fastest to near-optimal (most runs reaching it, then the lowest '
+                   f'absolute learning time): {fastest}.')
     if out:
         out = ['## Who wins (all rows, same env and reward)', ''] + out + ['']
     return out
+
+
+DEGENERATE_STEPS = 1.5
+"""A final policy averaging at most this many steps per episode, with no success, has learnt
+to end the episode at once (e.g. a skill failure) instead of solving the task."""
+
+
+def is_degenerate(ms: MethodSummary) -> bool:
+    """True if the final policies end episodes at once (``DEGENERATE_STEPS``), never succeeding."""
+    steps, sr = ms.stat('eval_steps')[0], ms.stat('success_rate')[0]
+    return bool(np.isfinite(steps) and steps <= DEGENERATE_STEPS and _nz(sr, 1.0) == 0.0)
+
+
+def _degenerate(summaries: dict[str, MethodSummary]) -> list[str]:
+    """Warnings for methods whose final policies end every episode at once without success."""
+    bad = []
+    for ms in summaries.values():
+        steps = ms.stat('eval_steps')[0]
+        if is_degenerate(ms):
+            bad.append(f'- **{ms.method}**: the final policy ends each episode after '
+                       f'{steps:.2f} steps with 0% success: it learnt to end the episode '
+                       'at once (e.g. by a failing skill), which this reward and env make '
+                       'better than wandering. Its learning times measure how fast it found '
+                       'that, not the task.')
+    if bad:
+        bad = ['## Warning: degenerate policies', ''] + bad + ['']
+    return bad
 
 
 def _nz(x: float, default: float) -> float:
@@ -428,6 +464,11 @@ def verdicts_markdown(results: list[tuple[Claim, dict]], command: str = '') -> s
                   f'{ma.count("abs_learning_time")}/{ma.n} vs {mb.count("abs_learning_time")}/'
                   f'{mb.n} runs): {a.mean_a:.1f} vs {a.mean_b:.1f} episodes, {_pct(a.rel)}, '
                   f'p = {a.p:.3g}: {_abs_verdict(r)}.']
+        degenerate = [m.method for m in (ma, mb) if is_degenerate(m)]
+        if degenerate:
+            lines.append(f'- **Caution:** the final policies of {", ".join(degenerate)} end '
+                         'every episode at once without success (see table.md); the learning '
+                         'times here measure how fast that was found, not the task.')
         if 'equal_budget' in r:
             n, e = r['equal_budget']
             lines.append(
