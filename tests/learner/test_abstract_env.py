@@ -46,9 +46,9 @@ def test_outcome_codes_match_the_contract():
     expected = ['SUCCESS', 'UNKNOWN_OBJECT', 'UNKNOWN_SKILL', 'INVALID_REQUEST',
                 'PICK_WHILE_HOLDING', 'PLACE_WHILE_EMPTY', 'OBJECT_BLOCKED', 'TARGET_OCCUPIED',
                 'UNREACHABLE', 'NOTHING_GRASPED', 'OBJECT_DROPPED', 'TIMEOUT', 'CANCELED',
-                'BUSY']
+                'BUSY', 'INTERNAL_ERROR']
     assert [o.name for o in sorted(Outcome)] == expected
-    assert [int(o) for o in sorted(Outcome)] == list(range(14))
+    assert [int(o) for o in sorted(Outcome)] == list(range(15))
 
 
 def test_seeding_and_same_initial_scene_as_the_task_sampler():
@@ -201,7 +201,9 @@ def test_unreachable_and_workspace_exit_end_the_episode():
     env.reset(options={'scene': scene})
     _, r, term, _, info = env.step((MOVE, green))
     assert info['outcome'] == Outcome.UNREACHABLE and term
-    assert info['penalty'] == env.task.execution_failure_penalty
+    # The failure penalty plus the absorbing cost of the 19 steps not taken.
+    assert info['penalty'] == pytest.approx(
+        env.task.execution_failure_penalty + 19 * info['base_reward'])
     assert not action_mask(env.scene)[MOVE, green]
     scene = env.scene.copy()
     scene.positions[green] = (0.5, 0.0, -0.5)     # fell off the table
@@ -416,3 +418,27 @@ def test_picking_a_holed_cube_fails_as_in_physics():
     _obs, _r, term, _t, binfo = batched.step(np.array([[PICK, holed[0]], [PICK, holed[0]]]))
     assert term.all()
     assert not batched.action_masks()[:, PICK, holed[0]].any()
+
+
+def test_a_failure_is_absorbing_so_ending_early_never_pays():
+    """A doomed first action must return less than the optimal plan (task c, linear:
+    the failure keeps costing the step reward until max_steps)."""
+    from ocm_learner.envs import make_env, make_vec_env
+    from ocm_learner.planner import plan_return
+
+    task = load_task('c')
+    holed = [i for i, o in enumerate(task.all_objects) if o.shape == 'holed_cube']
+    for kind in ('linear', 'ocm'):
+        env = make_env('c', reward=kind)
+        env.reset(seed=3)
+        _o, reward, terminated, _t, info = env.step((PICK, holed[0]))
+        assert terminated and info['outcome'] == Outcome.NOTHING_GRASPED
+        assert reward < plan_return('c', kind, seeds=(3,)) - 1.0
+        if kind == 'linear':
+            expected = (task.linear_step_reward * task.max_steps
+                        + task.execution_failure_penalty)
+            assert reward == pytest.approx(expected)
+        batched = make_vec_env('c', num_envs=1, seed=3, vectorization='batched', reward=kind)
+        batched.reset(seed=3)
+        _o, b_reward, _term, _t, _i = batched.step(np.array([[PICK, holed[0]]]))
+        assert b_reward[0] == pytest.approx(reward)

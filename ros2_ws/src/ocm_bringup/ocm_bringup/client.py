@@ -91,7 +91,15 @@ class RosSession:
     def call_service(self, srv_type: Any, name: str, request: Any,
                      timeout_s: float = 10.0, wait_s: float = 5.0) -> Any:
         """Call a service and return the response; raise RosCallError on no answer."""
-        client = self.node.create_client(srv_type, name, callback_group=self.callback_group)
+        try:
+            client = self.node.create_client(srv_type, name,
+                                             callback_group=self.callback_group)
+        except Exception as err:  # noqa: BLE001 - rclpy raises RCLError for a type clash
+            if 'incompatible type' not in str(err):
+                raise
+            # This process already knows the service under another type.
+            self._raise_unavailable('service', name, srv_type,
+                                    self.node.get_service_names_and_types(), 0.0)
         try:
             if not client.wait_for_service(timeout_sec=wait_s):
                 self._raise_unavailable('service', name, srv_type,

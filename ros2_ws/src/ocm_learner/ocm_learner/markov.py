@@ -218,6 +218,20 @@ def objects_in_workspace(scene: Scene) -> bool:
     return bool(np.all((p >= b[:, 0]) & (p <= b[:, 1])))
 
 
+def absorbing_failure_cost(base_reward, step_index, max_steps):
+    """Cost of the steps a failed episode no longer takes: ``(max_steps - t) * r``.
+
+    A failure (execution failure, object out of the workspace) ends the episode, as in
+    the paper. Without this term ending early is a way *out* of per-step costs: with the
+    linear reward (-10 a step on task c) a doomed first action returns -15 and beats the
+    optimal plan (-40). Treating the failure as an absorbing state that keeps earning the
+    failed scene's (unmatched, so non-positive) reward until ``max_steps`` removes that
+    incentive. ``base_reward`` and ``step_index`` may be arrays (vectorised envs).
+    """
+    remaining = np.maximum(np.asarray(max_steps) - np.asarray(step_index), 0)
+    return remaining * np.minimum(np.asarray(base_reward, dtype=np.float64), 0.0)
+
+
 def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -> tuple:
     """Reward, termination and info after the action number ``step_index`` (1-based).
 
@@ -236,7 +250,8 @@ def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -
     -------
     (reward: float, terminated: bool, truncated: bool, info: dict)
         reward = reward_fn(scene_after) + invalid_action_penalty (request error or
-        precondition failure) + execution_failure_penalty (execution failure).
+        precondition failure) + execution_failure_penalty (execution failure)
+        + absorbing_failure_cost (execution failure or workspace exit, not matched).
         terminated: success (if task.terminate_on_success), execution failure, an object
         out of the workspace. truncated: step_index >= max_steps (or CANCELED) and not
         terminated. info: outcome, outcome_name, success / is_success (OTC = OCC),
@@ -255,6 +270,8 @@ def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -
     if failed:
         penalty += task.execution_failure_penalty
     left = not objects_in_workspace(scene_after)
+    if (failed or left) and not success:
+        penalty += float(absorbing_failure_cost(base, step_index, task.max_steps))
     terminated = bool((success and task.terminate_on_success) or failed or left)
     truncated = bool(not terminated and (step_index >= task.max_steps
                                          or outcome == Outcome.CANCELED))

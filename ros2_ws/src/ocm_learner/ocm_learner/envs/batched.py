@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import cell
 from ..markov import (
+    absorbing_failure_cost,
     ARM_INIT,
     EXECUTION_FAILURES,
     MOVE,
@@ -271,11 +272,13 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         terms = self._reward(poses[:, self.members])
         penalty = (np.where(_PENALISED[outcome], self.task.invalid_action_penalty, 0.0)
                    + np.where(_EXEC_FAIL[outcome], self.task.execution_failure_penalty, 0.0))
-        reward = terms.reward + penalty
         success = terms.matched.astype(bool)
         left = ~np.all((self.pos >= self.bounds[:, 0]) & (self.pos <= self.bounds[:, 1]),
                        axis=(1, 2))
         failed = _EXEC_FAIL[outcome]
+        penalty = penalty + np.where((failed | left) & ~success, absorbing_failure_cost(
+            terms.reward, self.steps, self.task.max_steps), 0.0)
+        reward = terms.reward + penalty
         terminated = (success & self.task.terminate_on_success) | failed | left
         truncated = ~terminated & ((self.steps >= self.task.max_steps)
                                    | (outcome == Outcome.CANCELED))
