@@ -152,9 +152,6 @@ def _action_send_goal(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ocm`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == 'experiment':
-        from ocm_learner.experiment import experiment_main
-        return experiment_main(argv[1:])
     if argv and argv[0] in _LEARNER_COMMANDS:
         from ocm_learner.cli import main as learner_main
         return learner_main(argv)

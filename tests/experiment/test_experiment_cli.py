@@ -1,0 +1,98 @@
+"""End to end: the experiment command on a tiny grid (fake backend), files and structure."""
+
+import csv
+
+import pytest
+
+from ocm_learner.experiment import experiment_main, report
+
+
+@pytest.fixture(scope='module')
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp('exp')
+    argv = ['--results', str(out), '--seeds', '3', '--episodes', '60', '--backend',
+            'fake_backend', '--peers', '--improvements', '--only',
+            'a/mappo-*,a/ppo-*,a/a3c-*,b/mappo-ocm,b/mappo-linear,b/mappo-ocm+mask,'
+            'b/sb3_maskppo-ocm']
+    assert experiment_main(argv) == 0
+    return out, argv
+
+
+def test_files_exist(results):
+    out, _ = results
+    for name in ('table.md', 'table.csv', 'runs.csv', 'verdicts.md', 'fig7_curves_a.png',
+                 'fig6_curves_bcd.png', 'fig8_stats_a.png', 'curves_peers.png',
+                 'curves_improvements.png'):
+        assert (out / name).exists() and (out / name).stat().st_size > 0, name
+
+
+def test_table_structure(results):
+    out, _ = results
+    md = (out / 'table.md').read_text()
+    assert '## Paper setting (Table 1)' in md and '## Peers' in md and '## Our improvements' in md
+    assert '| b | mappo | ocm | 60 | 3 |' in md and '| 494.8 |' in md and '88 ± 12.14' in md
+    rows = list(csv.DictReader(open(out / 'table.csv')))
+    methods = [r['method'] for r in rows]
+    assert methods[:8] == ['a/mappo-ocm', 'a/mappo-linear', 'a/ppo-ocm', 'a/ppo-linear',
+                           'a/a3c-ocm', 'a/a3c-linear', 'b/mappo-ocm', 'b/mappo-linear']
+    assert 'b/mappo-ocm+mask' in methods and 'b/sb3_maskppo-ocm' in methods
+    assert 'b/sb3_ppo-ocm' not in methods and 'a/sb3_ppo-ocm' not in methods
+    r = rows[0]
+    assert r['runs'] == '3' and float(r['paper_learning_time']) == 88.0
+    assert float(r['success_rate_mean']) == pytest.approx(0.9)
+    assert int(r['abs_learning_time_count']) == 3
+    runs = list(csv.DictReader(open(out / 'runs.csv')))
+    assert len(runs) == 3 * (6 + 4 + 2 + 1 + 1)
+
+
+def test_verdicts(results):
+    out, _ = results
+    md = (out / 'verdicts.md').read_text()
+    # the fake curves make OCM faster than linear and MAPPO < PPO < A3C
+    for c in report.CLAIMS:
+        if c.a.startswith(('a/', 'b/')):
+            assert f'## {c.text}' in md
+    assert '## OCM learns faster than linear on task c' not in md
+    assert md.count('**Verdict: reproduces.**') >= 5
+    assert 'Only 3 seed(s) per group' in md
+    assert '34.22% is exactly Table 1' in md
+
+
+def test_rerun_skips_everything(results, capsys):
+    out, argv = results
+    before = (out / 'calls.log').read_text()
+    assert experiment_main(argv) == 0
+    assert (out / 'calls.log').read_text() == before
+    assert 'grid: 0 finished' in capsys.readouterr().out
+
+
+def test_dry_run_and_empty_filter(results, capsys):
+    out, _ = results
+    assert experiment_main(['--results', str(out), '--tasks', 'a', '--seeds', '3',
+                            '--episodes', '60', '--dry-run']) == 0
+    text = capsys.readouterr().out
+    assert 'a/mappo-ocm/seed0' in text and 'complete' in text and '18 run(s)' in text
+    assert experiment_main(['--results', str(out), '--only', 'zzz', '--dry-run']) == 2
+
+
+def test_extra_rows_in_verdicts(results):
+    out, _ = results
+    md = (out / 'verdicts.md').read_text()
+    assert '## Our improvements against the paper setting' in md
+    assert '| `b/mappo-ocm+mask` | `b/mappo-ocm` |' in md
+    assert '## Peers against our MAPPO' in md and '| `b/sb3_maskppo-ocm` | `b/mappo-ocm` |' in md
+
+
+def test_failed_runs_exit_1_and_report_only(tmp_path, monkeypatch, capsys):
+    argv = ['--results', str(tmp_path), '--tasks', 'b', '--seeds', '2', '--episodes', '30',
+            '--backend', 'fake_backend', '--no-plots']
+    monkeypatch.setenv('FAKE_FAIL_AT', '12')
+    assert experiment_main(argv) == 1
+    assert 'FAILED b/mappo-ocm/seed0' in capsys.readouterr().err
+    assert (tmp_path / 'table.md').exists()  # report of what finished (nothing yet)
+    assert '| b | mappo |' not in (tmp_path / 'table.md').read_text()
+    monkeypatch.delenv('FAKE_FAIL_AT')
+    assert experiment_main(argv + ['--report-only']) == 0  # no training
+    assert not (tmp_path / 'runs' / 'b' / 'mappo-ocm' / 'seed0' / 'DONE').exists()
+    assert experiment_main(argv) == 0
+    assert '| b | mappo | ocm | 30 | 2 |' in (tmp_path / 'table.md').read_text()
