@@ -243,6 +243,7 @@ def run_grid(specs: list[RunSpec], results: Path, workers: int | None = None,
         return budget - sum(j.cost for _, j, _ in running.values())
 
     old_term = signal.getsignal(signal.SIGTERM)
+    old_int = signal.getsignal(signal.SIGINT)
 
     def _term(signum, frame):
         raise KeyboardInterrupt
@@ -250,6 +251,9 @@ def run_grid(specs: list[RunSpec], results: Path, workers: int | None = None,
     in_main = _is_main_thread()
     if in_main:
         signal.signal(signal.SIGTERM, _term)
+        # A shell that starts us in the background hands down SIGINT ignored; Ctrl-C
+        # (and a supervisor's SIGINT) must still stop the grid cleanly.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         while pending or running:
             started = True
@@ -291,6 +295,7 @@ def run_grid(specs: list[RunSpec], results: Path, workers: int | None = None,
     finally:
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
+            signal.signal(signal.SIGINT, old_int)
     return summary
 
 
