@@ -76,24 +76,33 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _service_call(args: argparse.Namespace) -> int:
-    from ocm_bringup.client import RosCallError, RosSession
+def _typed_message(args: argparse.Namespace, part: str, kind: str, prog: str):
+    """(interface type, its ``part`` message filled from the YAML values), or (None, None)
+    after printing a clear error."""
     from ocm_bringup.message_yaml import (
         import_interface,
-        message_to_flow_yaml,
-        message_to_yaml,
         MessageFieldError,
         parse_yaml_values,
         set_message_fields,
     )
 
     try:
-        srv_type = import_interface(args.type)
-        if not hasattr(srv_type, 'Request'):
-            raise MessageFieldError(f"'{args.type}' is not a service type")
-        request = set_message_fields(srv_type.Request(), parse_yaml_values(args.values))
+        interface = import_interface(args.type)
+        if not hasattr(interface, part):
+            raise MessageFieldError(f"'{args.type}' is not {kind} type")
+        return interface, set_message_fields(getattr(interface, part)(),
+                                             parse_yaml_values(args.values))
     except MessageFieldError as err:
-        print(f'ocm service call: {err}', file=sys.stderr)
+        print(f'{prog}: {err}', file=sys.stderr)
+        return None, None
+
+
+def _service_call(args: argparse.Namespace) -> int:
+    from ocm_bringup.client import RosCallError, RosSession
+    from ocm_bringup.message_yaml import message_to_flow_yaml, message_to_yaml
+
+    srv_type, request = _typed_message(args, 'Request', 'a service', 'ocm service call')
+    if request is None:
         return 2
     print('requester: making request:', message_to_flow_yaml(request))
     with RosSession('ocm_cli_service_call') as session:
@@ -110,22 +119,10 @@ def _service_call(args: argparse.Namespace) -> int:
 
 def _action_send_goal(args: argparse.Namespace) -> int:
     from ocm_bringup.client import RosCallError, RosSession
-    from ocm_bringup.message_yaml import (
-        import_interface,
-        message_to_flow_yaml,
-        message_to_yaml,
-        MessageFieldError,
-        parse_yaml_values,
-        set_message_fields,
-    )
+    from ocm_bringup.message_yaml import message_to_flow_yaml, message_to_yaml
 
-    try:
-        action_type = import_interface(args.type)
-        if not hasattr(action_type, 'Goal'):
-            raise MessageFieldError(f"'{args.type}' is not an action type")
-        goal = set_message_fields(action_type.Goal(), parse_yaml_values(args.values))
-    except MessageFieldError as err:
-        print(f'ocm action send_goal: {err}', file=sys.stderr)
+    action_type, goal = _typed_message(args, 'Goal', 'an action', 'ocm action send_goal')
+    if goal is None:
         return 2
     print('Sending goal:', message_to_flow_yaml(goal))
 
