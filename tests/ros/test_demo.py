@@ -66,7 +66,8 @@ def test_graph_runner_stops_its_nodes_on_sigterm(ros_env, tmp_path):
             assert line, 'graph runner exited before it was up'
         assert len(find_marked_processes(token)) >= 3  # runner + two nodes
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(30) == 0
+        code = proc.wait(30)
+        assert code == 0, f'exit {code}: {proc.stdout.read()}'
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -19,7 +19,7 @@ import rclpy
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -66,16 +66,38 @@ class RosSession:
         self.callback_group = ReentrantCallbackGroup()
         self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
         self.executor.add_node(self.node)
+        # Clients live as long as the session: destroying one while the executor thread
+        # may still take its feedback is a known rclpy race that kills the spin thread.
+        self._clients: dict = {}
+        self._clients_lock = threading.Lock()
+        self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._spin, name=f'{node_name}_spin',
                                         daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - the context is going away on shutdown
-            if self.context.ok():
-                raise
+        while not self._stopping.is_set() and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                return
+            except Exception as err:  # noqa: BLE001 - keep serving the other entities
+                if self._stopping.is_set() or not self.context.ok():
+                    return
+                self.node.get_logger().warning(f'executor: {err}')
+
+    def _client(self, kind: str, interface: Any, name: str) -> Any:
+        """The session's client for (kind, type, name), created on first use."""
+        key = (kind, interface, name)
+        with self._clients_lock:
+            if key not in self._clients:
+                if kind == 'service':
+                    self._clients[key] = self.node.create_client(
+                        interface, name, callback_group=self.callback_group)
+                else:
+                    self._clients[key] = ActionClient(
+                        self.node, interface, name, callback_group=self.callback_group)
+            return self._clients[key]
 
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float,
                  period_s: float = 0.02) -> bool:
@@ -92,44 +114,36 @@ class RosSession:
                      timeout_s: float = 10.0, wait_s: float = 5.0) -> Any:
         """Call a service and return the response; raise RosCallError on no answer."""
         try:
-            client = self.node.create_client(srv_type, name,
-                                             callback_group=self.callback_group)
+            client = self._client('service', srv_type, name)
         except Exception as err:  # noqa: BLE001 - rclpy raises RCLError for a type clash
             if 'incompatible type' not in str(err):
                 raise
             # This process already knows the service under another type.
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), 0.0)
-        try:
-            if not client.wait_for_service(timeout_sec=wait_s):
-                self._raise_unavailable('service', name, srv_type,
-                                        self.node.get_service_names_and_types(), wait_s)
-            return wait_future(client.call_async(request), timeout_s, f"service '{name}'")
-        finally:
-            self.node.destroy_client(client)
+        if not client.wait_for_service(timeout_sec=wait_s):
+            self._raise_unavailable('service', name, srv_type,
+                                    self.node.get_service_names_and_types(), wait_s)
+        return wait_future(client.call_async(request), timeout_s, f"service '{name}'")
 
     def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
                   wait_s: float = 5.0,
                   feedback: Callable[[Any], None] | None = None) -> tuple[int, Any]:
         """Send an action goal and wait for its result: returns ``(status, result)``."""
-        client = ActionClient(self.node, action_type, name, callback_group=self.callback_group)
-        try:
-            if not client.wait_for_server(timeout_sec=wait_s):
-                from rclpy.action import get_action_names_and_types
-                self._raise_unavailable('action server', name, action_type,
-                                        get_action_names_and_types(self.node), wait_s)
-            handle = wait_future(
-                client.send_goal_async(
-                    goal, feedback_callback=(lambda m: feedback(m.feedback)) if feedback
-                    else None),
-                wait_s, f"goal to '{name}'")
-            if not handle.accepted:
-                raise RosCallError(f"goal to '{name}' was rejected")
-            response = wait_future(handle.get_result_async(), timeout_s,
-                                   f"result of '{name}'")
-            return response.status, response.result
-        finally:
-            client.destroy()
+        client = self._client('action', action_type, name)
+        if not client.wait_for_server(timeout_sec=wait_s):
+            from rclpy.action import get_action_names_and_types
+            self._raise_unavailable('action server', name, action_type,
+                                    get_action_names_and_types(self.node), wait_s)
+        handle = wait_future(
+            client.send_goal_async(
+                goal, feedback_callback=(lambda m: feedback(m.feedback)) if feedback
+                else None),
+            wait_s, f"goal to '{name}'")
+        if not handle.accepted:
+            raise RosCallError(f"goal to '{name}' was rejected")
+        response = wait_future(handle.get_result_async(), timeout_s, f"result of '{name}'")
+        return response.status, response.result
 
     def _raise_unavailable(self, kind: str, name: str, wanted: Any,
                            names_and_types: list[tuple[str, list[str]]],
@@ -149,7 +163,16 @@ class RosSession:
 
     def close(self) -> None:
         """Stop spinning and shut the context down (idempotent)."""
+        self._stopping.set()
+        self._thread.join(timeout=5.0)
         self.executor.shutdown(timeout_sec=2.0)
+        with self._clients_lock:
+            for (kind, _type, _name), client in self._clients.items():
+                if kind == 'action':
+                    client.destroy()
+                else:
+                    self.node.destroy_client(client)
+            self._clients.clear()
         self.node.destroy_node()
         self.context.try_shutdown()
         self._thread.join(timeout=5.0)
