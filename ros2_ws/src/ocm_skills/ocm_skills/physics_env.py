@@ -12,16 +12,14 @@ Reward and success are computed on the true (noise-free) scene; the observation 
 scene the skills act on are the perceived (noisy) one.
 """
 
-from dataclasses import replace
 
 import gymnasium as gym
 from gymnasium import spaces
 import numpy as np
 
 from ocm_learner import markov
-from ocm_learner.envs.abstract_env import observation_space
+from ocm_learner.envs.abstract_env import env_task, observation_space
 from ocm_learner.reward import make_reward_fn
-from ocm_learner.task import load_task
 from ocm_perception.scene_builder import SceneBuilder
 from ocm_sim.world import World
 from ocm_skills.ik import IKSolver
@@ -62,13 +60,7 @@ class PhysicsManipulationEnv(gym.Env):
                  time_budget: float | None = None, render_mode=None,
                  camera_scale: float = 0.25):
         super().__init__()
-        task = load_task(task)
-        if max_steps is not None:
-            task = replace(task, max_steps=int(max_steps))
-        if reward not in ('ocm', 'linear'):
-            raise ValueError(f"reward must be 'ocm' or 'linear', got {reward!r}")
-        if render_mode not in (None, 'rgb_array', 'ansi'):
-            raise ValueError(f'unsupported render_mode {render_mode!r}')
+        task = env_task(task, reward, max_steps, render_mode, self.metadata['render_modes'])
         self.task = task
         self.reward_kind = reward
         self.render_mode = render_mode

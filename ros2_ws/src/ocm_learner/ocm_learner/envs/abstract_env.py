@@ -5,6 +5,8 @@ observation (``Scene.observation``), initial scenes (``Task.sample_initial_scene
 reward/termination (``markov.step_result``) as the physics environment.
 """
 
+from dataclasses import replace
+
 import gymnasium as gym
 from gymnasium import spaces
 import numpy as np
@@ -40,6 +42,19 @@ def _json_state(obj):
     return obj
 
 
+def env_task(task, reward, max_steps, render_mode, render_modes):
+    """The checked constructor arguments both environments share: the loaded Task (with
+    ``max_steps`` overridden when given); ValueError for a bad reward or render mode."""
+    task = load_task(task)
+    if max_steps is not None:
+        task = replace(task, max_steps=int(max_steps))
+    if reward not in ('ocm', 'linear'):
+        raise ValueError(f"reward must be 'ocm' or 'linear', got {reward!r}")
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f'unsupported render_mode {render_mode!r}')
+    return task
+
+
 class AbstractManipulationEnv(gym.Env):
     """Paper Markov model as a gymnasium env.
 
@@ -64,14 +79,7 @@ class AbstractManipulationEnv(gym.Env):
 
     def __init__(self, task='a', reward='ocm', max_steps=None, render_mode=None):
         super().__init__()
-        task = load_task(task)
-        if max_steps is not None:
-            from dataclasses import replace
-            task = replace(task, max_steps=int(max_steps))
-        if reward not in ('ocm', 'linear'):
-            raise ValueError(f"reward must be 'ocm' or 'linear', got {reward!r}")
-        if render_mode not in (None, 'ansi'):
-            raise ValueError(f'unsupported render_mode {render_mode!r}')
+        task = env_task(task, reward, max_steps, render_mode, self.metadata['render_modes'])
         self.task = task
         self.reward_kind = reward
         self.render_mode = render_mode
