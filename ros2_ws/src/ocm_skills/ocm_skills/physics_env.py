@@ -18,7 +18,7 @@ from gymnasium import spaces
 import numpy as np
 
 from ocm_learner import markov
-from ocm_learner.envs.abstract_env import env_task, observation_space
+from ocm_learner.envs.abstract_env import env_task, observation_space, scene_text
 from ocm_learner.reward import make_reward_fn
 from ocm_perception.scene_builder import SceneBuilder
 from ocm_sim.world import World
@@ -162,13 +162,7 @@ class PhysicsManipulationEnv(gym.Env):
 
             return overhead_kinect(self.camera_scale).render(self.world.client).rgb
         if self.render_mode == 'ansi' and self.true_scene is not None:
-            s = self.true_scene
-            lines = [f'step {self.steps}  gripper {"closed" if s.gripper_closed else "open"}  '
-                     f'held {None if s.held is None else s.object_ids[s.held]}  '
-                     f'ee {np.round(s.ee_position, 3).tolist()}']
-            for i, oid in enumerate(s.object_ids):
-                lines.append(f'  {oid:18s} {np.round(s.positions[i], 3).tolist()}')
-            return '\n'.join(lines)
+            return scene_text(self.true_scene, self.steps)
         return None
 
     def close(self):

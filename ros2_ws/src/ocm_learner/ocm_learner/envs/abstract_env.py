@@ -42,6 +42,16 @@ def _json_state(obj):
     return obj
 
 
+def scene_text(scene: Scene, steps: int) -> str:
+    """The ``'ansi'`` rendering of a scene, shared by both environments."""
+    lines = [f'step {steps}  gripper {"closed" if scene.gripper_closed else "open"}  '
+             f'held {None if scene.held is None else scene.object_ids[scene.held]}  '
+             f'ee {np.round(scene.ee_position, 3).tolist()}']
+    for i, oid in enumerate(scene.object_ids):
+        lines.append(f'  {oid:18s} {np.round(scene.positions[i], 3).tolist()}')
+    return '\n'.join(lines)
+
+
 def env_task(task, reward, max_steps, render_mode, render_modes):
     """The checked constructor arguments both environments share: the loaded Task (with
     ``max_steps`` overridden when given); ValueError for a bad reward or render mode."""
@@ -134,13 +144,7 @@ class AbstractManipulationEnv(gym.Env):
     def render(self):
         if self.render_mode != 'ansi' or self.scene is None:
             return None
-        s = self.scene
-        lines = [f'step {self.steps}  gripper {"closed" if s.gripper_closed else "open"}  '
-                 f'held {None if s.held is None else s.object_ids[s.held]}  '
-                 f'ee {np.round(s.ee_position, 3).tolist()}']
-        for i, oid in enumerate(s.object_ids):
-            lines.append(f'  {oid:18s} {np.round(s.positions[i], 3).tolist()}')
-        return '\n'.join(lines)
+        return scene_text(self.scene, self.steps)
 
     # -- masks, state ---------------------------------------------------------------------
     def action_mask(self) -> np.ndarray:
