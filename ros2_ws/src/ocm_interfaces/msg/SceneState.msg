@@ -4,6 +4,10 @@
 # Number of world resets so far: a new value means a new episode (the reward node
 # re-anchors the target configuration to the first scene of each episode).
 uint32 episode
+# Id of the world that published this scene, new at every start of the publishing node
+# (a UUID). Together with `episode` it names an episode uniquely, even after a restart
+# of the node resets `episode` to 0; empty when unknown (hand-written scenes).
+string world_id
 # Stamp and frame (the UR5 base frame, "base_link") of every pose below.
 std_msgs/Header header
 # All objects, task objects first (task-file order), then distractors.

@@ -232,6 +232,19 @@ def absorbing_failure_cost(base_reward, step_index, max_steps):
     return remaining * np.minimum(np.asarray(base_reward, dtype=np.float64), 0.0)
 
 
+def at_rest(held, gripper_closed) -> np.ndarray:
+    """Whether the objects rest where they are: the gripper is open and holds nothing.
+
+    The one rule of "done" besides the configuration match (docs/rewards.md): a task
+    is complete only when OTC = OCC *and* this holds, so a block hanging from the cup at
+    its target pose (``move`` over the tower while holding the top block) is not a
+    placed block. ``held`` is an object index, -1 or None for nothing; both arguments
+    may be arrays (B,) (batched env) -> bool (B,), or scalars -> bool array ().
+    """
+    held = np.asarray(-1 if held is None else held)
+    return (held < 0) & ~np.asarray(gripper_closed, dtype=bool)
+
+
 def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -> tuple:
     """Reward, termination and info after the action number ``step_index`` (1-based).
 
@@ -254,13 +267,15 @@ def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -
         + absorbing_failure_cost (execution failure or workspace exit, not matched).
         terminated: success (if task.terminate_on_success), execution failure, an object
         out of the workspace. truncated: step_index >= max_steps (or CANCELED) and not
-        terminated. info: outcome, outcome_name, success / is_success (OTC = OCC),
+        terminated. info: outcome, outcome_name, success / is_success (OTC = OCC and
+        ``at_rest``),
         left_workspace, base_reward, penalty, ocm_distances (K-1,),
         ocm_correlations (K-1,), step.
 
     """
     outcome = Outcome(int(outcome))
-    terms = reward_fn(task.current_configuration(scene_after))
+    terms = reward_fn(task.current_configuration(scene_after),
+                      at_rest(scene_after.held, scene_after.gripper_closed))
     base = float(terms.reward[0])
     success = bool(terms.matched[0])
     penalty = 0.0

@@ -35,13 +35,14 @@ def arrays_to_pose(position, quaternion):
 
 
 def scene_to_msg(scene: Scene, shapes=None, colors=None, frame_id: str = 'base_link',
-                 stamp=None, episode: int = 0):
+                 stamp=None, episode: int = 0, world_id: str = ''):
     """Scene -> ocm_interfaces/SceneState. ``shapes``/``colors`` map object id -> name;
-    ``episode`` is the world's reset counter."""
+    ``episode`` is the world's reset counter, ``world_id`` the publishing world's id."""
     from ocm_interfaces.msg import ObjectState, SceneState
 
     msg = SceneState()
     msg.episode = int(episode)
+    msg.world_id = str(world_id)
     msg.header.frame_id = frame_id
     if stamp is not None:
         msg.header.stamp = stamp

@@ -1,56 +1,181 @@
-"""Declare ROS parameters once from a typed dataclass config (no rclpy import here).
+"""Declare ROS parameters once from a typed dataclass config (no rclpy import at load).
 
-Every node has one ``@dataclass`` config whose field docstrings (``#:`` comments in the
-class body are not visible at run time, so each field carries ``metadata={'doc': ...}``)
-become the parameter descriptions. ``declare_config(node, Config)`` declares them all in
-``__init__`` and returns a filled config instance.
+Every node has one ``@dataclass`` config whose fields carry a description and, where it
+applies, a range or a set of choices (``#:`` comments in the class body are not visible
+at run time, so each field carries ``metadata``). ``declare_config(node, Config)``
+declares them all in ``__init__``, refuses a bad value at start with a clear
+``ValueError`` and refuses it at run time (``ros2 param set``) with the same reason, and
+returns a filled config instance that follows accepted run-time changes.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, TypeVar
+import functools
+import math
+import traceback
+from typing import Any, Sequence, TypeVar
+
+from ocm_learner.limits import clip_text
 
 T = TypeVar('T')
 
 
-def doc_field(default: Any, doc: str) -> Any:
-    """A dataclass field with a default and a description."""
-    return dataclasses.field(default=default, metadata={'doc': doc})
+def doc_field(default: Any, doc: str, *, low: float | None = None,
+              high: float | None = None, choices: Sequence[Any] | None = None,
+              read_only: bool = False) -> Any:
+    """A dataclass field with a default, a description and optional constraints.
+
+    ``low`` / ``high`` bound a number (inclusive; ROS ranges in the descriptor),
+    ``choices`` lists the accepted values, ``read_only`` refuses run-time changes (for
+    values the node only reads at start, such as the task or the backend).
+    """
+    return dataclasses.field(default=default, metadata={
+        'doc': doc, 'low': low, 'high': high,
+        'choices': None if choices is None else tuple(choices), 'read_only': read_only})
+
+
+def check_value(field: dataclasses.Field, value: Any) -> str | None:
+    """None when ``value`` satisfies the field's constraints, else the reason."""
+    meta = field.metadata
+    if isinstance(value, float) and not math.isfinite(value):
+        return f'parameter {field.name} must be a finite number, got {value}'
+    low, high = meta.get('low'), meta.get('high')
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if (low is not None and value < low) or (high is not None and value > high):
+            bounds = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
+            return f'parameter {field.name} must lie in {bounds}, got {value}'
+    choices = meta.get('choices')
+    if choices is not None and value not in choices:
+        return (f'parameter {field.name} must be one of {list(choices)}, '
+                f'got {clip_text(value)}')
+    if isinstance(value, str) and len(value) > 4096:
+        return f'parameter {field.name} is {len(value)} characters long; the limit is 4096'
+    return None
+
+
+def _descriptor(field: dataclasses.Field):
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    meta = field.metadata
+    descriptor = ParameterDescriptor(description=meta.get('doc', ''),
+                                     read_only=bool(meta.get('read_only')))
+    low, high = meta.get('low'), meta.get('high')
+    if low is not None or high is not None:
+        if isinstance(field.default, bool):
+            pass
+        elif isinstance(field.default, int):
+            descriptor.integer_range = [IntegerRange(
+                from_value=int(-2**63 if low is None else low),
+                to_value=int(2**63 - 1 if high is None else high), step=1)]
+        elif isinstance(field.default, float):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(-1e308 if low is None else low),
+                to_value=float(1e308 if high is None else high), step=0.0)]
+    if meta.get('choices') is not None:
+        descriptor.additional_constraints = f"one of {list(meta['choices'])}"
+    return descriptor
 
 
 def declare_config(node: Any, config_type: type[T]) -> T:
-    """Declare one parameter per field of ``config_type`` on ``node``; return the values."""
-    from rcl_interfaces.msg import ParameterDescriptor
+    """Declare one parameter per field of ``config_type`` on ``node``; return the values.
 
+    Raises ValueError (with the parameter's name, the bad value and the accepted range
+    or type) when a value given at start is refused. Later ``set_parameters`` calls on
+    these parameters are refused with the same reasons, and accepted ones update the
+    returned config.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    fields = {f.name: f for f in dataclasses.fields(config_type)}
     values = {}
-    for field in dataclasses.fields(config_type):
-        descriptor = ParameterDescriptor(description=field.metadata.get('doc', ''))
-        param = node.declare_parameter(field.name, field.default, descriptor)
+    for field in fields.values():
+        try:
+            param = node.declare_parameter(field.name, field.default, _descriptor(field))
+        except InvalidParameterTypeException as err:
+            raise ValueError(f'parameter {field.name} must be of type '
+                             f'{type(field.default).__name__}: {err}') from None
+        except InvalidParameterValueException as err:
+            raise ValueError(f'parameter {field.name}: {err}') from None
+        reason = check_value(field, param.value)
+        if reason is not None:
+            raise ValueError(reason)
         values[field.name] = param.value
-    return config_type(**values)
+    config = config_type(**values)
+
+    def on_set(parameters):
+        from rcl_interfaces.msg import SetParametersResult
+
+        for parameter in parameters:
+            field = fields.get(parameter.name)
+            if field is None:
+                continue
+            reason = check_value(field, parameter.value)
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=reason)
+        for parameter in parameters:
+            if parameter.name in fields:
+                setattr(config, parameter.name, parameter.value)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+    return config
+
+
+def error_response(response: Any, error_code: int, message: str) -> Any:
+    """A fresh response of ``response``'s type carrying only an error.
+
+    Used when ``response`` itself is unusable (it failed to serialise, or a callback
+    raised half-way through filling it).
+    """
+    fresh = type(response)()
+    fresh.success = False
+    fresh.error_code = error_code
+    fresh.error_msg = message
+    return fresh
+
+
+def serialisation_error(message: Any) -> str | None:
+    """None when ``message`` serialises (as rclpy will when it sends it), else why not.
+
+    rclpy serialises a response *after* the callback returned, outside any try block:
+    an out-of-range integer there escapes the executor and kills the node. Checking here,
+    inside the callback, turns it into an error response instead.
+    """
+    from rclpy.serialization import serialize_message
+
+    try:
+        serialize_message(message)
+    except Exception as err:  # noqa: BLE001 - any failure means "cannot be sent"
+        return f'{type(err).__name__}: {clip_text(err, 200)}'
+    return None
 
 
 def guarded(error_code: int):
-    """Decorate a service callback so an unexpected exception becomes an error response.
+    """Decorate a service callback so that any failure becomes an error response.
 
-    A node must answer every request and keep serving; an exception escaping a callback
-    would take the executor (and the node) down. The response gets ``success = False``,
-    ``error_code`` and the exception text in ``error_msg``; the traceback is logged.
+    A node must answer every request and keep serving. An exception escaping a callback,
+    or a response that cannot be serialised, would take the executor (and the node)
+    down. Either gives ``success = False``, ``error_code`` and a short reason in
+    ``error_msg``; the traceback is logged.
     """
-    import functools
-    import traceback
 
     def decorate(callback):
         @functools.wraps(callback)
         def wrapper(self, request, response):
             try:
-                return callback(self, request, response)
+                result = callback(self, request, response)
             except Exception as err:  # noqa: BLE001 - turned into an error response
-                self.get_logger().error(f'{callback.__name__} failed: {err}\n'
-                                        + traceback.format_exc())
-                response.success = False
-                response.error_code = error_code
-                response.error_msg = f'internal error: {type(err).__name__}: {err}'
-                return response
+                self.get_logger().error(f'{callback.__name__} failed: {clip_text(err, 200)}'
+                                        f'\n{traceback.format_exc(limit=8)[-4000:]}')
+                return error_response(
+                    response, error_code,
+                    f'internal error: {type(err).__name__}: {clip_text(err, 200)}')
+            reason = serialisation_error(result)
+            if reason is not None:
+                self.get_logger().error(f'{callback.__name__}: response not sendable: '
+                                        f'{reason}')
+                return error_response(response, error_code,
+                                      f'internal error: response not sendable: {reason}')
+            return result
         return wrapper
     return decorate

@@ -91,6 +91,15 @@ def pearson(a: np.ndarray, b: np.ndarray, const_tol: float = CONST_TOL) -> np.nd
     return np.clip(rho, -1.0, 1.0)
 
 
+def shaped_reward(distances: np.ndarray, correlations: np.ndarray) -> np.ndarray:
+    """Eq. (9) while OTC != OCC: ``-sum_k d_k^0.5 + sum_k (((rho_k + 1) / 2)^0.5 - 1)``.
+
+    distances, correlations (..., K-1) -> (...,).
+    """
+    return (-np.sum(np.sqrt(distances), axis=-1)
+            + np.sum(np.sqrt((correlations + 1.0) / 2.0) - 1.0, axis=-1))
+
+
 def ocm_reward(current, target, *, r_final: float, pos_tol: float, ori_tol: float,
                const_tol: float = CONST_TOL) -> OCMResult:
     """OCM reward, equations (4)-(9), for a batch of current configurations.
@@ -136,8 +145,7 @@ def ocm_reward(current, target, *, r_final: float, pos_tol: float, ori_tol: floa
     ori_err = _norm(diff[..., 3:])
     rho = pearson(tv, cv, const_tol)               # eqs. (7), (8)
     matched = np.all((pos_err < pos_tol) & (ori_err < ori_tol), axis=-1)
-    shaped = (-np.sum(np.sqrt(distances), axis=-1)
-              + np.sum(np.sqrt((rho + 1.0) / 2.0) - 1.0, axis=-1))   # eq. (9)
+    shaped = shaped_reward(distances, rho)        # eq. (9)
     reward = np.where(matched, float(r_final), shaped)
     return OCMResult(reward, distances, rho, matched, pos_err, ori_err)
 
@@ -173,9 +181,18 @@ class OCMReward:
         return ocm_reward(current, self.target, r_final=t.r_final,
                           pos_tol=t.position_tolerance, ori_tol=t.orientation_tolerance)
 
-    def __call__(self, current) -> RewardTerms:
+    def __call__(self, current, resting=True) -> RewardTerms:
+        """Terms for configurations ``current`` (B, K, 7) or (K, 7).
+
+        ``resting`` (B,) or scalar bool: whether each scene's objects rest in place
+        (``markov.at_rest``: the gripper is open and holds nothing). OTC = OCC counts
+        as matched, and earns ``r_final``, only where it is True: a member hanging from
+        the cup at its target pose has not been placed.
+        """
         r = self.ocm(current)
-        return RewardTerms(r.reward, r.matched, r.distances, r.correlations)
+        matched = r.matched & np.asarray(resting, dtype=bool)
+        reward = np.where(matched, r.reward, shaped_reward(r.distances, r.correlations))
+        return RewardTerms(reward, matched, r.distances, r.correlations)
 
 
 class LinearReward(OCMReward):
@@ -183,10 +200,11 @@ class LinearReward(OCMReward):
 
     kind = 'linear'
 
-    def __call__(self, current) -> RewardTerms:
+    def __call__(self, current, resting=True) -> RewardTerms:
         r = self.ocm(current)
+        matched = r.matched & np.asarray(resting, dtype=bool)
         values = (self.task.linear_step_reward, self.task.linear_success_reward)
-        return RewardTerms(linear_reward(r.matched, values), r.matched, r.distances,
+        return RewardTerms(linear_reward(matched, values), matched, r.distances,
                            r.correlations)
 
 

@@ -29,6 +29,7 @@ import yaml
 
 from ocm_interfaces.msg import SceneState
 from ocm_interfaces.srv import ComputeReward, SetTask
+from ocm_learner.markov import at_rest
 from ocm_learner.msg_conversions import msg_to_scene, SceneConversionError
 from ocm_learner.node_config import declare_config, doc_field, guarded
 from ocm_learner.reward import make_reward_fn
@@ -126,7 +127,7 @@ class RewardNode(Node):
         except SceneConversionError as err:
             return self._fail(response, ComputeReward.Response.INVALID_SCENE, str(err))
         terms = make_reward_fn(self.config.reward, task, target)(
-            task.current_configuration(scene))
+            task.current_configuration(scene), at_rest(scene.held, scene.gripper_closed))
         response.success = True
         response.reward = float(terms.reward[0])
         response.task_complete = bool(terms.matched[0])

@@ -16,6 +16,7 @@ from .. import cell
 from ..markov import (
     absorbing_failure_cost,
     ARM_INIT,
+    at_rest,
     EXECUTION_FAILURES,
     MOVE,
     Outcome,
@@ -269,7 +270,7 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         poses[:, n, :3] = self.ee
         poses[:, n, 3:] = self.eeq
         self._reward.target = self.target
-        terms = self._reward(poses[:, self.members])
+        terms = self._reward(poses[:, self.members], at_rest(self.held, self.closed))
         penalty = (np.where(_PENALISED[outcome], self.task.invalid_action_penalty, 0.0)
                    + np.where(_EXEC_FAIL[outcome], self.task.execution_failure_penalty, 0.0))
         success = terms.matched.astype(bool)

@@ -1,0 +1,58 @@
+"""Bounds on everything that crosses a node boundary (ROS-free).
+
+Every node checks requests against these before doing any work, and every message or
+log line that echoes a request goes through :func:`clip_text`. The numbers are generous
+for any real use and small enough that a hostile peer cannot make a node allocate,
+compute or log much: an id is a short name, a task file a few kilobytes.
+"""
+from __future__ import annotations
+
+import math
+
+#: Longest object id, skill name, task name or path accepted (characters).
+MAX_NAME_CHARS = 256
+#: Largest task YAML text accepted in a request or read from a task file (bytes).
+MAX_TASK_YAML_BYTES = 64 * 1024
+#: Most objects in a scene message.
+MAX_OBJECTS = 64
+#: Longest part of a request quoted back in an error message or a log line.
+MAX_ECHO_CHARS = 80
+#: Positions (m) farther than this from the robot base on any axis are refused: the
+#: UR5 reaches 0.85 m, so this only rejects nonsense (1e300, a unit mistake).
+MAX_ABS_POSITION_M = 10.0
+#: Object sizes (m) must lie in (0, MAX_OBJECT_SIZE_M].
+MAX_OBJECT_SIZE_M = 2.0
+#: Largest skill time budget (s) a request may ask for.
+MAX_TIMEOUT_S = 3600.0
+#: Seeds are int64 on the wire; the reset seed must lie in [-1, MAX_SEED] (-1: next).
+MAX_SEED = 2**63 - 1
+
+
+def clip_text(value, limit: int = MAX_ECHO_CHARS) -> str:
+    """``repr``-like short form of a request value for messages and logs.
+
+    >>> clip_text('x' * 1000, 8)
+    "'xxxxxxxx...' (1000 chars)"
+    """
+    text = str(value)
+    if len(text) <= limit:
+        return repr(text)
+    return f'{text[:limit]!r}... ({len(text)} chars)'.replace("'...", "...'", 1)
+
+
+def check_name(value: str, what: str, limit: int = MAX_NAME_CHARS) -> str | None:
+    """None when ``value`` is an acceptable name, else the reason it is not."""
+    if len(value) > limit:
+        return f'{what} is {len(value)} characters long; the limit is {limit}'
+    if '\0' in value:
+        return f'{what} contains a NUL character'
+    return None
+
+
+def check_finite(value: float, what: str, low: float, high: float) -> str | None:
+    """None when ``low <= value <= high`` and finite, else the reason it is not."""
+    if not math.isfinite(value):
+        return f'{what} must be a finite number, got {value}'
+    if not low <= value <= high:
+        return f'{what} must lie in [{low:g}, {high:g}], got {value:g}'
+    return None
