@@ -10,6 +10,15 @@ import math
 
 import numpy as np
 
+from ocm_learner.limits import (
+    check_finite,
+    check_name,
+    clip_text,
+    MAX_ABS_POSITION_M,
+    MAX_OBJECT_SIZE_M,
+    MAX_OBJECTS,
+    QUATERNION_NORM_RANGE,
+)
 from ocm_learner.scene import Scene
 
 
@@ -61,34 +70,99 @@ def scene_to_msg(scene: Scene, shapes=None, colors=None, frame_id: str = 'base_l
     return msg
 
 
+def _checked_quaternion(q: np.ndarray, what: str) -> np.ndarray:
+    """A unit quaternion from a message's: all zero (the message default) is identity, a
+    norm in QUATERNION_NORM_RANGE is normalised, anything else refused."""
+    if not np.all(np.isfinite(q)):
+        raise SceneConversionError(f'{what} contains NaN or inf: {q.tolist()}')
+    norm = float(np.linalg.norm(q))
+    if norm == 0.0:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    low, high = QUATERNION_NORM_RANGE
+    if not low <= norm <= high:
+        raise SceneConversionError(f'{what} is not a rotation: norm {norm:.6g}, expected a '
+                                   f'unit quaternion (norms in [{low}, {high}] are normalised)')
+    return q / norm
+
+
+def _checked_position(p: np.ndarray, what: str) -> np.ndarray:
+    for axis, value in zip('xyz', p):
+        if not math.isfinite(value):
+            raise SceneConversionError(f'{what}.{axis} contains NaN or inf: {value}')
+        reason = check_finite(float(value), f'{what}.{axis}', -MAX_ABS_POSITION_M,
+                              MAX_ABS_POSITION_M)
+        if reason is not None:
+            raise SceneConversionError(f'{reason} m: outside the workspace by far')
+    return p
+
+
 def msg_to_scene(msg) -> Scene:
-    """ocm_interfaces/SceneState -> a validated Scene; SceneConversionError when invalid."""
-    ids = [o.id for o in msg.objects]
-    if not ids:
+    """ocm_interfaces/SceneState -> a validated Scene; SceneConversionError when invalid.
+
+    Checked, with a message that names the field: 1..MAX_OBJECTS objects with unique,
+    non-empty ids of at most MAX_NAME_CHARS characters; finite positions within
+    MAX_ABS_POSITION_M of the base on every axis; sizes all zero (the message default:
+    task sizes) or all in (0, MAX_OBJECT_SIZE_M]; hole sides in [0, MAX_OBJECT_SIZE_M];
+    quaternions all zero (identity) or of a norm in QUATERNION_NORM_RANGE (normalised);
+    a held object that is one of the objects. Echoed values are clipped.
+    """
+    objects = msg.objects
+    if not objects:
         raise SceneConversionError('scene has no objects')
-    poses = [pose_to_arrays(o.pose) for o in msg.objects]
-    sizes = [[o.size.x, o.size.y, o.size.z] for o in msg.objects]
-    # A message with unset sizes (all zero) means "task defaults"; keep the Scene default.
-    sizes_arg = None if all(not any(s) for s in sizes) else sizes
+    if len(objects) > MAX_OBJECTS:
+        raise SceneConversionError(f'scene has {len(objects)} objects; the limit is '
+                                   f'{MAX_OBJECTS}')
+    ids = []
+    for i, obj in enumerate(objects):
+        reason = check_name(obj.id, f'objects[{i}].id')
+        if reason is None and not obj.id:
+            reason = f'objects[{i}].id is empty'
+        if reason is None and obj.id in ids:
+            reason = f'objects[{i}].id {clip_text(obj.id)} is a duplicate'
+        if reason is not None:
+            raise SceneConversionError(reason)
+        ids.append(obj.id)
     held = None
     if msg.held_object_id:
         if msg.held_object_id not in ids:
             raise SceneConversionError(
-                f"held_object_id '{msg.held_object_id}' is not one of the objects {ids}")
+                f'held_object_id {clip_text(msg.held_object_id)} is not one of the objects '
+                f'{clip_text(ids, 200)}')
         held = ids.index(msg.held_object_id)
+    positions, quaternions = [], []
+    for i, obj in enumerate(objects):
+        p, q = pose_to_arrays(obj.pose)
+        what = f'objects[{i}] ({clip_text(obj.id)}).pose'
+        positions.append(_checked_position(p, f'{what}.position'))
+        quaternions.append(_checked_quaternion(q, f'{what}.orientation'))
     ee_position, ee_quaternion = pose_to_arrays(msg.ee_pose)
-    if not np.any(ee_quaternion):
-        ee_quaternion = np.array([1.0, 0.0, 0.0, 0.0])
-    quaternions = np.array([q for _, q in poses])
-    # An all-zero quaternion is the message default: read it as identity.
-    quaternions[~quaternions.any(axis=1)] = (1.0, 0.0, 0.0, 0.0)
-    values = [v for p, q in poses for v in (*p, *q)] + list(ee_position)
-    if not all(math.isfinite(v) for v in values):
-        raise SceneConversionError('scene contains NaN or inf values')
+    _checked_position(ee_position, 'ee_pose.position')
+    ee_quaternion = _checked_quaternion(ee_quaternion, 'ee_pose.orientation')
+    sizes = np.array([[o.size.x, o.size.y, o.size.z] for o in objects], dtype=np.float64)
+    hole_sides = np.array([o.hole_side for o in objects], dtype=np.float64)
+    # A message with unset sizes (all zero) means "task defaults"; keep the Scene default.
+    sizes_arg = None
+    if np.any(sizes != 0.0) or not np.all(np.isfinite(sizes)):
+        for i, size in enumerate(sizes):
+            for axis, value in zip('xyz', size):
+                what = f'objects[{i}] ({clip_text(ids[i])}).size.{axis}'
+                if not math.isfinite(value):
+                    raise SceneConversionError(f'{what} contains NaN or inf: {value}')
+                if not 0.0 < value <= MAX_OBJECT_SIZE_M:
+                    raise SceneConversionError(
+                        f'{what} must lie in (0, {MAX_OBJECT_SIZE_M:g}] m, got {value:g} '
+                        '(give the sizes of all objects, or of none for the task sizes)')
+        sizes_arg = sizes
+    for i, side in enumerate(hole_sides):
+        what = f'objects[{i}] ({clip_text(ids[i])}).hole_side'
+        if not math.isfinite(side):
+            raise SceneConversionError(f'{what} contains NaN or inf: {side}')
+        reason = check_finite(float(side), what, 0.0, MAX_OBJECT_SIZE_M)
+        if reason is not None:
+            raise SceneConversionError(f'{reason} m')
     try:
-        scene = Scene(tuple(ids), np.array([p for p, _ in poses]), quaternions, ee_position,
-                      ee_quaternion, bool(msg.gripper_closed), held, sizes_arg,
-                      [o.hole_side for o in msg.objects])
+        scene = Scene(tuple(ids), np.array(positions), np.array(quaternions), ee_position,
+                      ee_quaternion, bool(msg.gripper_closed), held, sizes_arg, hole_sides)
         return scene.validate()
     except ValueError as err:
         raise SceneConversionError(str(err)) from err

@@ -1,43 +1,68 @@
 """Reward node: the OCM reward of a scene against the active task, as ROS services.
 
 Topics: subscribes to ``ocm/scene`` (SceneState, transient-local) and keeps the first
-scene of every episode (``SceneState.episode``): that is the initial scene the target
-configuration's ``anchor: initial`` members refer to, so a world reset re-anchors it.
+scene of every episode: that is the initial scene the target configuration's
+``anchor: initial`` members refer to, so a world reset re-anchors it. An episode is
+named by ``(SceneState.world_id, SceneState.episode)``: the skill server draws a new
+world id at every start, so a restarted server's episode 0 is not the old episode 0.
+When scenes of a new world arrive, the anchors of the old one are dropped. A scene with
+an empty ``world_id`` (hand-written, or from a publisher that does not fill it) counts
+as one of the world now publishing on ``ocm/scene`` (none: the empty world); among
+such scenes a restart shows only when the episode counter goes backwards. One world
+publishes at a time: scenes of two worlds interleaved on ``ocm/scene`` drop the anchors
+at every switch.
 
 Services (names relative to the node's namespace):
 - ``ocm/set_task`` (ocm_interfaces/srv/SetTask): choose a built-in task, a task file or
   YAML text; optionally the initial scene that `anchor: initial` members refer to.
+  Task files are read only from the built-in tasks folder and the folders of the
+  ``task_dirs`` parameter; any other path is refused unread.
 - ``ocm/compute_reward`` (ocm_interfaces/srv/ComputeReward): OCM (or linear) reward,
-  task-complete flag, and the distance and Pearson correlation of every configuration
-  vector.
+  task-complete flag (configuration matched and the gripper open holding nothing), and
+  the distance and Pearson correlation of every configuration vector.
 
-Bad requests (unknown task, invalid YAML, unknown object id, NaN poses) get an error
-response with a code and a message; the node keeps serving.
+Bad requests (unknown task, a path outside the allowed folders, invalid or oversized
+YAML, unknown object ids, NaN or absurd poses and sizes) get an error response with a
+code and a short message; the node keeps serving. Every echo of a request is clipped.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
+import os
 import sys
 import threading
 
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-import yaml
 
 from ocm_interfaces.msg import SceneState
 from ocm_interfaces.srv import ComputeReward, SetTask
+from ocm_learner.limits import check_name, clip_text, MAX_ERROR_CHARS, MAX_TASK_YAML_BYTES
 from ocm_learner.markov import at_rest
 from ocm_learner.msg_conversions import msg_to_scene, SceneConversionError
 from ocm_learner.node_config import declare_config, doc_field, guarded
 from ocm_learner.reward import make_reward_fn
-from ocm_learner.task import load_task, task_from_dict, TaskValidationError
+from ocm_learner.task import (
+    load_allowed_task,
+    load_task,
+    parse_task_yaml,
+    TaskPathError,
+    TaskValidationError,
+)
 
 #: Latched state, as the skill server publishes it.
 LATCHED_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Reward functions the node offers.
+REWARDS = ('ocm', 'linear')
+
+#: Initial scenes remembered (the most recent episodes): a long session stays bounded.
+MAX_REMEMBERED_EPISODES = 8
 
 
 class UnknownObjectError(SceneConversionError):
@@ -48,8 +73,30 @@ class UnknownObjectError(SceneConversionError):
 class RewardNodeConfig:
     """Parameters of the reward node."""
 
-    task: str = doc_field('b', 'Task at start-up: a built-in name (a..d) or a task file.')
-    reward: str = doc_field('ocm', "Reward function: 'ocm' (the paper's) or 'linear'.")
+    task: str = doc_field(
+        'b', 'Task at start-up: a built-in name (a..d) or any task file. The operator '
+        'chooses it, so it is not limited to task_dirs (SetTask requests are).',
+        read_only=True)
+    reward: str = doc_field('ocm', "Reward function: 'ocm' (the paper's) or 'linear'.",
+                            choices=REWARDS)
+    task_dirs: str = doc_field(
+        '', "Folders, ':'-separated, whose .yaml task files SetTask may load besides the "
+        'built-in tasks (default: none, built-in tasks only).', read_only=True)
+
+
+def _clip(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """A message cut to ``limit`` characters (error responses and log lines)."""
+    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} chars)'
+
+
+def parse_task_dirs(value: str) -> list[str]:
+    """The folders of the ``task_dirs`` parameter (absolute); ValueError for a bad one."""
+    folders = []
+    for entry in filter(None, (e.strip() for e in value.split(':'))):
+        if not os.path.isdir(entry):
+            raise ValueError(f'parameter task_dirs: {clip_text(entry)} is not a folder')
+        folders.append(os.path.abspath(entry))
+    return folders
 
 
 class RewardNode(Node):
@@ -58,78 +105,112 @@ class RewardNode(Node):
     def __init__(self) -> None:
         super().__init__('reward_node')
         self.config = declare_config(self, RewardNodeConfig)
-        if self.config.reward not in ('ocm', 'linear'):
-            raise ValueError(f"parameter reward must be 'ocm' or 'linear', "
-                             f'not {self.config.reward!r}')
+        self._task_dirs = parse_task_dirs(self.config.task_dirs)
         self._lock = threading.Lock()
         self._task = load_task(self.config.task)
-        # Target configuration and the episode it is anchored to (None: not yet).
+        # Target configuration and the episode (world_id, episode) it is anchored to.
         self._target = None
-        self._target_episode = None
-        self._initial_scenes = {}  # episode -> first SceneState seen of it
+        self._target_key = None
+        self._initial_scenes = {}  # (world_id, episode) -> first Scene seen of it
+        self._world = None         # world id of the latest scene on ocm/scene
+        self._last_episode = None  # and its episode
         self.create_subscription(SceneState, 'ocm/scene', self._on_scene, LATCHED_STATE_QOS)
         self.create_service(SetTask, 'ocm/set_task', self._on_set_task)
         self.create_service(ComputeReward, 'ocm/compute_reward', self._on_compute_reward)
         self.get_logger().info(f'reward node ready: task {self._task.name}, '
-                               f'{self.config.reward} reward')
+                               f'{self.config.reward} reward, task files from the built-in '
+                               f'tasks and {self._task_dirs or "no other folder"}')
+
+    # -- episodes -------------------------------------------------------------------------
+    def _key(self, msg) -> tuple:
+        """(world_id, episode) of a scene; an empty world_id means the current world."""
+        return (msg.world_id or self._world or '', int(msg.episode))
 
     def _on_scene(self, msg: SceneState) -> None:
+        reason = check_name(msg.world_id, 'world_id')
+        try:
+            if reason is not None:
+                raise SceneConversionError(reason)
+            scene = msg_to_scene(msg)
+        except SceneConversionError as err:
+            self.get_logger().warning(f'ignored a scene on ocm/scene: {_clip(str(err))}',
+                                      throttle_duration_sec=5.0)
+            return
         with self._lock:
-            if msg.episode not in self._initial_scenes:
-                self._initial_scenes[msg.episode] = msg
-                # Keep only recent episodes: a long session must not grow without bound.
-                for old in sorted(self._initial_scenes)[:-8]:
-                    del self._initial_scenes[old]
+            world, episode = msg.world_id, int(msg.episode)
+            restarted = (self._world is not None and world == self._world == ''
+                         and episode < self._last_episode)
+            if self._world is not None and (world != self._world or restarted):
+                # A new world (a restarted skill server): its episodes are not the old ones.
+                self._initial_scenes.clear()
+                if self._target_key is not None and (self._target_key[0] != world
+                                                     or restarted):
+                    self._target = self._target_key = None
+                self.get_logger().info(f'scenes of a new world {clip_text(world)}: the '
+                                       'anchors of the previous one are dropped')
+            self._world, self._last_episode = world, episode
+            key = (world, episode)
+            if key not in self._initial_scenes:
+                self._initial_scenes[key] = scene
+                while len(self._initial_scenes) > MAX_REMEMBERED_EPISODES:
+                    del self._initial_scenes[next(iter(self._initial_scenes))]
 
+    # -- services -------------------------------------------------------------------------
     @guarded(SetTask.Response.INVALID_TASK)
     def _on_set_task(self, request: SetTask.Request, response: SetTask.Response):
         try:
-            if request.task_yaml.strip():
-                data = yaml.safe_load(request.task_yaml)
-                task = task_from_dict(data, source='<SetTask.task_yaml>')
+            text = request.task_yaml
+            if len(text) > MAX_TASK_YAML_BYTES or text.strip():
+                task = parse_task_yaml(text, source='<SetTask.task_yaml>')
             else:
-                task = load_task(request.task)
-            target, episode = None, None
+                task = load_allowed_task(request.task, self._task_dirs)
+            target, key = None, None
             if request.initial_scene.objects:
-                scene = self._scene_for(task, request.initial_scene)
-                target, episode = task.instantiate_target(scene), request.initial_scene.episode
-        except FileNotFoundError as err:
+                scene = self._checked_scene(request.initial_scene, 'initial_scene')
+                with self._lock:
+                    key = self._key(request.initial_scene)
+                target = task.instantiate_target(self._task_scene(task, scene))
+        except TaskPathError as err:
             return self._fail(response, SetTask.Response.UNKNOWN_TASK, str(err))
-        except (TaskValidationError, SceneConversionError, yaml.YAMLError, ValueError,
-                TypeError) as err:
+        except (TaskValidationError, SceneConversionError, ValueError, TypeError) as err:
             return self._fail(response, SetTask.Response.INVALID_TASK, str(err))
         with self._lock:
-            self._task, self._target, self._target_episode = task, target, episode
+            self._task, self._target, self._target_key = task, target, key
         response.success = True
         response.task_name = task.name
         response.object_ids = list(task.object_ids)
-        self.get_logger().info(f'task set to {task.name}')
+        self.get_logger().info(f'task set to {clip_text(task.name)}')
         return response
 
     @guarded(ComputeReward.Response.INVALID_SCENE)
     def _on_compute_reward(self, request: ComputeReward.Request,
                            response: ComputeReward.Response):
-        with self._lock:
-            task, target = self._task, self._target
-            anchored, initial = self._target_episode, self._initial_scenes.get(
-                request.scene.episode)
         try:
-            scene = self._scene_for(task, request.scene)
-            if target is None or anchored != request.scene.episode:
+            scene = self._checked_scene(request.scene, 'scene')
+            with self._lock:
+                task, target, anchored = self._task, self._target, self._target_key
+                key = self._key(request.scene)
+                initial = self._initial_scenes.get(key)
+            scene = self._task_scene(task, scene)
+            if target is None or anchored != key:
                 # A new episode: anchor to its first scene (from ocm/scene), else to this.
-                first = scene if initial is None else self._scene_for(task, initial)
+                first = scene if initial is None else self._task_scene(task, initial)
                 target = task.instantiate_target(first)
                 with self._lock:
                     if self._task is task:
-                        self._target, self._target_episode = target, request.scene.episode
+                        self._target, self._target_key = target, key
         except UnknownObjectError as err:
             return self._fail(response, ComputeReward.Response.UNKNOWN_OBJECT, str(err))
         except SceneConversionError as err:
             return self._fail(response, ComputeReward.Response.INVALID_SCENE, str(err))
         terms = make_reward_fn(self.config.reward, task, target)(
             task.current_configuration(scene), at_rest(scene.held, scene.gripper_closed))
+        reward = float(terms.reward[0])
+        if not math.isfinite(reward):
+            return self._fail(response, ComputeReward.Response.INVALID_SCENE,
+                              f'the reward of this scene is not finite ({reward})')
         response.success = True
-        response.reward = float(terms.reward[0])
+        response.reward = reward
         response.task_complete = bool(terms.matched[0])
         response.member_ids = list(task.member_ids[1:])
         response.distances = [float(v) for v in terms.distances[0]]
@@ -137,15 +218,23 @@ class RewardNode(Node):
         return response
 
     @staticmethod
-    def _scene_for(task, scene_msg):
+    def _checked_scene(msg, what: str):
+        """msg_to_scene, plus the world id (a short name): SceneConversionError if bad."""
+        reason = check_name(msg.world_id, f'{what}.world_id')
+        if reason is not None:
+            raise SceneConversionError(reason)
+        return msg_to_scene(msg)
+
+    @staticmethod
+    def _task_scene(task, scene):
         """Scene in the task's object order; every task object must be present."""
-        scene = msg_to_scene(scene_msg)
         missing = [i for i in task.object_ids if i not in scene.object_ids]
         extra = [i for i in scene.object_ids if i not in task.object_ids]
         if missing or extra:
             raise UnknownObjectError(
-                f'unknown object ids {extra} / missing objects {missing} for task '
-                f'{task.name} (objects {list(task.object_ids)})')
+                f'unknown object ids {clip_text(extra, 200)} / missing objects '
+                f'{clip_text(missing, 200)} for task {clip_text(task.name)} (objects '
+                f'{clip_text(list(task.object_ids), 400)})')
         order = [scene.object_ids.index(i) for i in task.object_ids]
         held = None if scene.held is None else order.index(scene.held)
         return task.make_scene(scene.positions[order], scene.quaternions[order],
@@ -153,6 +242,7 @@ class RewardNode(Node):
                                scene.gripper_closed, held)
 
     def _fail(self, response, code: int, message: str):
+        message = _clip(message)
         response.success = False
         response.error_code = code
         response.error_msg = message
@@ -161,16 +251,44 @@ class RewardNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
+    """Run the node until Ctrl-C (SIGINT) or SIGTERM: exit code 0; 2 for bad parameters.
+
+    rclpy.init installs the handlers of both signals: they shut the context down, which
+    ends spin(). Every callback is short (bounded inputs), so that happens at once. A
+    signal during start-up makes rclpy refuse to create what comes next on the shut-down
+    context: that is a stop too, not a failure.
+    """
     try:
+        _run(args)
+    except KeyboardInterrupt:
+        # Ctrl-C raises in whatever Python runs next: also inside the except or finally
+        # block of _run when the context went down first. The node is stopping anyway.
+        pass
+
+
+def _run(args) -> None:
+    node = None
+    initialised = False
+    try:
+        rclpy.init(args=args)
+        initialised = True
+        # Before the node: rclpy.spin would create its executor only after the start-up,
+        # and fail with a traceback if a SIGTERM had shut the context down meanwhile.
+        executor = SingleThreadedExecutor()
         node = RewardNode()
-        rclpy.spin(node)
+        rclpy.spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, FileNotFoundError, ParameterException) as err:
-        print(f'reward_node: {err}', file=sys.stderr)
-        sys.exit(2)
+    except Exception as err:  # noqa: BLE001 - sorted below; anything else is re-raised
+        if initialised and not rclpy.ok():
+            pass
+        elif not initialised or isinstance(err, (ValueError, FileNotFoundError,
+                                                 ParameterException)):
+            # Bad parameters or ROS arguments (rclpy.init refused them): say why, no trace.
+            print(f'reward_node: {_clip(str(err))}', file=sys.stderr)
+            sys.exit(2)
+        else:
+            raise
     finally:
         if node is not None:
             node.destroy_node()

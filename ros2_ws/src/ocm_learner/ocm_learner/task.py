@@ -52,12 +52,25 @@ from dataclasses import dataclass
 from functools import cached_property
 import importlib.resources
 import math
+import os
 from pathlib import Path
+import re
+import reprlib
+import stat
 
 import numpy as np
 import yaml
 
 from . import cell
+from .limits import (
+    check_name,
+    MAX_ECHO_CHARS,
+    MAX_ERROR_CHARS,
+    MAX_NAME_CHARS,
+    MAX_OBJECTS,
+    MAX_TASK_YAML_BYTES,
+    MAX_YAML_DEPTH,
+)
 from .scene import Scene
 
 SHAPES = ('cube', 'cylinder', 'holed_cube')
@@ -94,16 +107,50 @@ _QUAT_TOL = 1e-3
 
 #: Upper bound of ``placement.max_attempts`` (rejection-sampling tries per object).
 MAX_PLACEMENT_ATTEMPTS = 100_000
+#: Candidate positions drawn for one initial scene, over all objects and restarts, before
+#: giving up. Bounds the work of an infeasible placement (the load-time feasibility check
+#: runs inside the reward node's SetTask): 1 KB of YAML must not stall a node.
+MAX_PLACEMENT_CANDIDATES = 20_000
 
 
 class TaskValidationError(ValueError):
     """A task file is malformed. ``file``, ``field`` (dotted path) and ``problem``."""
 
     def __init__(self, file, field, problem):
-        self.file = str(file)
-        self.field = field
-        self.problem = problem
-        super().__init__(f'{self.file}: {field}: {problem}')
+        # Bounded: field paths and problems quote task content, which may be huge.
+        self.file = _clip(str(file), MAX_NAME_CHARS)
+        self.field = _clip(str(field), MAX_NAME_CHARS)
+        self.problem = _clip(str(problem), MAX_ERROR_CHARS)
+        super().__init__(f'{self.file}: {self.field}: {self.problem}')
+
+
+class TaskPathError(FileNotFoundError):
+    """A task name or path that cannot be used: unknown, not allowed, or not a task file."""
+
+
+#: File name endings of task files.
+YAML_SUFFIXES = ('.yaml', '.yml')
+
+# A built-in task name (as opposed to a path): 'b', 'task_b', 'B'.
+_TASK_NAME = re.compile(r'[A-Za-z0-9_-]+')
+
+
+def _clip(text: str, limit: int) -> str:
+    """``text`` cut to ``limit`` characters, saying how long it was."""
+    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} chars)'
+
+
+# Short, bounded reprs of values quoted in validation errors (a huge string or list from a
+# request must not come back whole, nor take long to format).
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = MAX_ECHO_CHARS
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
+_REPR.maxlevel = 3
+
+
+def _show(value) -> str:
+    """repr of ``value``, shortened for an error message."""
+    return _REPR.repr(value)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -320,25 +367,29 @@ class Task:
         n = self.n_objects
         lo = np.array([p.x[0], p.y[0]])
         hi = np.array([p.x[1], p.y[1]])
+        min_sep2 = p.min_separation ** 2
+        budget = MAX_PLACEMENT_CANDIDATES
         for _restart in range(20):
             xy = np.empty((n, 2))
             ok = True
             for i in range(n):
-                for _attempt in range(p.max_attempts):
+                for _attempt in range(min(p.max_attempts, budget)):
+                    budget -= 1
                     cand = np_random.uniform(lo, hi)
                     r = math.hypot(cand[0], cand[1])
                     if not cell.REACH_RADIUS_MIN <= r <= cell.REACH_RADIUS_MAX:
                         continue
-                    if i and np.min(np.linalg.norm(xy[:i] - cand, axis=1)) < p.min_separation:
+                    gap = xy[:i] - cand
+                    if i and np.min(np.einsum('ij,ij->i', gap, gap)) < min_sep2:
                         continue
                     xy[i] = cand
                     break
                 else:
                     ok = False
                     break
-            if ok:
+            if ok or budget <= 0:
                 break
-        else:
+        if not ok:
             raise RuntimeError(f'{self.source}: could not place {n} objects with '
                                f'min_separation {p.min_separation}')
         heights = self.heights
@@ -379,36 +430,214 @@ def available_tasks() -> list:
     return sorted(p.stem for p in tasks_dir().glob('*.yaml'))
 
 
+def _builtin_names() -> str:
+    """'a, b, c, d': the shipped tasks by their short names."""
+    return ', '.join(n[len('task_'):] if n.startswith('task_') else n
+                     for n in available_tasks())
+
+
 def _resolve_path(name_or_path) -> Path:
+    if not str(name_or_path).strip():
+        raise TaskPathError(f'no task given: name a built-in task ({_builtin_names()}) or a '
+                            'task file (.yaml)')
     path = Path(name_or_path)
-    if path.suffix in ('.yaml', '.yml') or path.exists():
-        if not path.is_file():
-            raise FileNotFoundError(f'task file {path} does not exist')
-        return path
+    if path.suffix in YAML_SUFFIXES or path.exists():
+        if path.is_file():
+            return path
+        if path.exists():
+            raise TaskPathError(f'{path} is not a task file (a regular .yaml file)')
+        raise TaskPathError(f'task file {path} does not exist')
     name = str(name_or_path).lower()
     if not name.startswith('task_'):
         name = f'task_{name}'
     path = tasks_dir() / f'{name}.yaml'
     if not path.is_file():
-        raise FileNotFoundError(f'unknown task {name_or_path!r}; shipped tasks: '
-                                f'{available_tasks()} (or give a path to a .yaml file)')
+        raise TaskPathError(f'unknown task {_show(name_or_path)}; shipped tasks: '
+                            f'{available_tasks()} (or give a path to a .yaml file)')
     return path
 
 
 def load_task(name_or_path) -> Task:
     """Load and validate a task: 'a'..'d', 'task_b', or a path to a YAML file.
 
-    A :class:`Task` is returned unchanged. Raises TaskValidationError on a bad file.
+    Any path is accepted: this is for the user's own command line (CLI, trainer, a node's
+    start-up parameter). Requests from the network go through :func:`load_allowed_task`.
+    A :class:`Task` is returned unchanged. Raises TaskValidationError on a bad file and
+    TaskPathError (a FileNotFoundError) when there is no such task.
     """
     if isinstance(name_or_path, Task):
         return name_or_path
     path = _resolve_path(name_or_path)
-    text = path.read_text()
+    return parse_task_yaml(read_task_text(path), source=str(path))
+
+
+# -- bounded reading and parsing ------------------------------------------------------------
+
+class _TaskYamlLoader(yaml.SafeLoader):
+    """yaml.SafeLoader without anchors and aliases and with a nesting limit.
+
+    Aliases let a few hundred bytes expand to gigabytes once walked or printed (the
+    "billion laughs"); a task file has no use for them. The nesting limit keeps the
+    recursive composer far from Python's recursion limit.
+    """
+
+    def __init__(self, stream) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, 'anchor', None):
+            raise yaml.composer.ComposerError(
+                None, None, 'YAML anchors and aliases (&name, *name) are not supported in '
+                'task files', event.start_mark)
+        if self._depth >= MAX_YAML_DEPTH:
+            raise yaml.composer.ComposerError(
+                None, None, f'nested deeper than {MAX_YAML_DEPTH} levels', event.start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def parse_task_yaml(text: str, source='<memory>') -> Task:
+    """Validate the YAML text of a task file and build the Task (bounded work).
+
+    Refused with TaskValidationError before any real work: more than MAX_TASK_YAML_BYTES,
+    YAML anchors or aliases, nesting deeper than MAX_YAML_DEPTH, more than MAX_OBJECTS
+    objects and distractors; after validation, a name or object id longer than
+    MAX_NAME_CHARS. Error messages quote at most a short part of the text.
+    """
+    if len(text) > MAX_TASK_YAML_BYTES or len(text.encode('utf-8', 'replace')) > \
+            MAX_TASK_YAML_BYTES:
+        raise TaskValidationError(source, '<file>', f'{len(text)} characters of YAML; the '
+                                                    f'limit is {MAX_TASK_YAML_BYTES} bytes')
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_TaskYamlLoader)  # noqa: S506 - a SafeLoader
     except yaml.YAMLError as exc:
-        raise TaskValidationError(path, '<file>', f'invalid YAML: {exc}') from None
-    return task_from_dict(data, source=str(path))
+        raise TaskValidationError(source, '<file>', f'invalid YAML: {exc}') from None
+    if isinstance(data, dict):
+        count = sum(len(data[k]) for k in ('objects', 'distractors')
+                    if isinstance(data.get(k), list))
+        if count > MAX_OBJECTS:
+            raise TaskValidationError(source, 'objects', f'{count} objects and distractors; '
+                                                         f'the limit is {MAX_OBJECTS}')
+    task = task_from_dict(data, source=source)
+    # Names travel in messages (SceneState ids, SetTask answers): keep them short.
+    n = len(task.objects)
+    for field, value in [('name', task.name)] + [
+            (f'objects[{i}].id' if i < n else f'distractors[{i - n}].id', oid)
+            for i, oid in enumerate(task.object_ids)]:
+        reason = check_name(value, 'the value')
+        if reason is not None:
+            raise TaskValidationError(source, field, reason)
+    return task
+
+
+def read_task_text(path) -> str:
+    """Text of a task file: a regular file of at most MAX_TASK_YAML_BYTES, UTF-8.
+
+    Never blocks and never reads more than the limit: a FIFO, a device (/dev/zero), a
+    directory or a socket is refused from its ``stat`` without opening it, and the file
+    is opened non-blocking and checked again on the open descriptor.
+    """
+    path = str(path)
+
+    def refuse(problem):
+        raise TaskPathError(f'task file {_clip(path, MAX_NAME_CHARS)}: {problem}')
+
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):
+            refuse('not a regular file')
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
+    except (OSError, ValueError) as err:
+        refuse(getattr(err, 'strerror', None) or str(err))
+    with os.fdopen(fd, 'rb') as f:
+        info = os.fstat(f.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            refuse('not a regular file')
+        if info.st_size > MAX_TASK_YAML_BYTES:
+            refuse(f'{info.st_size} bytes; the limit is {MAX_TASK_YAML_BYTES}')
+        data = f.read(MAX_TASK_YAML_BYTES + 1)
+    if len(data) > MAX_TASK_YAML_BYTES:
+        refuse(f'more than {MAX_TASK_YAML_BYTES} bytes')
+    try:
+        return data.decode('utf-8')
+    except UnicodeDecodeError as err:
+        raise TaskValidationError(path, '<file>', f'not UTF-8 text ({err.reason} at byte '
+                                                  f'{err.start})') from None
+
+
+def _inside(path: str, folder: str) -> bool:
+    return os.path.commonpath([path, folder]) == folder
+
+
+def resolve_task_request(task: str, task_dirs=(), dirs_param: str = 'task_dirs') -> Path:
+    """The task file a request names, if it may be read; TaskPathError otherwise.
+
+    Pure path logic for requests from the network (SetTask): nothing outside the allowed
+    folders is opened, and a path that names a place outside them is refused from its
+    text alone, so the answer is "not allowed" whether it exists or not. Allowed folders:
+    the built-in tasks folder and ``task_dirs``. ``task`` is a built-in task name ('b',
+    'task_b') or a path ending in .yaml/.yml; a relative path is looked up in each
+    allowed folder in turn. Symlinks and '..' are resolved (os.path.realpath) before the
+    check, so neither leads out.
+    ``dirs_param`` names the setting that lists ``task_dirs``, for the messages.
+    """
+    given = [os.path.abspath(tasks_dir())] + [os.path.abspath(d) for d in task_dirs]
+    folders = [os.path.realpath(d) for d in given]
+    builtin = folders[0]
+    shown = f'{builtin} or a folder of {dirs_param} ' + (
+        f'({[str(d) for d in task_dirs]})' if task_dirs else '(none set)')
+    names = _builtin_names()
+    task = str(task)
+    reason = check_name(task, 'the task name')
+    if reason is not None:
+        raise TaskPathError(f'{reason}')
+    if not task.strip():
+        raise TaskPathError(f'no task given: name a built-in task ({names}) or a task file '
+                            f'(.yaml) in {shown}')
+    if _TASK_NAME.fullmatch(task):
+        name = task.lower()
+        path = Path(builtin) / f'{name if name.startswith("task_") else "task_" + name}.yaml'
+        if path.is_file():
+            return path
+        raise TaskPathError(f'unknown task {_show(task)}; built-in tasks: {names} (or a task '
+                            f'file (.yaml) in {shown})')
+    # First by the names alone (no file system access at all), then with symlinks and '..'
+    # resolved: both must land inside an allowed folder.
+    lexical = [os.path.normpath(os.path.join(folder, task)) for folder in given]
+    lexical = [c for c in lexical if any(_inside(c, f) for f in given + folders)]
+    if not lexical:
+        raise TaskPathError(f'{_show(task)} is not allowed: task files must lie in {shown}')
+    if not task.endswith(YAML_SUFFIXES):
+        raise TaskPathError(f'{_show(task)} is not a task file: task files end in .yaml or '
+                            f'.yml and lie in {shown}')
+    for candidate in lexical:
+        real = os.path.realpath(candidate)
+        if not any(_inside(real, f) for f in folders):
+            # A symlink out of the folder (existing target or not: no oracle).
+            raise TaskPathError(f'{_show(task)} is not allowed: task files must lie in '
+                                f'{shown}')
+        try:
+            info = os.stat(real)
+        except OSError:
+            continue
+        if not real.endswith(YAML_SUFFIXES):
+            raise TaskPathError(f'{_show(task)} is not a task file: task files end in .yaml '
+                                f'or .yml and lie in {shown}')
+        if not stat.S_ISREG(info.st_mode):
+            raise TaskPathError(f'task file {_show(task)} is not a regular file')
+        return Path(real)
+    raise TaskPathError(f'task file {_show(task)} does not exist in {shown}')
+
+
+def load_allowed_task(task: str, task_dirs=(), dirs_param: str = 'task_dirs') -> Task:
+    """:func:`load_task` for requests from the network: only allowed folders, bounded."""
+    path = resolve_task_request(task, task_dirs, dirs_param)
+    return parse_task_yaml(read_task_text(path), source=str(path))
 
 
 class _Checker:
@@ -440,12 +669,12 @@ class _Checker:
 
     def string(self, value, field):
         if not isinstance(value, str) or not value:
-            self.fail(field, f'expected a non-empty string, got {value!r}')
+            self.fail(field, f'expected a non-empty string, got {_show(value)}')
         return value
 
     def number(self, value, field, *, positive=False, nonneg=False):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(field, f'expected a number, got {type(value).__name__} {value!r}')
+            self.fail(field, f'expected a number, got {type(value).__name__} {_show(value)}')
         value = float(value)
         if not math.isfinite(value):
             self.fail(field, f'expected a finite number, got {value}')
@@ -457,14 +686,14 @@ class _Checker:
 
     def integer(self, value, field, *, positive=False):
         if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(field, f'expected an integer, got {type(value).__name__} {value!r}')
+            self.fail(field, f'expected an integer, got {type(value).__name__} {_show(value)}')
         if positive and value <= 0:
             self.fail(field, f'must be > 0, got {value}')
         return value
 
     def boolean(self, value, field):
         if not isinstance(value, bool):
-            self.fail(field, f'expected true or false, got {value!r}')
+            self.fail(field, f'expected true or false, got {_show(value)}')
         return value
 
     def vector(self, value, n, field):
@@ -497,7 +726,7 @@ def _object(chk, raw, field) -> ObjectSpec:
         chk.fail(f'{field}.id', f'{EE_ID!r} is reserved for the end effector')
     shape = chk.string(chk.get(raw, 'shape', field), f'{field}.shape')
     if shape not in SHAPES:
-        chk.fail(f'{field}.shape', f'unknown shape {shape!r} (known: {list(SHAPES)})')
+        chk.fail(f'{field}.shape', f'unknown shape {_show(shape)} (known: {list(SHAPES)})')
     color = chk.string(chk.get(raw, 'color', field), f'{field}.color')
     if 'rgba' in raw:
         rgba = chk.vector(raw['rgba'], 4, f'{field}.rgba')
@@ -506,7 +735,7 @@ def _object(chk, raw, field) -> ObjectSpec:
     elif color in COLORS:
         rgba = COLORS[color]
     else:
-        chk.fail(f'{field}.color', f'unknown colour {color!r} (known: {sorted(COLORS)}; '
+        chk.fail(f'{field}.color', f'unknown colour {_show(color)} (known: {sorted(COLORS)}; '
                                    'or give rgba)')
     dims = dict(DEFAULT_DIMENSIONS[shape])
     if 'dimensions' in raw:
@@ -574,13 +803,13 @@ def _member(chk, mid, raw, field, ids) -> MemberSpec:
     if 'anchor' in raw:
         anchor = raw['anchor']
         if anchor != 'initial':
-            chk.fail(f'{field}.anchor', f"only 'initial' is supported, got {anchor!r}")
+            chk.fail(f'{field}.anchor', f"only 'initial' is supported, got {_show(anchor)}")
         if 'quaternion' in raw or 'offset' in raw:
             chk.fail(field, 'an anchored member takes neither offset nor quaternion')
     elif 'relative_to' in raw:
         relative_to = chk.string(raw['relative_to'], f'{field}.relative_to')
         if relative_to not in ids and relative_to != EE_ID:
-            chk.fail(f'{field}.relative_to', f'unknown object id {relative_to!r} '
+            chk.fail(f'{field}.relative_to', f'unknown object id {_show(relative_to)} '
                                               f'(known: {sorted(ids)})')
         if relative_to == mid:
             chk.fail(f'{field}.relative_to', 'a member cannot be relative to itself')
@@ -604,11 +833,12 @@ def _target(chk, raw, ids):
     for mid, m in members_raw.items():
         mid = str(mid)
         if mid not in ids and mid != EE_ID:
-            chk.fail(f'target.members.{mid}', f'unknown object id {mid!r} '
+            chk.fail(f'target.members.{mid}', f'unknown object id {_show(mid)} '
                                              f'(known: {sorted(ids)} and {EE_ID!r})')
         members[mid] = _member(chk, mid, m, f'target.members.{mid}', ids)
     if ref not in members:
-        chk.fail('target.reference', f'{ref!r} is not one of the members {list(members)}')
+        chk.fail('target.reference',
+                 f'{_show(ref)} is not one of the members {_show(list(members))}')
     if len(members) < 2:
         chk.fail('target.members', 'need the reference and at least one more member')
     # relative_to chains must end in an anchor, an absolute member or a non-member.
@@ -647,7 +877,7 @@ def task_from_dict(data, source='<memory>') -> Task:
     for i, oid in enumerate(ids):
         if oid in ids[:i]:
             where = f'objects[{i}]' if i < len(objects) else f'distractors[{i - len(objects)}]'
-            chk.fail(f'{where}.id', f'duplicate object id {oid!r}')
+            chk.fail(f'{where}.id', f'duplicate object id {_show(oid)}')
     placement = _placement(chk, chk.get(data, 'placement', ''), objects + distractors)
     ref, members = _target(chk, chk.get(data, 'target', ''), set(ids))
 
