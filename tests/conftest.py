@@ -2,8 +2,8 @@
 
 ROS fixtures (see tests/harness):
 - ``ros_domain``: a DDS domain id held exclusively for the test.
-- ``ros_env``: environment for child processes (domain, loopback-only Fast DDS profile,
-  LOCALHOST discovery, a marker that finds leaked processes).
+- ``ros_env``: environment for child processes (domain, the loopback-only DDS settings of
+  ``ocm_bringup.dds``, a marker that finds leaked processes).
 - ``ros_session``: an ``ocm_bringup.client.RosSession`` (own context, node, executor in a
   background thread) on the test's domain, torn down in order.
 - ``launch``: starts ``ocm run <pkg> <exe>`` processes and always stops them; after the
@@ -28,11 +28,12 @@ for package in ('ocm_learner', 'ocm_sim', 'ocm_skills', 'ocm_perception', 'ocm_b
     if path not in sys.path:
         sys.path.append(path)
 
-# Isolation for anything in this process that initialises rclpy.
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(FASTDDS_PROFILE)
-os.environ['FASTDDS_DEFAULT_PROFILES_FILE'] = str(FASTDDS_PROFILE)
-os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+# Isolation for anything in this process that initialises rclpy: 127.0.0.1 only, whatever
+# the calling shell set (tests never open DDS up, so OCM_DDS=network is dropped too).
+from ocm_bringup import dds  # noqa: E402 - needs the source paths above
+
+os.environ.pop(dds.OPT_OUT_VARIABLE, None)
+dds.apply_loopback(os.environ, FASTDDS_PROFILE)
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 
@@ -57,12 +58,9 @@ def ros_domain():
 @pytest.fixture
 def ros_env(ros_domain, tmp_path):
     """Environment for node processes of this test."""
-    env = dict(os.environ)
+    env = dds.loopback_env(os.environ, FASTDDS_PROFILE)
     env.update({
         'ROS_DOMAIN_ID': str(ros_domain),
-        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
-        'FASTRTPS_DEFAULT_PROFILES_FILE': str(FASTDDS_PROFILE),
-        'FASTDDS_DEFAULT_PROFILES_FILE': str(FASTDDS_PROFILE),
         'OCM_TEST_PROCESS': uuid.uuid4().hex,
         'PYTHONUNBUFFERED': '1',
         'ROS_LOG_DIR': str(tmp_path / 'ros_log'),

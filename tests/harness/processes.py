@@ -6,7 +6,6 @@ inherit it, so `find_marked_processes(token)` finds grandchildren too.
 from __future__ import annotations
 
 import os
-import threading
 import time
 
 from ocm_bringup.processes import NodeProcess  # noqa: F401 - re-exported for the tests
@@ -32,11 +31,10 @@ def find_marked_processes(token: str) -> list[int]:
 
 
 def wait_until(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
-    """True as soon as predicate() holds, False after timeout_s (waits on an Event)."""
-    tick = threading.Event()
+    """Poll predicate() every period_s: True once it holds, False after timeout_s."""
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > deadline:
             return False
-        tick.wait(period_s)
+        time.sleep(period_s)
     return True

@@ -42,6 +42,24 @@ def test_demo_trains_and_solves_task_a_on_the_simulated_ur5_over_ros(ros_env, tm
     # The policy reaches the blue cube in physics, through ExecuteSkill goals.
     assert re.search(r'move\s+blue_cube\s+ok', out), out[-3000:]
     assert 'done: 2/2 episodes solved in physics over ROS' in out, out[-3000:]
+    logs = tmp_path / 'runs' / 'task_a_mappo_ocm_s0' / 'node_logs'
+    assert f'node logs in {logs}' in out
+    assert (logs / 'skill_server.log').stat().st_size > 0
+
+
+def test_demo_keeps_the_node_logs_in_its_run_folder(ros_env, tmp_path):
+    """Not in a temporary folder that nobody removes (the old /tmp/ocm_graph_*)."""
+    env = {k: v for k, v in ros_env.items() if k != 'ROS_LOG_DIR'}
+    run_dir = tmp_path / 'runs'
+    code, out = _run_demo(env, ['--task', 'a', '--backend', 'abstract', '--episodes', '10',
+                                '--test-episodes', '1', '--run-dir', str(run_dir)], 300)
+    assert code == 0, out[-3000:]
+    logs = run_dir / 'task_a_mappo_ocm_s0' / 'node_logs'
+    assert f'node logs in {logs}' in out, out[-2000:]
+    for node in ('skill_server', 'reward_node'):
+        assert 'ready' in (logs / f'{node}.log').read_text(), node
+    # ROS's own log files go there too, not to ~/.ros/log.
+    assert any((logs / 'ros').iterdir())
 
 
 def test_demo_rejects_bad_arguments_with_a_clear_error(ros_env, tmp_path):
@@ -51,6 +69,30 @@ def test_demo_rejects_bad_arguments_with_a_clear_error(ros_env, tmp_path):
     code, out = _run_demo(ros_env, ['--task', 'a', '--run-dir', str(tmp_path),
                                     '--set', 'no_such_field=1'], 120)
     assert code == 2 and 'no_such_field' in out and 'Traceback' not in out
+
+
+def test_graph_runner_writes_node_logs_to_runs_graph_by_default(ros_env, tmp_path):
+    env = {k: v for k, v in ros_env.items() if k != 'ROS_LOG_DIR'}
+    proc = subprocess.Popen([sys.executable, '-m', 'ocm_bringup.cli', 'graph', '--task', 'b',
+                             '--backend', 'abstract'], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    try:
+        line = ''
+        while 'ocm graph up' not in line:
+            line = proc.stdout.readline()
+            assert line, 'graph runner exited before it was up'
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    folders = list((tmp_path / 'runs' / 'graph').iterdir())
+    assert len(folders) == 1 and re.fullmatch(r'\d{8}-\d{6}', folders[0].name), folders
+    assert f'logs in runs/graph/{folders[0].name}' in line, line
+    for node in ('skill_server', 'reward_node'):
+        assert 'ready' in (folders[0] / f'{node}.log').read_text(), node
+    assert any((folders[0] / 'ros').iterdir())
 
 
 def test_graph_runner_stops_its_nodes_on_sigterm(ros_env, tmp_path):

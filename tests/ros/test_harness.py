@@ -220,7 +220,8 @@ def test_node_processes_stop_on_ctrl_c_and_leave_nothing(launch, ros_session):
     assert proc.pid not in find_marked_processes(proc.env['OCM_TEST_PROCESS'])
 
 
-def test_a_peer_that_dies_gives_a_clear_error_not_a_hang(launch, ros_session, ros_env):
+def test_a_peer_that_dies_gives_a_clear_error_not_a_hang(launch, ros_session, ros_env,
+                                                          tmp_path):
     """Kill the skill server: the next call fails fast, and the graph runner names it."""
     import signal
 
@@ -232,13 +233,15 @@ def test_a_peer_that_dies_gives_a_clear_error_not_a_hang(launch, ros_session, ro
     proc.signal(signal.SIGKILL)
     proc.popen.wait(10.0)
     start = time.monotonic()
-    # DDS may still list the dead server for a while: then the call times out instead.
-    with pytest.raises(RosCallError, match='not available|no answer within 2.0 s'):
+    # DDS may still list the dead server for up to its 2 s lease: then the call is sent
+    # and ends when the server leaves the graph, with "server died", not at the timeout.
+    with pytest.raises(RosCallError, match='not available|server died'):
         ros_session.call_service(RunSkill, '/ocm/run_skill', RunSkill.Request(skill='arm_init'),
-                                 timeout_s=2.0, wait_s=2.0)
+                                 timeout_s=30.0, wait_s=2.0)
     assert time.monotonic() - start < 10.0
 
-    graph = Graph(GraphConfig(task='b', backend='abstract'), env=ros_env)
+    graph = Graph(GraphConfig(task='b', backend='abstract', log_dir=str(tmp_path)),
+                  env=ros_env)
     with graph:
         graph.start(ros_session)
         graph.processes['reward_node'].signal(signal.SIGKILL)
@@ -289,9 +292,11 @@ def test_ctrl_c_while_a_skill_runs_stops_the_skill_server_cleanly(launch, ros_se
     client = ActionClient(ros_session.node, ExecuteSkill, '/ocm/execute_skill',
                           callback_group=ros_session.callback_group)
     assert client.wait_for_server(timeout_sec=10.0)
-    client.send_goal_async(ExecuteSkill.Goal(skill='pick', object_id='yellow_cube'))
-    time.sleep(0.15)  # let the pick start moving the arm, then Ctrl-C the node
-    code = proc.stop()
+    moving = threading.Event()  # set by the first feedback: the pick moves the arm
+    client.send_goal_async(ExecuteSkill.Goal(skill='pick', object_id='yellow_cube'),
+                           feedback_callback=lambda _msg: moving.set())
+    assert moving.wait(30.0), 'the pick sent no feedback'
+    code = proc.stop()  # Ctrl-C while the skill runs
     client.destroy()
     log = proc.output()
     assert code == 0, log

@@ -2,8 +2,11 @@
 <!--
   Loopback-only Fast DDS profile: one UDPv4 transport whitelisted to 127.0.0.1, builtin
   transports (incl. shared memory and the multicast default) off, 127.0.0.1 as the only
-  metatraffic locator and initial peer. With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a
-  per-run ROS_DOMAIN_ID nothing leaves this machine.
+  metatraffic locator and initial peer, and a short participant lease.
+  Use it with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (scripts/env.sh,
+  ocm_bringup/dds.py): with LOCALHOST, rmw_fastrtps adds a shared-memory transport, a
+  UDPv4 transport without whitelist and an any-address locator to this profile, and the
+  node binds 0.0.0.0 and every interface. See docs/networking.md.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -23,6 +26,18 @@
         </userTransports>
         <useBuiltinTransports>false</useBuiltinTransports>
         <builtin>
+          <discovery_config>
+            <!-- A participant that sends nothing for 2 s is dropped from the graph (Fast DDS
+                 default: 20 s), so clients notice a killed server within a few seconds.
+                 Each participant announces itself every 0.5 s to stay listed. -->
+            <leaseDuration>
+              <sec>2</sec>
+            </leaseDuration>
+            <leaseAnnouncement>
+              <sec>0</sec>
+              <nanosec>500000000</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
           <metatrafficUnicastLocatorList>
             <locator>
               <udpv4>

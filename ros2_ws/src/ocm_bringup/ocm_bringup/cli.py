@@ -8,12 +8,18 @@ the learner's train / evaluate / experiment commands.
         "{skill: move, object_id: blue_cube}" --feedback
     ocm train --task a --algo mappo --reward ocm --seed 0
 
+A request value the message type cannot hold (a string for a number, an integer out of
+its type's range, a float beyond float32) is refused with a one-line error and exit code
+2; a call that gets no answer (no server, server died, timeout) exits with 1. Every ROS
+command runs with loopback-only DDS (`ocm_bringup.dds`) unless ``OCM_DDS=network``.
+
 With a full ROS install the same nodes run with ``ros2 run`` and the same calls work with
 ``ros2 service call`` / ``ros2 action send_goal``.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -39,6 +45,17 @@ def find_executable(package: str, executable: str) -> str:
     return path
 
 
+def _seconds(text: str) -> float:
+    """argparse type of a timeout: a positive number of seconds (inf: wait for ever)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number of seconds: {text!r}') from None
+    if math.isnan(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f'must be positive, got {text!r}')
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='ocm', description='Run ocm nodes, call their services and actions, train.')
@@ -55,7 +72,9 @@ def _parser() -> argparse.ArgumentParser:
     call.add_argument('name')
     call.add_argument('type', help='e.g. ocm_interfaces/srv/RunSkill')
     call.add_argument('values', nargs='?', default='', help='request as YAML')
-    call.add_argument('--timeout', type=float, default=120.0, help='seconds to wait')
+    call.add_argument('--timeout', type=_seconds, default=120.0,
+                      help='seconds to wait for the answer (default 120; a server that '
+                      'dies is noticed within a few seconds)')
 
     action = sub.add_parser('action', help='send an action goal')
     action_sub = action.add_subparsers(dest='verb', required=True)
@@ -63,8 +82,13 @@ def _parser() -> argparse.ArgumentParser:
     send.add_argument('name')
     send.add_argument('type', help='e.g. ocm_interfaces/action/ExecuteSkill')
     send.add_argument('values', nargs='?', default='', help='goal as YAML')
-    send.add_argument('-f', '--feedback', action='store_true', help='print feedback')
-    send.add_argument('--timeout', type=float, default=300.0, help='seconds to wait')
+    send.add_argument('-f', '--feedback', action='store_true',
+                      help='print each feedback message on one line')
+    send.add_argument('-v', '--verbose', action='store_true',
+                      help='print the whole result, including the scene')
+    send.add_argument('--timeout', type=_seconds, default=300.0,
+                      help='seconds to wait for the result (default 300; a server that '
+                      'dies is noticed within a few seconds)')
 
     for name in _LEARNER_COMMANDS:
         p = sub.add_parser(name, help=f'learner {name} (see: ocm {name} --help)',
@@ -76,35 +100,31 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _typed_message(args: argparse.Namespace, part: str, kind: str, prog: str):
+def _typed_message(args: argparse.Namespace, part: str, prog: str):
     """(interface type, its ``part`` message filled from the YAML values), or (None, None)
-    after printing a clear error."""
-    from ocm_bringup.message_yaml import (
-        import_interface,
-        MessageFieldError,
-        parse_yaml_values,
-        set_message_fields,
-    )
+    after printing a one-line error."""
+    from ocm_bringup.message_yaml import build_message, MessageFieldError
 
     try:
-        interface = import_interface(args.type)
-        if not hasattr(interface, part):
-            raise MessageFieldError(f"'{args.type}' is not {kind} type")
-        return interface, set_message_fields(getattr(interface, part)(),
-                                             parse_yaml_values(args.values))
-    except MessageFieldError as err:
+        return build_message(args.type, part, args.values)
+    except (MessageFieldError, TypeError, ValueError, AttributeError) as err:
         print(f'{prog}: {err}', file=sys.stderr)
         return None, None
+
+
+def _clip_line(text: str, limit: int = 400) -> str:
+    """A request echo cut to ``limit`` characters (a 1 MB string stays off the screen)."""
+    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} characters)'
 
 
 def _service_call(args: argparse.Namespace) -> int:
     from ocm_bringup.client import RosCallError, RosSession
     from ocm_bringup.message_yaml import message_to_flow_yaml, message_to_yaml
 
-    srv_type, request = _typed_message(args, 'Request', 'a service', 'ocm service call')
+    srv_type, request = _typed_message(args, 'Request', 'ocm service call')
     if request is None:
         return 2
-    print('requester: making request:', message_to_flow_yaml(request))
+    print('requester: making request:', _clip_line(message_to_flow_yaml(request)))
     with RosSession('ocm_cli_service_call') as session:
         try:
             response = session.call_service(srv_type, args.name, request,
@@ -121,13 +141,14 @@ def _action_send_goal(args: argparse.Namespace) -> int:
     from ocm_bringup.client import RosCallError, RosSession
     from ocm_bringup.message_yaml import message_to_flow_yaml, message_to_yaml
 
-    action_type, goal = _typed_message(args, 'Goal', 'an action', 'ocm action send_goal')
+    action_type, goal = _typed_message(args, 'Goal', 'ocm action send_goal')
     if goal is None:
         return 2
-    print('Sending goal:', message_to_flow_yaml(goal))
+    print('Sending goal:', _clip_line(message_to_flow_yaml(goal)))
 
     def on_feedback(feedback: object) -> None:
-        print('Feedback:', message_to_flow_yaml(feedback), flush=True)
+        print('Feedback:', message_to_flow_yaml(feedback, brief=not args.verbose),
+              flush=True)
 
     with RosSession('ocm_cli_send_goal') as session:
         try:
@@ -141,14 +162,18 @@ def _action_send_goal(args: argparse.Namespace) -> int:
     names = {v: k[len('STATUS_'):] for k, v in vars(GoalStatus).items()
              if k.startswith('STATUS_') and isinstance(v, int)}
     print('Result:')
-    print(message_to_yaml(result), end='')
+    print(message_to_yaml(result, brief=not args.verbose), end='')
     print(f'Goal finished with status: {names.get(status, status)}')
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ocm`` console script."""
+    from ocm_bringup.dds import apply_loopback
+
     argv = list(sys.argv[1:] if argv is None else argv)
+    # Before any rclpy context exists here or in a node started by `run` (execv keeps it).
+    apply_loopback(os.environ)
     if argv and argv[0] in _LEARNER_COMMANDS:
         from ocm_learner.cli import main as learner_main
         return learner_main(argv)

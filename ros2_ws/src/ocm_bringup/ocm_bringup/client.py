@@ -1,8 +1,13 @@
 """Client helpers that hide the rclpy goal/result plumbing (as nav2_simple_commander does).
 
 `RosSession` owns an rclpy context, one node and an executor spinning in a background
-thread; calls wait on `threading.Event`s set by future callbacks, never on sleeps, and every
-wait has a timeout. `SkillClient` adds the ocm services and the ExecuteSkill action on top.
+thread. A call waits on a `threading.Event` set by its future's done-callback, in slices of
+`POLL_S`; between slices it checks that the server is still there (still in the ROS graph
+and, when the caller started it and says so, its process still running). A server that
+dies ends the wait with `ServerDiedError` within a few seconds (the loopback Fast DDS
+profile drops a silent participant after 2 s) instead of at the timeout, and no wait
+outlasts the caller's timeout. `SkillClient` adds the ocm services and the ExecuteSkill
+action on top.
 
     with RosSession('my_client') as session:
         skills = SkillClient(session)
@@ -13,7 +18,8 @@ wait has a timeout. `SkillClient` adds the ocm services and the ExecuteSkill act
 from __future__ import annotations
 
 import threading
-from typing import Any, Callable
+import time
+from typing import Any, Callable, Mapping
 
 import rclpy
 from rclpy.action import ActionClient
@@ -23,21 +29,116 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
+#: Seconds between checks that the server is still there while a call waits.
+POLL_S = 0.1
+#: A server missing from the graph this long counts as dead (rides over a discovery blip).
+GONE_CONFIRM_S = 0.5
+
 
 class RosCallError(RuntimeError):
     """A service or action call did not produce a response (no server, timeout, rejected)."""
 
 
-def wait_future(future: Future, timeout_s: float, what: str) -> Any:
-    """Block until ``future`` is done (spun elsewhere) and return its result."""
+class ServerDiedError(RosCallError):
+    """The server went away while a call waited for its answer."""
+
+
+class ServerWatch:
+    """Says why a server is gone, or None while it is there.
+
+    Args:
+        in_graph: True while the ROS graph still offers the server (``service_is_ready``,
+            ``server_is_ready``).
+        process_alive: True while the server's process runs, when the caller started it.
+    """
+
+    def __init__(self, in_graph: Callable[[], bool],
+                 process_alive: Callable[[], bool] | None = None) -> None:
+        self._in_graph = in_graph
+        self._process_alive = process_alive
+        self._missing_since: float | None = None
+
+    def __call__(self) -> str | None:
+        if self._process_alive is not None and not self._process_alive():
+            return 'its process exited'
+        if self._in_graph():
+            self._missing_since = None
+            return None
+        now = time.monotonic()
+        if self._missing_since is None:
+            self._missing_since = now
+        elif now - self._missing_since >= GONE_CONFIRM_S:
+            return 'it left the ROS graph'
+        return None
+
+
+def _check_seconds(name: str, value: float) -> None:
+    """A wait bound must be a number >= 0 (inf: no bound); NaN would wait for ever."""
+    if not value >= 0.0:
+        raise ValueError(f'{name} must be a number of seconds >= 0, got {value!r}')
+
+
+def wait_future(future: Future, timeout_s: float, what: str,
+                gone: Callable[[], str | None] | None = None) -> Any:
+    """Block until ``future`` is done (spun elsewhere) and return its result.
+
+    Waits on an Event set by the future's done-callback, in slices of POLL_S; between
+    slices ``gone()`` (e.g. a `ServerWatch`) may end the wait with `ServerDiedError`.
+    After ``timeout_s`` it raises `RosCallError`; either way the future is cancelled.
+    """
     done = threading.Event()
     future.add_done_callback(lambda _f: done.set())
-    if not done.wait(timeout_s):
-        future.cancel()
-        raise RosCallError(f'{what}: no answer within {timeout_s:.1f} s')
+    start = time.monotonic()
+    deadline = start + timeout_s
+    while not done.wait(max(0.0, min(POLL_S, deadline - time.monotonic()))):
+        reason = gone() if gone is not None else None
+        if future.done():
+            break
+        if reason:
+            future.cancel()
+            raise ServerDiedError(f'{what}: server died while waiting for the answer '
+                                  f'({reason}, noticed after '
+                                  f'{time.monotonic() - start:.1f} s)')
+        if time.monotonic() >= deadline:
+            future.cancel()
+            raise RosCallError(f'{what}: no answer within {timeout_s:.1f} s')
+    if future.cancelled():
+        raise RosCallError(f'{what}: the call was cancelled')
     if future.exception() is not None:
         raise RosCallError(f'{what}: {future.exception()}')
     return future.result()
+
+
+class _ActionClient(ActionClient):
+    """An ActionClient that records each request before its response can be handled.
+
+    rclpy 7.1 sends a goal, result or cancel request and only then records its sequence
+    number. A response that the executor thread takes in between is dropped ("Ignoring
+    unexpected goal response") and its future never completes (ros2/rclpy#1123; upstream
+    fixed it with a lock, ros2/rclpy#1308). The same here: a request is sent and recorded
+    under one lock, and a response is handled only once that lock is free.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._request_lock = threading.Lock()
+
+    def send_goal_async(self, *args: Any, **kwargs: Any) -> Future:
+        with self._request_lock:
+            return super().send_goal_async(*args, **kwargs)
+
+    def _get_result_async(self, goal_handle: Any) -> Future:
+        with self._request_lock:
+            return super()._get_result_async(goal_handle)
+
+    def _cancel_goal_async(self, goal_handle: Any) -> Future:
+        with self._request_lock:
+            return super()._cancel_goal_async(goal_handle)
+
+    async def execute(self, taken_data: Any) -> None:
+        with self._request_lock:  # a request being sent is recorded once this returns
+            pass
+        await super().execute(taken_data)
 
 
 def _type_name(interface: Any) -> str:
@@ -95,24 +196,32 @@ class RosSession:
                     self._clients[key] = self.node.create_client(
                         interface, name, callback_group=self.callback_group)
                 else:
-                    self._clients[key] = ActionClient(
+                    self._clients[key] = _ActionClient(
                         self.node, interface, name, callback_group=self.callback_group)
             return self._clients[key]
 
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float,
                  period_s: float = 0.02) -> bool:
-        """Poll ``predicate`` on an Event with a bounded wait; True once it holds."""
-        tick = threading.Event()
-        deadline = self.node.get_clock().now().nanoseconds + int(timeout_s * 1e9)
+        """Poll ``predicate`` every ``period_s``: True once it holds, False after
+        ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
         while not predicate():
-            if self.node.get_clock().now().nanoseconds > deadline:
+            if time.monotonic() > deadline:
                 return False
-            tick.wait(period_s)
+            time.sleep(period_s)
         return True
 
     def call_service(self, srv_type: Any, name: str, request: Any,
-                     timeout_s: float = 10.0, wait_s: float = 5.0) -> Any:
-        """Call a service and return the response; raise RosCallError on no answer."""
+                     timeout_s: float = 10.0, wait_s: float = 5.0,
+                     process_alive: Callable[[], bool] | None = None) -> Any:
+        """Call a service and return the response.
+
+        Waits up to ``wait_s`` for the server to appear, then up to ``timeout_s`` for the
+        answer. Raises `ServerDiedError` when the server leaves the graph (or
+        ``process_alive()`` turns False) meanwhile, `RosCallError` on no answer.
+        """
+        _check_seconds('timeout_s', timeout_s)
+        _check_seconds('wait_s', wait_s)
         try:
             client = self._client('service', srv_type, name)
         except Exception as err:  # noqa: BLE001 - rclpy raises RCLError for a type clash
@@ -124,25 +233,44 @@ class RosSession:
         if not client.wait_for_service(timeout_sec=wait_s):
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), wait_s)
-        return wait_future(client.call_async(request), timeout_s, f"service '{name}'")
+        return wait_future(client.call_async(request), timeout_s, f"service '{name}'",
+                           ServerWatch(client.service_is_ready, process_alive))
 
     def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
                   wait_s: float = 5.0,
-                  feedback: Callable[[Any], None] | None = None) -> tuple[int, Any]:
-        """Send an action goal and wait for its result: returns ``(status, result)``."""
+                  feedback: Callable[[Any], None] | None = None,
+                  process_alive: Callable[[], bool] | None = None) -> tuple[int, Any]:
+        """Send an action goal and wait for its result: returns ``(status, result)``.
+
+        Waits up to ``wait_s`` for the server to appear; ``timeout_s`` then bounds the
+        whole goal (acceptance and result). On a timeout the goal is cancelled. Raises
+        `ServerDiedError` when the server goes away meanwhile.
+        """
+        _check_seconds('timeout_s', timeout_s)
+        _check_seconds('wait_s', wait_s)
         client = self._client('action', action_type, name)
         if not client.wait_for_server(timeout_sec=wait_s):
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
+        deadline = time.monotonic() + timeout_s
+        watch = ServerWatch(client.server_is_ready, process_alive)
         handle = wait_future(
             client.send_goal_async(
                 goal, feedback_callback=(lambda m: feedback(m.feedback)) if feedback
                 else None),
-            wait_s, f"goal to '{name}'")
+            min(wait_s, timeout_s), f"goal to '{name}'", watch)
         if not handle.accepted:
             raise RosCallError(f"goal to '{name}' was rejected")
-        response = wait_future(handle.get_result_async(), timeout_s, f"result of '{name}'")
+        try:
+            response = wait_future(handle.get_result_async(),
+                                   max(0.0, deadline - time.monotonic()),
+                                   f"result of '{name}'", watch)
+        except ServerDiedError:
+            raise
+        except RosCallError:
+            handle.cancel_goal_async()  # best effort: stop the arm we no longer wait for
+            raise
         return response.status, response.result
 
     def _raise_unavailable(self, kind: str, name: str, wanted: Any,
@@ -188,28 +316,44 @@ class SkillClient:
     """The ocm graph's services and the ExecuteSkill action behind plain method calls.
 
     Names default to the ones the ocm nodes use; a namespace prefix can be given.
+
+    Args:
+        session: the RosSession that carries the calls.
+        namespace: prefix of the interface names.
+        timeout_s: bound on every call (skills, resets, rewards, tasks).
+        processes: the server processes when the caller started them, by node name
+            (``skill_server``, ``reward_node``; e.g. ``Graph.processes``): anything with
+            ``alive()``. A call then also ends as soon as its server's process exits.
     """
 
     def __init__(self, session: RosSession, namespace: str = '/ocm',
-                 timeout_s: float = 120.0) -> None:
+                 timeout_s: float = 120.0, processes: Mapping[str, Any] | None = None) -> None:
         from ocm_interfaces.action import ExecuteSkill
         from ocm_interfaces.srv import ComputeReward, ResetWorld, RunSkill, SetTask
 
         self.session = session
         self.ns = namespace.rstrip('/')
         self.timeout_s = timeout_s
+        self.processes = dict(processes or {})
         self._types = {'ExecuteSkill': ExecuteSkill, 'RunSkill': RunSkill,
                        'ResetWorld': ResetWorld, 'SetTask': SetTask,
                        'ComputeReward': ComputeReward}
 
+    def _alive(self, node: str) -> Callable[[], bool] | None:
+        process = self.processes.get(node)
+        return None if process is None else process.alive
+
     def execute(self, skill: str, object_id: str = '', timeout_s: float = 0.0,
                 feedback: Callable[[Any], None] | None = None) -> Any:
-        """Run a skill through the ExecuteSkill action; returns its result message."""
+        """Run a skill through the ExecuteSkill action; returns its result message.
+
+        ``timeout_s`` is the skill's own budget on the server (0: the server default).
+        """
         action = self._types['ExecuteSkill']
         goal = action.Goal(skill=skill, object_id=object_id, timeout_s=float(timeout_s))
         _status, result = self.session.send_goal(
             action, f'{self.ns}/execute_skill', goal, timeout_s=self.timeout_s,
-            feedback=feedback)
+            feedback=feedback, process_alive=self._alive('skill_server'))
         return result
 
     def run_skill(self, skill: str, object_id: str = '', timeout_s: float = 0.0) -> Any:
@@ -218,14 +362,15 @@ class SkillClient:
         return self.session.call_service(
             srv, f'{self.ns}/run_skill',
             srv.Request(skill=skill, object_id=object_id, timeout_s=float(timeout_s)),
-            timeout_s=self.timeout_s)
+            timeout_s=self.timeout_s, process_alive=self._alive('skill_server'))
 
     def reset_world(self, seed: int = -1) -> Any:
         """Reset the world with a seed; returns the response (with the new scene)."""
         srv = self._types['ResetWorld']
         return self.session.call_service(srv, f'{self.ns}/reset_world',
                                          srv.Request(seed=int(seed)),
-                                         timeout_s=self.timeout_s)
+                                         timeout_s=self.timeout_s,
+                                         process_alive=self._alive('skill_server'))
 
     def set_task(self, task: str = '', task_yaml: str = '', initial_scene: Any = None) -> Any:
         """Select the active task on the reward node (built-in name, path or YAML text).
@@ -237,10 +382,13 @@ class SkillClient:
         request = srv.Request(task=task, task_yaml=task_yaml)
         if initial_scene is not None:
             request.initial_scene = initial_scene
-        return self.session.call_service(srv, f'{self.ns}/set_task', request)
+        return self.session.call_service(srv, f'{self.ns}/set_task', request,
+                                         timeout_s=self.timeout_s,
+                                         process_alive=self._alive('reward_node'))
 
     def compute_reward(self, scene: Any) -> Any:
         """OCM reward of a SceneState against the active task."""
         srv = self._types['ComputeReward']
         return self.session.call_service(srv, f'{self.ns}/compute_reward',
-                                         srv.Request(scene=scene))
+                                         srv.Request(scene=scene), timeout_s=self.timeout_s,
+                                         process_alive=self._alive('reward_node'))

@@ -3,6 +3,11 @@
     ocm graph --task b --backend physics        # bring the graph up, Ctrl-C stops it
     ocm demo                                     # train, then run the policy over ROS
 
+Node logs (each node's output, and ROS's own log files unless ROS_LOG_DIR is set) go to
+``runs/graph/<YYYYmmdd-HHMMSS>/`` for ``ocm graph`` (or ``--log-dir``) and to
+``<run folder>/node_logs/`` for ``ocm demo``. The nodes run loopback-only DDS
+(`ocm_bringup.dds`) unless ``OCM_DDS=network``.
+
 ``demo`` is the project's main job and the paper's pipeline end to end: train a
 manipulation-set PPO (MAPPO) policy in the fast abstract environment, then start the
 node graph (skill server over the PyBullet UR5, reward node) and run the trained policy
@@ -13,10 +18,8 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-import os
 from pathlib import Path
 import sys
-import tempfile
 import time
 
 _NODE_SERVICES = {
@@ -39,19 +42,43 @@ class GraphConfig:
     reward: str = 'ocm'
     """Reward of the reward node: 'ocm' or 'linear'."""
     log_dir: str = ''
-    """Folder for the nodes' logs; empty: a fresh temporary folder."""
+    """Folder for the nodes' logs; empty: a new ``runs/graph/<timestamp>`` folder."""
     startup_timeout_s: float = 60.0
     """How long to wait for each node's services."""
 
 
+def default_log_dir(root: Path = Path('runs') / 'graph') -> Path:
+    """A new folder ``<root>/<YYYYmmdd-HHMMSS>`` (``_2``, ``_3``, ... if taken)."""
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    root.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        folder = root / (stamp if n == 1 else f'{stamp}_{n}')
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            continue
+        return folder
+    raise RuntimeError(f'no free log folder name under {root}')
+
+
 class Graph:
-    """The ocm nodes as child processes; a context manager that always stops them."""
+    """The ocm nodes as child processes; a context manager that always stops them.
+
+    Args:
+        config: what to run; ``config.log_dir`` is where the node logs go.
+        env: environment of the nodes (default: this process's), made loopback-only
+            by `ocm_bringup.dds.loopback_env` unless it says ``OCM_DDS=network``.
+    """
 
     def __init__(self, config: GraphConfig, env: dict | None = None) -> None:
+        from ocm_bringup.dds import loopback_env
+
         self.config = config
-        self.env = dict(os.environ if env is None else env)
-        self.log_dir = Path(config.log_dir or tempfile.mkdtemp(prefix='ocm_graph_'))
+        self.log_dir = Path(config.log_dir) if config.log_dir else default_log_dir()
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = loopback_env(env)
+        # ROS's own log files (rcl logging) beside the node output, not in ~/.ros/log.
+        self.env.setdefault('ROS_LOG_DIR', str(self.log_dir / 'ros'))
         self.processes = {}
 
     def start(self, session) -> None:
@@ -78,7 +105,7 @@ class Graph:
                 raise RuntimeError(f'{name} exited during start-up:\n{process.output()}')
             if service in dict(session.node.get_service_names_and_types()):
                 return
-            session.wait_for(lambda: False, 0.2)
+            time.sleep(0.2)
         raise RuntimeError(f'{name} did not offer {service} within '
                            f'{self.config.startup_timeout_s:.0f} s:\n{process.output()}')
 
@@ -187,7 +214,8 @@ def _graph_main(argv: list[str]) -> int:
     parser.add_argument('--backend', default='physics', choices=('physics', 'abstract'))
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
-    parser.add_argument('--log-dir', default='')
+    parser.add_argument('--log-dir', default='',
+                        help='folder for the node logs (default: runs/graph/<timestamp>)')
     args = parser.parse_args(argv)
     from ocm_bringup.client import RosSession
 
@@ -199,7 +227,7 @@ def _graph_main(argv: list[str]) -> int:
         try:
             while True:
                 graph.check_alive()
-                session.wait_for(lambda: False, 1.0)
+                time.sleep(1.0)
         except KeyboardInterrupt:
             print('stopping the graph', flush=True)
     return 0
@@ -246,10 +274,12 @@ def _demo_main(argv: list[str]) -> int:
     print(f'[2/3] starting the ROS graph (skill server with the {args.backend} backend, '
           'reward node)', flush=True)
     results = []
+    log_dir = run_dir / 'node_logs'  # the latest ROS run's logs, replaced by the next
     with RosSession('ocm_demo') as session, \
-            Graph(GraphConfig(task.name, args.backend, 0, args.reward)) as graph:
+            Graph(GraphConfig(task.name, args.backend, 0, args.reward,
+                              str(log_dir))) as graph:
         graph.start(session)
-        skills = SkillClient(session)
+        skills = SkillClient(session, processes=graph.processes)
         print(f'[3/3] running the policy over ROS for {args.test_episodes} episodes',
               flush=True)
         for k in range(args.test_episodes):

@@ -35,9 +35,11 @@ def clip_text(value, limit: int = MAX_ECHO_CHARS) -> str:
     "'xxxxxxxx...' (1000 chars)"
     """
     text = str(value)
-    if len(text) <= limit:
-        return repr(text)
-    return f'{text[:limit]!r}... ({len(text)} chars)'.replace("'...", "...'", 1)
+    shown = repr(text)
+    # Cut after repr: escapes (a \U000e0077 is 10 characters) can make a text 10x longer.
+    if len(shown) <= limit + 2:
+        return shown
+    return f'{shown[:limit + 1]}...{shown[0]} ({len(text)} chars)'
 
 
 def check_name(value: str, what: str, limit: int = MAX_NAME_CHARS) -> str | None:
@@ -56,3 +58,17 @@ def check_finite(value: float, what: str, low: float, high: float) -> str | None
     if not low <= value <= high:
         return f'{what} must lie in [{low:g}, {high:g}], got {value:g}'
     return None
+
+
+#: Longest error message (characters) a node sends back or logs for one request.
+MAX_ERROR_CHARS = 1000
+#: Deepest nesting of lists and mappings accepted in task YAML (a task file needs ~6).
+MAX_YAML_DEPTH = 32
+#: Quaternions in scene messages with a norm in this range are normalised; others (a
+#: zero, a unit mistake) are refused. An all-zero quaternion still means identity.
+QUATERNION_NORM_RANGE = (0.5, 2.0)
+#: Largest std (m) of the perception noise a skill server may be started with: 10 cm of
+#: noise already makes every pick miss.
+MAX_POSE_NOISE_STD_M = 0.1
+#: Smallest default skill time budget (s) a skill server accepts (the range is (0, max]).
+MIN_TIMEOUT_S = 0.001

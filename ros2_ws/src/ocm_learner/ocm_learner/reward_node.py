@@ -85,8 +85,11 @@ class RewardNodeConfig:
 
 
 def _clip(text: str, limit: int = MAX_ERROR_CHARS) -> str:
-    """A message cut to ``limit`` characters (error responses and log lines)."""
-    return text if len(text) <= limit else f'{text[:limit]}... ({len(text)} chars)'
+    """A message of at most ``limit`` characters (error responses and log lines)."""
+    if len(text) <= limit:
+        return text
+    tail = f'... ({len(text)} chars)'
+    return text[:limit - len(tail)] + tail
 
 
 def parse_task_dirs(value: str) -> list[str]:

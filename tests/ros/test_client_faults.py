@@ -1,0 +1,231 @@
+"""A client notices a dead server within seconds, and every wait honours its timeout.
+
+The servers are real node processes killed with SIGKILL in the middle of a call. A
+SIGSTOP first freezes the server at a known point (it can neither answer nor announce
+itself any more), so the call is certainly still waiting when the SIGKILL lands; the time
+to notice is counted from the SIGSTOP.
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from harness.processes import wait_until
+from ocm_bringup.client import RosCallError, ServerDiedError, SkillClient
+
+pytestmark = pytest.mark.ros
+
+#: The issue's bound on noticing a dead server (the Fast DDS lease is 2 s).
+NOTICE_BOUND_S = 5.0
+
+
+def _wait_for_service(session, srv_type, name, timeout_s=60.0):
+    client = session.node.create_client(srv_type, name)
+    try:
+        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
+    finally:
+        session.node.destroy_client(client)
+
+
+def _skill_server(launch, session, backend='physics'):
+    from ocm_interfaces.srv import RunSkill
+
+    proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'backend:={backend}',
+                  '-p', 'task:=b')
+    _wait_for_service(session, RunSkill, '/ocm/run_skill')
+    return proc
+
+
+def _in_thread(call):
+    """Run ``call()`` in a thread; returns (thread, outcome dict with 'error' or 'value')."""
+    outcome: dict = {}
+
+    def run():
+        try:
+            outcome['value'] = call()
+        except Exception as err:  # noqa: BLE001 - the test inspects it
+            outcome['error'] = err
+        outcome['at'] = time.monotonic()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread, outcome
+
+
+def test_a_pick_goal_ends_with_server_died_soon_after_the_server_is_killed(launch,
+                                                                         ros_session):
+    """ExecuteSkill on the physics server: killed during the pick, not noticed at 30 s."""
+    proc = _skill_server(launch, ros_session)
+    skills = SkillClient(ros_session, timeout_s=30.0)
+    frozen_at: list[float] = []
+    first_feedback = threading.Event()
+
+    def on_feedback(_feedback) -> None:
+        if not first_feedback.is_set():
+            proc.signal(signal.SIGSTOP)  # mid-pick: the arm has started its approach
+            frozen_at.append(time.monotonic())
+            first_feedback.set()
+
+    thread, outcome = _in_thread(lambda: skills.execute('pick', 'yellow_cube',
+                                                        feedback=on_feedback))
+    assert first_feedback.wait(30.0), 'no feedback from the pick'
+    proc.signal(signal.SIGKILL)
+    thread.join(40.0)
+    assert 'value' not in outcome, f'the pick finished before the kill: {outcome}'
+    err = outcome['error']
+    assert isinstance(err, ServerDiedError) and 'server died' in str(err), err
+    assert outcome['at'] - frozen_at[0] < NOTICE_BOUND_S, str(err)
+
+
+def test_a_service_call_ends_with_server_died_soon_after_the_server_is_killed(launch,
+                                                                            ros_session):
+    from ocm_interfaces.srv import RunSkill
+
+    proc = _skill_server(launch, ros_session)
+    skills = SkillClient(ros_session, timeout_s=30.0)
+    proc.signal(signal.SIGSTOP)
+    frozen_at = time.monotonic()
+    thread, outcome = _in_thread(lambda: skills.run_skill('pick', 'yellow_cube'))
+    client = ros_session._client('service', RunSkill, '/ocm/run_skill')
+    # The request is out once the client tracks it; the frozen server cannot answer it.
+    assert wait_until(lambda: client._pending_requests or outcome, 10.0)
+    proc.signal(signal.SIGKILL)
+    thread.join(40.0)
+    err = outcome.get('error')
+    assert isinstance(err, ServerDiedError), outcome
+    assert "service '/ocm/run_skill': server died" in str(err)
+    assert outcome['at'] - frozen_at < NOTICE_BOUND_S, str(err)
+
+
+def test_a_started_process_that_exits_ends_the_call_at_once(launch, ros_session):
+    """When the caller started the server (Graph, NodeProcess), its exit is enough."""
+    proc = _skill_server(launch, ros_session)
+    skills = SkillClient(ros_session, timeout_s=30.0, processes={'skill_server': proc})
+    proc.signal(signal.SIGSTOP)
+    thread, outcome = _in_thread(lambda: skills.reset_world(seed=4))
+    proc.signal(signal.SIGKILL)
+    proc.popen.wait(10.0)
+    killed_at = time.monotonic()
+    thread.join(40.0)
+    err = outcome.get('error')
+    assert isinstance(err, ServerDiedError) and 'its process exited' in str(err), outcome
+    assert outcome['at'] - killed_at < NOTICE_BOUND_S, str(err)
+
+
+def test_reward_and_task_calls_honour_the_client_timeout(launch, ros_session):
+    """A frozen reward node: compute_reward and set_task give up after SkillClient's
+    timeout_s (1 s here), not after a fixed 10 s."""
+    from ocm_interfaces.msg import SceneState
+    from ocm_interfaces.srv import ComputeReward
+
+    proc = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
+    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    skills = SkillClient(ros_session, timeout_s=1.0)
+    assert not skills.compute_reward(SceneState()).success  # it answers while running
+    proc.signal(signal.SIGSTOP)
+    try:
+        for call in (lambda: skills.compute_reward(SceneState()),
+                     lambda: skills.set_task(task='b')):
+            start = time.monotonic()
+            with pytest.raises(RosCallError, match=r'no answer within 1\.0 s'):
+                call()
+            assert time.monotonic() - start < 1.9
+    finally:
+        proc.signal(signal.SIGCONT)
+
+
+def test_ocm_action_send_goal_says_server_died_when_the_server_is_killed(launch,
+                                                                       ros_session, ros_env):
+    proc = _skill_server(launch, ros_session)
+    cli = subprocess.Popen(
+        [sys.executable, '-m', 'ocm_bringup.cli', 'action', 'send_goal', '/ocm/execute_skill',
+         'ocm_interfaces/action/ExecuteSkill', '{skill: pick, object_id: yellow_cube}',
+         '--feedback'], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, start_new_session=True)
+    try:
+        line = ''
+        while not line.startswith('Feedback:'):
+            line = cli.stdout.readline()
+            assert line, f'send_goal ended before any feedback: {cli.stderr.read()}'
+        proc.signal(signal.SIGSTOP)
+        frozen_at = time.monotonic()
+        proc.signal(signal.SIGKILL)
+        code = cli.wait(30.0)
+        waited = time.monotonic() - frozen_at
+        out, err = cli.communicate(timeout=10.0)
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+            cli.wait(10.0)
+    assert 'Goal finished' not in out, 'the pick finished before the kill'
+    assert code == 1, (out, err)
+    assert 'server died' in err and 'Traceback' not in err, err
+    assert waited < NOTICE_BOUND_S, err
+
+
+class _SlowSendHandle:
+    """The rcl action-client handle, pausing after each request it sends (as a GIL switch
+    at the wrong moment would); everything else is delegated."""
+
+    def __init__(self, real, pause_s: float) -> None:
+        self._real = real
+        self._pause_s = pause_s
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+    def __enter__(self):
+        return self._real.__enter__()
+
+    def __exit__(self, *exc):
+        return self._real.__exit__(*exc)
+
+    def send_goal_request(self, request):
+        sequence = self._real.send_goal_request(request)
+        time.sleep(self._pause_s)
+        return sequence
+
+    def send_result_request(self, request):
+        sequence = self._real.send_result_request(request)
+        time.sleep(self._pause_s)
+        return sequence
+
+
+def test_a_response_that_beats_the_request_bookkeeping_is_not_lost(launch, ros_session):
+    """rclpy 7.1 records a goal's sequence number only after sending it (ros2/rclpy#1123):
+    a response handled in between was dropped and the goal waited for ever. The abstract
+    server answers within the pause here, so only the session's locking client copes."""
+    from ocm_interfaces.action import ExecuteSkill
+
+    _skill_server(launch, ros_session, backend='abstract')
+    client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
+    assert client.wait_for_server(timeout_sec=30.0)
+    real = client._client_handle
+    client._client_handle = _SlowSendHandle(real, pause_s=0.3)
+    try:
+        status, result = ros_session.send_goal(
+            ExecuteSkill, '/ocm/execute_skill', ExecuteSkill.Goal(skill='arm_init'),
+            timeout_s=10.0, wait_s=5.0)
+    finally:
+        client._client_handle = real
+    assert result.success, result.error_msg
+
+
+def test_the_session_still_works_after_a_server_died(launch, ros_session):
+    """A call that ended with server died leaves the session usable for a new server."""
+    proc = _skill_server(launch, ros_session, backend='abstract')
+    skills = SkillClient(ros_session, timeout_s=30.0)
+    assert skills.reset_world(seed=1).success
+    proc.signal(signal.SIGSTOP)
+    thread, outcome = _in_thread(lambda: skills.reset_world(seed=2))
+    proc.signal(signal.SIGKILL)
+    thread.join(40.0)
+    assert isinstance(outcome.get('error'), ServerDiedError), outcome
+    _skill_server(launch, ros_session, backend='abstract')
+    again = skills.reset_world(seed=3)
+    assert again.success and again.seed == 3, again.error_msg
