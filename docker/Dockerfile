@@ -11,7 +11,10 @@ ENV DEBIAN_FRONTEND=noninteractive \
     PIP_BREAK_SYSTEM_PACKAGES=1 \
     PIP_NO_CACHE_DIR=1 \
     MPLBACKEND=Agg \
-    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+    RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
+    ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT \
+    FASTRTPS_DEFAULT_PROFILES_FILE=/ocm/ros2_ws/src/ocm_bringup/config/fastdds_localhost.xml \
+    FASTDDS_DEFAULT_PROFILES_FILE=/ocm/ros2_ws/src/ocm_bringup/config/fastdds_localhost.xml
 
 RUN apt-get update && apt-get install -y --no-install-recommends \
         python3-pip python3-numpy python3-yaml python3-scipy python3-matplotlib \
