@@ -11,20 +11,47 @@ around a backend; nothing here imports rclpy.
 """
 from __future__ import annotations
 
-import math
 import time
 from typing import Callable
 
 import numpy as np
 
 from ocm_learner import markov
+from ocm_learner.limits import check_finite, check_name, clip_text, MAX_TIMEOUT_S
 from ocm_learner.markov import Outcome, SKILLS
 from ocm_learner.scene import Scene
 from ocm_learner.task import load_task
 from ocm_skills.arm_interface import CancelFlag
-from ocm_skills.skills import SkillResult
+from ocm_skills.skills import precondition_message, SkillResult
 
 BACKENDS = ('abstract', 'physics')
+
+
+def validate_request(skill: str, object_id: str,
+                     time_budget: float | None = None) -> tuple[Outcome, str]:
+    """Check a request's fields before anything else looks at them.
+
+    Returns ``(Outcome.SUCCESS, '')`` or ``(INVALID_REQUEST, reason)``: names longer than
+    `limits.MAX_NAME_CHARS` (or with NUL characters) and a time budget that is not a
+    finite number in [0, `limits.MAX_TIMEOUT_S`] (0 means the server's default) are
+    refused, and the reason quotes nothing longer than `limits.MAX_ECHO_CHARS`.
+    """
+    for value, what in ((skill, 'skill'), (object_id, 'object_id')):
+        if not isinstance(value, str):
+            return Outcome.INVALID_REQUEST, f'{what} must be a string, got {clip_text(value)}'
+        reason = check_name(value, what)
+        if reason is not None:
+            return Outcome.INVALID_REQUEST, f'{reason}: {clip_text(value)}'
+    if time_budget is not None:
+        try:
+            budget = float(time_budget)
+        except (TypeError, ValueError):
+            return Outcome.INVALID_REQUEST, f'timeout_s must be a number, got ' \
+                                            f'{clip_text(time_budget)}'
+        reason = check_finite(budget, 'timeout_s', 0.0, MAX_TIMEOUT_S)
+        if reason is not None:
+            return Outcome.INVALID_REQUEST, f'{reason} (0 uses the server default)'
+    return Outcome.SUCCESS, ''
 
 
 def check_request(skill: str, object_id: str, scene: Scene,
@@ -32,30 +59,25 @@ def check_request(skill: str, object_id: str, scene: Scene,
     """Validate a skill request against a scene.
 
     Returns ``(outcome, message, skill_index, object_index)``; outcome is SUCCESS when
-    the request is well formed and the skill's preconditions hold.
+    the request is well formed and the skill's preconditions hold. Messages name the
+    skill that was asked and quote request values only through `limits.clip_text`.
     """
+    outcome, message = validate_request(skill, object_id, time_budget)
+    if outcome != Outcome.SUCCESS:
+        return outcome, message, -1, -1
     if skill not in SKILLS:
-        return Outcome.UNKNOWN_SKILL, f'unknown skill {skill!r} (known: {list(SKILLS)})', -1, -1
-    if time_budget is not None and not (math.isfinite(time_budget) and time_budget >= 0.0):
-        return Outcome.INVALID_REQUEST, f'timeout must be a finite number >= 0, got ' \
-                                        f'{time_budget}', -1, -1
+        return (Outcome.UNKNOWN_SKILL,
+                f'unknown skill {clip_text(skill)} (known: {list(SKILLS)})', -1, -1)
     k = SKILLS.index(skill)
     obj = 0
     if skill != 'arm_init':
         if object_id not in scene.object_ids:
-            return (Outcome.UNKNOWN_OBJECT, f'unknown object {object_id!r} '
+            return (Outcome.UNKNOWN_OBJECT, f'{skill}: unknown object {clip_text(object_id)} '
                     f'(known: {list(scene.object_ids)})', k, -1)
         obj = scene.object_ids.index(object_id)
     pre = markov.check_preconditions(scene, k, obj)
     if pre != Outcome.SUCCESS:
-        held = None if scene.held is None else scene.object_ids[scene.held]
-        messages = {
-            Outcome.PICK_WHILE_HOLDING: f'pick({object_id}): the gripper already holds {held}',
-            Outcome.PLACE_WHILE_EMPTY: f'place({object_id}): the gripper holds nothing',
-            Outcome.OBJECT_BLOCKED: f'pick({object_id}): something lies on top of it',
-            Outcome.TARGET_OCCUPIED: f'place({object_id}): the target is occupied or held',
-        }
-        return pre, messages.get(pre, f'{skill}({object_id}): {pre.name}'), k, obj
+        return pre, precondition_message(pre, skill, object_id, scene), k, obj
     return Outcome.SUCCESS, '', k, obj
 
 
@@ -107,7 +129,8 @@ class PhysicsSkillBackend:
         self.task = load_task(task)
         self.world = World(self.task)
         self.arm = SimArm(self.world)
-        self.executor = SkillExecutor(self.arm, IKSolver())
+        self.ik = IKSolver()
+        self.executor = SkillExecutor(self.arm, self.ik)
         self.perception = SceneBuilder(self.task, position_noise_std=pose_noise_std)
         self.scene: Scene | None = None
 
@@ -130,15 +153,21 @@ class PhysicsSkillBackend:
         if outcome != Outcome.SUCCESS:
             return SkillResult(skill, object_id or None, outcome, message, 0.0)
         oid = None if skill == 'arm_init' else object_id
-        if feedback is not None:
-            feedback('executing', 0.0)
-        result = self.executor.execute(skill, oid, self.scene, cancel=cancel,
-                                       time_budget=time_budget or None)
-        self.scene = self._perceive()
-        return result
+        if cancel is not None and cancel.is_set:
+            return SkillResult(skill, oid, Outcome.CANCELED, 'canceled before it started', 0.0)
+        try:
+            return self.executor.execute(skill, oid, self.scene, cancel=cancel,
+                                         time_budget=time_budget or None, feedback=feedback)
+        finally:
+            # Whatever happened (even an exception), report the world as it now is.
+            self.scene = self._perceive()
 
     def close(self) -> None:
+        """Disconnect both PyBullet clients (world and IK). The caller makes sure that no
+        skill or reset runs meanwhile: PyBullet is not thread-safe, and stepping a client
+        while it disconnects crashes the process."""
         self.world.close()
+        self.ik.close()
 
 
 def make_backend(name: str, task, **kwargs):

@@ -8,18 +8,48 @@ Interfaces (names relative to the node's namespace):
 - service ``ocm/reset_world`` (ocm_interfaces/srv/ResetWorld): new object placement from a
   seed, arm home;
 - topic ``ocm/scene`` (ocm_interfaces/msg/SceneState, transient-local): the scene after
-  every reset and skill, latched for late subscribers.
+  every reset and skill, latched for late subscribers. Every scene carries the
+  ``world_id`` of this start of the node (a UUID) and the reset counter ``episode``.
 
-One goal at a time on one arm: a lock guards the backend; a request that finds the arm
-busy gets error code BUSY (the action rejects the goal). Bad requests (unknown skill or
-object, NaN timeout, impossible skill) get an error result and the node keeps serving.
+One goal at a time on one arm: a lock guards the backend. A request that finds the arm
+busy is accepted and answered at once with error code BUSY: an action goal ends ABORTED
+with a BUSY result (a result says why, a bare rejection would not). Bad requests (unknown
+skill or object, names longer than ``limits.MAX_NAME_CHARS``, a time budget that is NaN,
+negative or above ``limits.MAX_TIMEOUT_S``, a seed outside [-1, ``limits.MAX_SEED``],
+an impossible skill) get an error result, and the node keeps serving. An exception
+anywhere in a callback, or a result that cannot be serialised, becomes an INTERNAL_ERROR
+result (FAILED for a reset); request values are quoted only through ``limits.clip_text``.
+
+Cancel is per goal: a cancel request marks that goal (CANCELING) and only that goal's
+skill sees it, at its next check (between phases and at every physics step). A goal
+whose cancel arrived before its skill started ends CANCELED without moving the arm.
+
+Feedback: the physics backend reports each phase of a skill as it starts
+(``ocm_skills.skills.PHASES``: lift, approach or transit, lower, descend, grasp or
+release, retreat) with a progress in [0, 1] that never decreases; the abstract backend
+reports its one phase, ``transition``. Every goal ends with ``('done', 1.0)``.
+
+A finished goal's result is kept for ``result_timeout_s`` (2 s; rclpy's default is
+900 s): every kept goal is sent in each goal-status message and walked on each action
+event, so a long retention makes every goal slower than the one before
+(``bench/bench_action_retention.py``). A client asks for the result when its goal is
+accepted; one that asks later than that gets STATUS_UNKNOWN.
+
+SIGINT and SIGTERM stop the node in order: the spin ends, the running skill is canceled
+and its goal answered (CANCELED), the world is closed once no skill can touch it, every
+callback returns, and only then does the context go down; the process exits with 0.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+import re
+import signal
 import sys
 import threading
+import time
 import traceback
+import uuid
 
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -28,57 +58,177 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from ocm_interfaces.action import ExecuteSkill
 from ocm_interfaces.msg import SceneState
 from ocm_interfaces.srv import ResetWorld, RunSkill
+from ocm_learner.limits import (
+    clip_text,
+    MAX_ECHO_CHARS,
+    MAX_NAME_CHARS,
+    MAX_POSE_NOISE_STD_M,
+    MAX_SEED,
+    MAX_TIMEOUT_S,
+    MIN_TIMEOUT_S,
+)
 from ocm_learner.markov import Outcome
 from ocm_learner.msg_conversions import scene_to_msg
-from ocm_learner.node_config import declare_config, doc_field, guarded
+from ocm_learner.node_config import (
+    declare_config,
+    doc_field,
+    error_response,
+    guarded,
+    serialisation_error,
+)
 from ocm_skills.arm_interface import CancelFlag
-from ocm_skills.backends import BACKENDS, make_backend
+from ocm_skills.backends import BACKENDS, make_backend, validate_request
 from ocm_skills.skills import SkillResult
 
 #: Latched state: late subscribers get the last scene.
 LATCHED_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+#: Seconds a finished goal's result stays available. Clients ask for the result as soon
+#: as the goal is accepted (rclpy's ActionClient, SkillClient, ``ocm action``): the
+#: request waits on the server for the result, or arrives a few ms after an instant goal
+#: (p95 50 ms on the loaded 2-core machine). Every kept goal costs each later goal time
+#: (rcl publishes all kept goals in every status message, and clients parse them): with
+#: 900 s the median rose from 18 ms to 212 ms within 2,500 goals, with 10 s it stayed at
+#: about 25 ms and with 2 s at about 17 ms (bench/bench_action_retention.py).
+RESULT_TIMEOUT_S = 2.0
+
+#: SceneState.episode is a uint32: the reset counter wraps instead of overflowing.
+EPISODE_MODULUS = 2**32
+
+#: A ROS frame name: words of letters, digits and underscores, joined by '/'.
+FRAME_ID_PATTERN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
+
+#: Seconds a stopping node waits for the running skill to see its cancel.
+STOP_TIMEOUT_S = 1.0
+
+#: Longest time (s) between a SIGINT / SIGTERM and the end of the spin.
+SIGNAL_POLL_S = 0.1
+
+#: Seconds a stopping node spins on after its last callback returned, for rclpy to send
+#: that callback's answer.
+SEND_FLUSH_S = 0.1
+
 
 @dataclass
 class SkillServerConfig:
-    """Parameters of the skill server."""
+    """Parameters of the skill server (all but default_timeout_s are read at start)."""
 
-    task: str = doc_field('b', 'Task whose objects populate the world (a..d or a file).')
-    backend: str = doc_field('physics', "'physics' (PyBullet UR5) or 'abstract' (no motion).")
-    seed: int = doc_field(0, 'Seed of the initial object placement.')
-    default_timeout_s: float = doc_field(30.0, 'Skill time budget when a goal gives 0.')
-    pose_noise_std: float = doc_field(0.0, 'Std (m) of Gaussian noise on perceived poses.')
-    frame_id: str = doc_field('base_link', 'Frame of the published poses.')
+    task: str = doc_field('b', 'Task whose objects populate the world (a..d or a file).',
+                          read_only=True)
+    backend: str = doc_field('physics', "'physics' (PyBullet UR5) or 'abstract' (no motion).",
+                             choices=BACKENDS, read_only=True)
+    seed: int = doc_field(0, 'Seed of the initial object placement.', low=0, high=MAX_SEED,
+                          read_only=True)
+    default_timeout_s: float = doc_field(
+        30.0, f'Skill time budget (s, more than 0, at most {MAX_TIMEOUT_S:g}) when a goal '
+        'gives 0.', low=MIN_TIMEOUT_S, high=MAX_TIMEOUT_S)
+    pose_noise_std: float = doc_field(
+        0.0, 'Std (m) of Gaussian noise on perceived poses (physics backend).', low=0.0,
+        high=MAX_POSE_NOISE_STD_M, read_only=True)
+    frame_id: str = doc_field('base_link', 'Frame of the published poses (a ROS frame name).',
+                              read_only=True)
+    result_timeout_s: float = doc_field(
+        RESULT_TIMEOUT_S, 'Seconds a finished goal keeps its result for a late client.',
+        low=1.0, high=900.0, read_only=True)
+
+
+def check_frame_id(frame_id: str) -> str | None:
+    """None when ``frame_id`` is a usable frame name, else the reason."""
+    if len(frame_id) > MAX_NAME_CHARS or not FRAME_ID_PATTERN.fullmatch(frame_id):
+        return (f'parameter frame_id must be a frame name (letters, digits, _ and /, at most '
+                f'{MAX_NAME_CHARS} characters), got {clip_text(frame_id)}')
+    return None
+
+
+def short(value: str) -> str:
+    """A request value as it may appear in a log line: as is when short, else clipped."""
+    if isinstance(value, str) and len(value) <= MAX_ECHO_CHARS and value.isprintable():
+        return value
+    return clip_text(value)
+
+
+def loggable(text: str) -> str:
+    """``text`` as the logger takes it: a traceback quotes an exception as is, and text
+    that is not UTF-8 (a lone surrogate) would make the logger itself raise."""
+    return text.encode('utf-8', 'backslashreplace').decode('utf-8')
+
+
+def sendable_result(result_msg, error_code: int = int(Outcome.INTERNAL_ERROR)):
+    """``(result_msg, None)`` when it serialises, else ``(error result, reason)``.
+
+    rclpy serialises an action result after the execute callback returned, where a
+    failure cannot be answered any more: the client would wait for a result forever.
+    """
+    reason = serialisation_error(result_msg)
+    if reason is None:
+        return result_msg, None
+    # The reason is built from repr()s, but keep the fallback plain ASCII to be sure.
+    text = f'internal error: result not sendable: {reason}'
+    fallback = error_response(result_msg, error_code,
+                              text.encode('ascii', 'backslashreplace').decode('ascii'))
+    if serialisation_error(fallback) is not None:
+        fallback = error_response(result_msg, error_code, 'internal error: result not sendable')
+    return fallback, reason
+
+
+class GoalCancel(CancelFlag):
+    """The cancel flag of one request: set by a cancel of *this* goal or by a shutdown.
+
+    The goal handle is the record of a cancel request (its status is CANCELING), so a
+    cancel that arrives before the skill starts is seen when it starts, and a cancel of
+    another goal is never seen here.
+    """
+
+    def __init__(self, stopping: threading.Event, goal_handle=None) -> None:
+        super().__init__()
+        self._stopping = stopping
+        self._goal_handle = goal_handle
+
+    @property
+    def is_set(self) -> bool:
+        if not self._set:
+            if self._stopping.is_set() or (self._goal_handle is not None
+                                           and self._goal_handle.is_cancel_requested):
+                self._set = True
+        return self._set
 
 
 class SkillServerNode(Node):
-    """Thin ROS wrapper around an ocm_skills backend."""
+    """Thin ROS wrapper around an ocm_skills backend.
 
-    def __init__(self) -> None:
-        super().__init__('skill_server')
+    ``node_kwargs`` go to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...).
+    """
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__('skill_server', **node_kwargs)
         self.config = declare_config(self, SkillServerConfig)
-        if self.config.backend not in BACKENDS:
-            raise ValueError(f'parameter backend must be one of {BACKENDS}, '
-                             f'not {self.config.backend!r}')
+        reason = check_frame_id(self.config.frame_id)
+        if reason is not None:
+            raise ValueError(reason)
         kwargs = ({'pose_noise_std': self.config.pose_noise_std}
                   if self.config.backend == 'physics' else {})
         self.backend = make_backend(self.config.backend, self.config.task, **kwargs)
         task = self.backend.task
+        self.world_id = uuid.uuid4().hex  # new at every start: names this world
         self._shapes = {o.id: o.shape for o in task.all_objects}
         self._colors = {o.id: o.color for o in task.all_objects}
         self._arm_lock = threading.Lock()
-        self._cancel = CancelFlag()
+        self._stopping = threading.Event()  # set once: no new skill starts
+        self._closed = False  # the backend is closed (under the arm lock)
+        self._in_flight = 0  # callbacks running now (see wait_idle)
+        self._idle = threading.Condition()
         group = ReentrantCallbackGroup()
         self.scene_pub = self.create_publisher(SceneState, 'ocm/scene', LATCHED_STATE_QOS)
         self.action_server = ActionServer(
             self, ExecuteSkill, 'ocm/execute_skill', execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
-            callback_group=group)
+            callback_group=group, result_timeout=float(self.config.result_timeout_s))
         self.create_service(RunSkill, 'ocm/run_skill', self._on_run_skill,
                             callback_group=group)
         self.create_service(ResetWorld, 'ocm/reset_world', self._on_reset_world,
@@ -89,33 +239,70 @@ class SkillServerNode(Node):
             self.backend.reset(self._seed)
             self._publish_scene()
         self.get_logger().info(f'skill server ready: task {task.name}, '
-                               f'{self.config.backend} backend, seed {self._seed}')
+                               f'{self.config.backend} backend, seed {self._seed}, '
+                               f'world {self.world_id}')
 
     # -- helpers ------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _tracked(self):
+        """Count a running callback, so that shutdown can wait for it (`wait_idle`)."""
+        with self._idle:
+            self._in_flight += 1
+        try:
+            yield
+        finally:
+            with self._idle:
+                self._in_flight -= 1
+                self._idle.notify_all()
+
     def _scene_msg(self):
         return scene_to_msg(self.backend.scene, self._shapes, self._colors,
                             self.config.frame_id, self.get_clock().now().to_msg(),
-                            episode=self._episode)
+                            episode=self._episode, world_id=self.world_id)
 
     def _publish_scene(self) -> None:
         # On Ctrl-C the context goes down while a skill may still be finishing.
-        if self.context.ok():
-            self.scene_pub.publish(self._scene_msg())
-
-    def _run(self, skill: str, object_id: str, timeout_s: float, feedback=None):
-        """Execute one skill with the arm lock held; returns a SkillResult."""
-        budget = float(timeout_s) if timeout_s else self.config.default_timeout_s
-        self._cancel.clear()
+        if not self.context.ok():
+            return
         try:
-            result = self.backend.execute(skill, object_id, time_budget=budget,
-                                          cancel=self._cancel, feedback=feedback)
-        except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
-            self.get_logger().error(f'{skill}({object_id}) raised: {err}\n'
-                                    + traceback.format_exc())
-            result = SkillResult(skill, object_id or None, Outcome.INTERNAL_ERROR,
-                                 f'internal error: {type(err).__name__}: {err}', 0.0)
+            self.scene_pub.publish(self._scene_msg())
+        except Exception as err:  # noqa: BLE001 - the context may go down meanwhile
+            if self.context.ok():
+                raise
+            del err
+
+    def _log_failure(self, what: str, err: BaseException) -> None:
+        if not self.context.ok():
+            return
+        self.get_logger().error(loggable(
+            f'{what} raised {type(err).__name__}: {clip_text(err, 200)}\n'
+            f'{traceback.format_exc(limit=8)[-4000:]}'))
+
+    def _stopped_result(self, skill: str) -> SkillResult:
+        return SkillResult(skill, None, Outcome.CANCELED, 'the skill server is shutting down',
+                           0.0)
+
+    def _run(self, skill: str, object_id: str, timeout_s: float, cancel: CancelFlag,
+             feedback=None) -> SkillResult:
+        """Execute one skill; the caller holds the arm lock. Never raises."""
+        outcome, message = validate_request(skill, object_id, timeout_s)
+        if outcome != Outcome.SUCCESS:
+            result = SkillResult(skill, None, outcome, message, 0.0)
+        elif self._stopping.is_set():
+            result = self._stopped_result(skill)
+        else:
+            budget = float(timeout_s) if timeout_s else self.config.default_timeout_s
+            try:
+                result = self.backend.execute(skill, object_id, time_budget=budget,
+                                              cancel=cancel, feedback=feedback)
+            except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
+                self._log_failure(f'{short(skill)}({short(object_id)})', err)
+                result = SkillResult(skill, None, Outcome.INTERNAL_ERROR,
+                                     f'internal error: {type(err).__name__}: '
+                                     f'{clip_text(err, 200)}', 0.0)
         self._publish_scene()
-        text = f'{skill}({object_id}): {result.outcome.name} {result.message}'.rstrip()
+        text = (f'{short(skill)}({short(object_id)}): {result.outcome.name} '
+                f'{result.message}').rstrip()
         # rclpy fixes a call site's severity at its first call: one site per level.
         if not self.context.ok():
             pass
@@ -146,62 +333,121 @@ class SkillServerNode(Node):
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, _goal_handle) -> CancelResponse:
-        self._cancel.cancel()
+        # rclpy then marks that goal CANCELING; its GoalCancel flag reads the mark.
         return CancelResponse.ACCEPT
 
     def _execute(self, goal_handle):
+        """Run one goal. Whatever happens, the goal ends with a result that can be sent."""
+        with self._tracked():
+            return self._execute_tracked(goal_handle)
+
+    def _execute_tracked(self, goal_handle):
+        try:
+            result_msg = self._execute_goal(goal_handle)
+        except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
+            self._log_failure('execute_skill', err)
+            result_msg = error_response(ExecuteSkill.Result(), int(Outcome.INTERNAL_ERROR),
+                                        f'internal error: {type(err).__name__}: '
+                                        f'{clip_text(err, 200)}')
+        result_msg, reason = sendable_result(result_msg)
+        if reason is not None and self.context.ok():
+            self.get_logger().error(f'execute_skill: result not sendable: {reason}')
+        try:
+            if (result_msg.error_code == Outcome.CANCELED
+                    and goal_handle.is_cancel_requested):
+                goal_handle.canceled()
+            elif result_msg.success:
+                goal_handle.succeed()
+            else:
+                goal_handle.abort()
+        except Exception as err:  # noqa: BLE001 - the server may be going down
+            # rclpy aborts a goal left active; while shutting down nobody listens anyway.
+            if self.context.ok() and not self._stopping.is_set():
+                self._log_failure('execute_skill (goal state)', err)
+        return result_msg
+
+    def _execute_goal(self, goal_handle):
         goal = goal_handle.request
         result_msg = ExecuteSkill.Result()
         if not self._arm_lock.acquire(blocking=False):
-            goal_handle.abort()
             return self._busy(result_msg)
-        try:
-            def feedback(phase: str, progress: float) -> None:
-                if self.context.ok():
-                    goal_handle.publish_feedback(
-                        ExecuteSkill.Feedback(phase=phase, progress=float(progress)))
+        last_progress = [0.0]
 
-            result = self._run(goal.skill, goal.object_id, goal.timeout_s, feedback)
-            feedback('done', 1.0)
+        def feedback(phase: str, progress: float) -> None:
+            # Progress never goes back, and a lost feedback never fails the skill.
+            progress = min(1.0, max(last_progress[0], float(progress)))
+            last_progress[0] = progress
+            if not self.context.ok():
+                return
+            try:
+                goal_handle.publish_feedback(
+                    ExecuteSkill.Feedback(phase=str(phase), progress=progress))
+            except Exception:  # noqa: BLE001 - the server may be going down
+                pass
+
+        try:
+            cancel = GoalCancel(self._stopping, goal_handle)
+            if self._stopping.is_set():
+                result = self._stopped_result(goal.skill)
+            elif cancel.is_set:
+                result = SkillResult(goal.skill, None, Outcome.CANCELED,
+                                     'canceled before it started', 0.0)
+            else:
+                result = self._run(goal.skill, goal.object_id, goal.timeout_s, cancel,
+                                   feedback)
+            self._fill(result_msg, result)
         finally:
             self._arm_lock.release()
-        if not self.context.ok():
-            return result_msg  # shutting down: nobody is left to tell
-        self._fill(result_msg, result)
-        if result.outcome == Outcome.CANCELED and goal_handle.is_cancel_requested:
-            goal_handle.canceled()
-        elif result.success:
-            goal_handle.succeed()
-        else:
-            goal_handle.abort()
+        feedback('done', 1.0)
         return result_msg
 
     # -- services -----------------------------------------------------------------------
-    @guarded(int(Outcome.INVALID_REQUEST))
     def _on_run_skill(self, request, response):
+        with self._tracked():
+            return self._run_skill(request, response)
+
+    @guarded(int(Outcome.INTERNAL_ERROR))
+    def _run_skill(self, request, response):
         if not self._arm_lock.acquire(blocking=False):
             return self._busy(response)
         try:
-            result = self._run(request.skill, request.object_id, request.timeout_s)
+            result = self._run(request.skill, request.object_id, request.timeout_s,
+                               GoalCancel(self._stopping))
+            self._fill(response, result)
         finally:
             self._arm_lock.release()
-        self._fill(response, result)
         return response
 
-    @guarded(ResetWorld.Response.FAILED)
+    def _next_seed(self) -> int:
+        # Wrap instead of overflowing the int64 seed field.
+        return 0 if self._seed >= MAX_SEED else self._seed + 1
+
     def _on_reset_world(self, request, response):
+        with self._tracked():
+            return self._reset_world(request, response)
+
+    @guarded(ResetWorld.Response.FAILED)
+    def _reset_world(self, request, response):
+        seed = int(request.seed)
+        if not -1 <= seed <= MAX_SEED:
+            return error_response(response, ResetWorld.Response.FAILED,
+                                  f'seed must lie in [-1, {MAX_SEED}] (-1: the previous seed '
+                                  f'+ 1), got {seed}')
         if not self._arm_lock.acquire(blocking=False):
             return self._busy(response)
         try:
-            self._seed = self._seed + 1 if request.seed < 0 else int(request.seed)
-            self.backend.reset(self._seed)
-            self._episode += 1
+            if self._stopping.is_set():
+                return error_response(response, ResetWorld.Response.FAILED,
+                                      'the skill server is shutting down')
+            new_seed = self._next_seed() if seed == -1 else seed
+            self.backend.reset(new_seed)
+            self._seed = new_seed
+            self._episode = (self._episode + 1) % EPISODE_MODULUS
             self._publish_scene()
         except Exception as err:  # noqa: BLE001 - report, keep serving
-            response.success = False
-            response.error_code = ResetWorld.Response.FAILED
-            response.error_msg = f'reset failed: {err}'
-            return response
+            self._log_failure('reset_world', err)
+            return error_response(response, ResetWorld.Response.FAILED,
+                                  f'reset failed: {type(err).__name__}: {clip_text(err, 200)}')
         finally:
             self._arm_lock.release()
         response.success = True
@@ -209,40 +455,134 @@ class SkillServerNode(Node):
         response.scene = self._scene_msg()
         return response
 
-    def stop_skill(self) -> None:
-        """Ask a running skill to stop at its next check (cooperative cancel)."""
-        self._cancel.cancel()
+    # -- shutdown -----------------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Start no new skill and cancel the running one (at its next check)."""
+        self._stopping.set()
+
+    @property
+    def idle(self) -> bool:
+        """True when none of this node's callbacks runs."""
+        with self._idle:
+            return self._in_flight == 0
+
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+        """Start no new skill, cancel the running one, then close the backend.
+
+        The backend (PyBullet) is closed under the arm lock, so no skill or reset can
+        step it meanwhile; a skill still running after ``timeout_s`` keeps the world
+        open (it is closed at exit). Returns True once the backend is closed.
+        """
+        self._stopping.set()
+        if not self._arm_lock.acquire(timeout=timeout_s):
+            print('skill_server: a skill did not stop in time; the world stays open',
+                  file=sys.stderr)
+            return False
+        try:
+            if not self._closed:
+                self._closed = True
+                self.backend.close()
+        finally:
+            self._arm_lock.release()
+        return True
+
+    def wait_idle(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+        """Wait until no callback of this node runs; True when none does.
+
+        rclpy sends a callback's result after it returned, and rclpy 7.1's
+        ``Executor.shutdown(timeout_sec)`` does not wait for running callbacks (it tests
+        its shutdown flag right after setting it). Destroying the action server or the
+        executor under a goal that is still finishing makes rclpy fail on a destroyed
+        handle, so the node waits here first.
+        """
+        with self._idle:
+            return self._idle.wait_for(lambda: self._in_flight == 0, timeout_s)
 
     def destroy_node(self) -> None:
-        # Stop a running skill and wait for it before the world goes away.
-        self.stop_skill()
-        if self._arm_lock.acquire(timeout=10.0):
-            self._arm_lock.release()
-        self.backend.close()
+        self.stop()
+        self.wait_idle()
+        self.action_server.destroy()
         super().destroy_node()
 
 
+def wait_for_dispatched_callbacks(executor, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+    """Wait until every callback the executor has handed to its threads has returned.
+
+    rclpy 7.1's ``Executor.shutdown(timeout_sec)`` does not wait for them (it tests its
+    shutdown flag right after setting it), and destroying the node under rclpy's own
+    handling of a goal request makes that handling fail on a destroyed handle. The
+    MultiThreadedExecutor keeps the tasks it gave its thread pool in ``_futures``.
+    """
+    pending = list(getattr(executor, '_futures', ()))
+    deadline = time.monotonic() + timeout_s
+    tick = threading.Event()
+    while not all(task.done() for task in pending):
+        if time.monotonic() > deadline:
+            return False
+        tick.wait(0.005)
+    return True
+
+
+def spin_until_answered(executor, node: SkillServerNode,
+                        timeout_s: float = STOP_TIMEOUT_S) -> None:
+    """Spin on until the node's callbacks have returned and their answers are sent.
+
+    rclpy sends an action result from a task it creates once the execute callback has
+    returned, so the executor must run a little longer than the callback itself.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not node.idle and time.monotonic() < deadline and executor.context.ok():
+        executor.spin_once(timeout_sec=SEND_FLUSH_S)
+    flush_until = time.monotonic() + SEND_FLUSH_S
+    while time.monotonic() < flush_until and executor.context.ok():
+        executor.spin_once(timeout_sec=SEND_FLUSH_S / 4)
+
+
 def main(args=None) -> None:
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM end the spin; the context goes down last. (rclpy's own handlers
+    # shut the context down inside the signal, under callbacks still running: the result
+    # of the goal in flight is then never sent, and rclpy's handling of other requests
+    # fails on invalid handles.)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signals = []  # list.append takes no lock: safe in a signal handler
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda number, _frame: signals.append(number))
     node = None
     executor = MultiThreadedExecutor(num_threads=3)
+    exit_code = 0
     try:
         node = SkillServerNode()
         executor.add_node(node)
-        executor.spin()
+        while not signals and executor.context.ok():
+            try:
+                executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+            except ExternalShutdownException:
+                break
+            except Exception as err:  # noqa: BLE001 - one failed callback ends no node
+                node.get_logger().error(loggable(
+                    f'a callback raised {type(err).__name__}: {clip_text(err, 200)}\n'
+                    f'{traceback.format_exc(limit=8)[-4000:]}'))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, FileNotFoundError, ParameterException) as err:
         print(f'skill_server: {err}', file=sys.stderr)
-        sys.exit(2)
+        exit_code = 2
     finally:
         if node is not None:
-            node.stop_skill()
-        # Let a skill in flight see the cancel and return before the world is closed.
-        executor.shutdown(timeout_sec=10.0)
+            # Cancel the skill in flight and spin on until its goal is answered (the
+            # client hears CANCELED), close the world once no skill can touch it, and let
+            # every callback return before the executor and the node go away.
+            node.request_stop()
+            spin_until_answered(executor, node)
+            node.stop()
+            node.wait_idle()
+        wait_for_dispatched_callbacks(executor)
+        executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if exit_code:
+        sys.exit(exit_code)
 
 
 if __name__ == '__main__':

@@ -5,7 +5,8 @@ skill name, an object id, the current `ocm_learner.scene.Scene` as perceived), a
 `SkillResult` out (an `Outcome` code, a message, the robot seconds it took). The executor
 holds no locks and no globals; a ROS action server wraps it and adds the one-goal-at-a-time
 lock. Cancellation is cooperative: a `CancelFlag` is checked between phases and while a
-trajectory runs.
+trajectory runs. An optional ``feedback(phase, progress)`` callable hears the start of
+every phase (`PHASES`), with a progress in [0, 1) that never decreases within a skill.
 
 Motions (all with the tool pointing down, `cell.EE_DOWN_QUATERNION`):
 
@@ -21,15 +22,51 @@ abstract environment uses, so both refuse the same actions.
 from dataclasses import dataclass, field
 import math
 import time
+from typing import Callable
 
 import numpy as np
 
 from ocm_learner import cell
+from ocm_learner.limits import clip_text
 from ocm_learner.markov import check_preconditions, fits_into, Outcome, SKILLS
 from ocm_sim import ur5_description as ur5
 from ocm_skills.arm_interface import ArmInterface, CancelFlag, ExecutionStatus
 from ocm_skills.ik import IKSolver
 from ocm_skills.trajectory import time_path
+
+#: The phases of each skill in the order they run; a phase that is not needed (no lift
+#: when the arm is already high enough) is skipped. Feedback reports a phase when it
+#: starts, with progress = its index / the number of phases.
+PHASES = {
+    'arm_init': ('lift', 'transit', 'lower'),
+    'move': ('lift', 'transit', 'lower'),
+    'pick': ('lift', 'approach', 'lower', 'descend', 'grasp', 'retreat'),
+    'place': ('lift', 'approach', 'lower', 'descend', 'release', 'retreat'),
+}
+
+FeedbackFn = Callable[[str, float], None]
+
+
+def precondition_message(pre: Outcome, skill: str, object_id: str, scene) -> str:
+    """Why a precondition refused ``skill(object_id)``, naming the skill that was asked.
+
+    ``object_id`` is an id of ``scene`` (already checked), so it is short.
+    """
+    held = None if scene.held is None else scene.object_ids[scene.held]
+    what = f'{skill}({object_id})'
+    if pre == Outcome.PICK_WHILE_HOLDING:
+        return f'{what}: the gripper already holds {held}'
+    if pre == Outcome.PLACE_WHILE_EMPTY:
+        return f'{what}: the gripper holds nothing'
+    if pre == Outcome.OBJECT_BLOCKED:
+        return f'{what}: something rests on or in it'
+    if pre == Outcome.TARGET_OCCUPIED:
+        if object_id == held:
+            return f'{what}: {object_id} is the held object'
+        return f'{what}: something rests on or in the target'
+    if pre == Outcome.UNREACHABLE:
+        return f'{what}: the hover pose is outside the reach'
+    return f'{what}: {pre.name}'
 
 
 @dataclass
@@ -90,14 +127,21 @@ class SkillExecutor:
     # --- entry point ------------------------------------------------------------------------
     def execute(self, skill: str, object_id: str | None, scene, *,
                 cancel: CancelFlag | None = None,
-                time_budget: float | None = None) -> SkillResult:
-        """Run one skill on the scene the robot believes in; never raises on failure."""
+                time_budget: float | None = None,
+                feedback: FeedbackFn | None = None) -> SkillResult:
+        """Run one skill on the scene the robot believes in; never raises on failure.
+
+        ``feedback(phase, progress)`` is called as each phase of `PHASES[skill]` starts.
+        """
         wall0 = time.perf_counter()
         t0 = self.arm.now()
         budget = self.config.time_budget if time_budget is None else float(time_budget)
         self._deadline = t0 + budget
         self._cancel = cancel
         self._phases = []
+        self._feedback = feedback
+        self._plan = PHASES.get(skill, ())
+        self._phase_index = -1
         try:
             outcome, message = self._dispatch(skill, object_id, scene)
         except _AbortError as e:
@@ -111,7 +155,8 @@ class SkillExecutor:
 
     def _dispatch(self, skill, object_id, scene):
         if skill not in SKILLS:
-            return Outcome.UNKNOWN_SKILL, f'unknown skill {skill!r} (known: {list(SKILLS)})'
+            return Outcome.UNKNOWN_SKILL, (f'unknown skill {clip_text(skill)} '
+                                           f'(known: {list(SKILLS)})')
         if not (np.all(np.isfinite(scene.positions)) and np.all(np.isfinite(scene.quaternions))
                 and np.all(np.isfinite(scene.ee_position))):
             return Outcome.INVALID_REQUEST, 'scene contains NaN or inf'
@@ -119,36 +164,35 @@ class SkillExecutor:
         obj = 0
         if skill != 'arm_init':
             if object_id not in scene.object_ids:
-                return Outcome.UNKNOWN_OBJECT, (f'unknown object {object_id!r} '
+                return Outcome.UNKNOWN_OBJECT, (f'unknown object {clip_text(object_id)} '
                                                 f'(known: {list(scene.object_ids)})')
             obj = scene.object_ids.index(object_id)
         pre = check_preconditions(scene, k, obj)
         if pre != Outcome.SUCCESS:
-            return pre, self._precondition_message(pre, skill, object_id, scene)
+            return pre, precondition_message(pre, skill, object_id, scene)
         return getattr(self, f'_{skill}')(scene, obj)
 
-    @staticmethod
-    def _precondition_message(pre, skill, object_id, scene) -> str:
-        held = None if scene.held is None else scene.object_ids[scene.held]
-        return {
-            Outcome.PICK_WHILE_HOLDING: f'pick({object_id}): already holding {held}',
-            Outcome.PLACE_WHILE_EMPTY: f'place({object_id}): nothing held',
-            Outcome.OBJECT_BLOCKED: f'pick({object_id}): something rests on or in it',
-            Outcome.TARGET_OCCUPIED: f'{skill}({object_id}): target occupied or held',
-            Outcome.UNREACHABLE: f'{skill}({object_id}): hover pose outside the reach',
-        }.get(pre, f'{skill}({object_id}): {pre.name}')
+    def _phase(self, name: str) -> None:
+        """Announce the start of phase ``name`` of the running skill (`PHASES`)."""
+        later = [i for i, p in enumerate(self._plan) if p == name and i > self._phase_index]
+        if not later:
+            return  # not a phase of this skill, or announced already
+        index = later[0]
+        self._phase_index = index
+        if self._feedback is not None:
+            self._feedback(name, index / len(self._plan))
 
     # --- skills ---------------------------------------------------------------------------
     def _arm_init(self, scene, _obj):
         holding = self.arm.grasp_detected()
-        self._transit(self.home, 'home')
+        self._transit(self.home, 'home', phase='transit')
         self._check_holding(holding, 'arm_init')
         return Outcome.SUCCESS, 'at home'
 
     def _move(self, scene, obj):
         holding = scene.held is not None
         hover = self._hover(scene, obj)
-        self._transit(hover, f'hover over {scene.object_ids[obj]}')
+        self._transit(hover, f'hover over {scene.object_ids[obj]}', phase='transit')
         self._check_holding(holding, 'move')
         return Outcome.SUCCESS, f'above {scene.object_ids[obj]}'
 
@@ -157,15 +201,19 @@ class SkillExecutor:
         pose1 = self._hover(scene, obj)
         pose2 = np.array([pose1[0], pose1[1], scene.top(obj) - self.config.press_depth])
         self._require_reachable(pose2, f'pick({oid}) grasp pose')
-        self._transit(pose1, f'pose1 over {oid}')
+        self._transit(pose1, f'pose1 over {oid}', phase='approach')
+        self._phase('descend')
         self._line(pose2, f'down to the top face of {oid}', guarded=True)
+        self._phase('grasp')
         self.arm.set_gripper(True)
         self._wait(self.config.vacuum_time)
         if not self.arm.grasp_detected():
             self.arm.set_gripper(False)
+            self._phase('retreat')
             self._line(pose1, 'retreat (nothing grasped)', fail_on_abort=False)
             return Outcome.NOTHING_GRASPED, (f'pick({oid}): no vacuum seal on the top face '
                                              'of the object')
+        self._phase('retreat')
         self._line(pose1, f'lift {oid} to pose1')
         self._check_holding(True, f'pick({oid})')
         return Outcome.SUCCESS, f'holding {oid}'
@@ -185,12 +233,15 @@ class SkillExecutor:
         retreat = np.array([rest[0], rest[1], rest_z + 0.5 * h + self.config.hover_height])
         retreat[:2] += offset[:2]
         self._require_reachable(release, f'place({tid}) release pose')
-        self._transit(pose1, f'pose1 over {tid}')
+        self._transit(pose1, f'pose1 over {tid}', phase='approach')
         self._check_holding(True, f'place({tid})')
+        self._phase('descend')
         self._line(release, f'lower {hid} {"into" if into else "onto"} {tid}', guarded=True)
         self._check_holding(True, f'place({tid})')
+        self._phase('release')
         self.arm.set_gripper(False)
         self._wait(self.config.release_time)
+        self._phase('retreat')
         self._line(retreat, 'retreat to pose1')
         return Outcome.SUCCESS, f'{hid} {"in" if into else "on"} {tid}'
 
@@ -270,19 +321,25 @@ class SkillExecutor:
         self._run(np.array(qs), np.array(xs), what, line=True, fail_on_abort=fail_on_abort,
                   guarded=guarded)
 
-    def _transit(self, goal, what) -> None:
-        """Lift first / lower last, joint-space move at the higher of the two heights."""
+    def _transit(self, goal, what, phase: str = 'transit') -> None:
+        """Lift first / lower last, joint-space move at the higher of the two heights.
+
+        Feedback phases: 'lift', then ``phase`` (the joint-space move), then 'lower'.
+        """
         start, _ = self.arm.tcp_pose()
         goal = np.asarray(goal, dtype=float)
         self._require_reachable(goal, what)
         tol = self.config.vertical_tolerance
         if goal[2] > start[2] + tol:
+            self._phase('lift')
             self._line(np.array([start[0], start[1], goal[2]]), f'lift before {what}')
             start, _ = self.arm.tcp_pose()
         via = np.array([goal[0], goal[1], start[2]]) if start[2] > goal[2] + tol else goal
         q0 = self.arm.joint_positions()
         if np.linalg.norm(via[:2] - start[:2]) > 1e-3 or abs(via[2] - start[2]) > 1e-3:
+            self._phase(phase)
             q1 = self._solve(via, q0, what)
             self._run(np.array([q0, q1]), None, what, line=False)
         if via is not goal:
+            self._phase('lower')
             self._line(goal, f'lower to {what}')

@@ -1,0 +1,141 @@
+"""SIGINT and SIGTERM stop the nodes within 2 s with exit code 0 (issue 8, defect 7).
+
+Each test starts a real node process, waits until its services answer, sends the signal
+to it and waits for the exit. ``rclpy.init`` installs handlers for both signals (Jazzy:
+``SignalHandlerOptions.ALL``); a SIGTERM must end as cleanly as a Ctrl-C.
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+#: A node must be gone this long after the signal (the issue's bound).
+STOP_BOUND_S = 2.0
+
+
+def _wait_for_service(session, srv_type, name, timeout_s=60.0) -> None:
+    client = session.node.create_client(srv_type, name)
+    try:
+        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
+    finally:
+        session.node.destroy_client(client)
+
+
+def _stop_with(proc, sig) -> tuple[int, float]:
+    """Send ``sig``; return (exit code, seconds to exit). Fails if it takes > 2 s."""
+    start = time.monotonic()
+    proc.signal(sig)
+    try:
+        code = proc.popen.wait(STOP_BOUND_S)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f'{signal.Signals(sig).name}: still running {STOP_BOUND_S} s later:\n'
+                    f'{proc.output()[-3000:]}')
+    return code, time.monotonic() - start
+
+
+def _assert_clean(proc, code, sig) -> None:
+    log = proc.output()
+    assert code == 0, f'{signal.Signals(sig).name}: exit code {code}\n{log[-3000:]}'
+    for bad in ('Traceback', 'Segmentation', 'exception was never retrieved'):
+        assert bad not in log, f'{signal.Signals(sig).name}: {bad!r} in the log:\n{log}'
+
+
+def _start_skill_server(launch, ros_session, backend):
+    from ocm_interfaces.srv import ResetWorld, RunSkill
+
+    proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'backend:={backend}',
+                  '-p', 'task:=b')
+    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    _wait_for_service(ros_session, ResetWorld, '/ocm/reset_world')
+    return proc
+
+
+@pytest.mark.parametrize('backend', ['abstract', 'physics'])
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_the_skill_server_stops_on_a_signal(launch, ros_session, backend, sig):
+    proc = _start_skill_server(launch, ros_session, backend)
+    code, _elapsed = _stop_with(proc, sig)
+    _assert_clean(proc, code, sig)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_the_physics_skill_server_stops_mid_skill(launch, ros_session, sig):
+    """The signal lands while a pick moves the arm: the skill is canceled and its goal
+    answered, the world is closed only after it stopped stepping, and the exit is clean."""
+    from action_msgs.msg import GoalStatus
+
+    from ocm_bringup.client import wait_future
+    from ocm_interfaces.action import ExecuteSkill
+
+    proc = _start_skill_server(launch, ros_session, 'physics')
+    client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
+    assert client.wait_for_server(timeout_sec=30.0)
+    moving = threading.Event()
+    handle = wait_future(client.send_goal_async(
+        ExecuteSkill.Goal(skill='pick', object_id='yellow_cube'),
+        feedback_callback=lambda _m: moving.set()), 30.0, 'goal')
+    result = handle.get_result_async()  # asked at once, as every client does
+    assert moving.wait(60.0), 'the pick never started'
+    code, _elapsed = _stop_with(proc, sig)
+    _assert_clean(proc, code, sig)
+    # The goal in flight was answered before the server left.
+    answer = wait_future(result, 5.0, 'result of the goal in flight')
+    assert answer.status == GoalStatus.STATUS_ABORTED
+    assert answer.result.error_code == ExecuteSkill.Result.CANCELED, answer.result.error_msg
+
+
+def test_the_reward_node_stops_on_sigterm(launch, ros_session):
+    from ocm_interfaces.srv import ComputeReward
+
+    proc = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
+    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    code, _elapsed = _stop_with(proc, signal.SIGTERM)
+    _assert_clean(proc, code, signal.SIGTERM)
+
+
+def _start_stop_loop(launch, ros_session, package, executable, srv_type, srv_name, args,
+                     rounds):
+    """Start and stop one node ``rounds`` times on one domain, alternating SIGINT and
+    SIGTERM; before each start, the previous node's service has left the graph."""
+    probe = ros_session.node.create_client(srv_type, srv_name)
+    times = []
+    try:
+        for round_index in range(rounds):
+            assert ros_session.wait_for(lambda: not probe.service_is_ready(), 30.0), \
+                f'round {round_index}: the previous {executable} is still in the graph'
+            proc = launch(package, executable, '--ros-args', *args)
+            assert probe.wait_for_service(timeout_sec=60.0), \
+                f'round {round_index}: {executable} never came up\n{proc.output()}'
+            sig = (signal.SIGINT, signal.SIGTERM)[round_index % 2]
+            code, elapsed = _stop_with(proc, sig)
+            _assert_clean(proc, code, sig)
+            times.append(elapsed)
+    finally:
+        ros_session.node.destroy_client(probe)
+    return times
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_the_skill_server_starts_and_stops_100_times(launch, ros_session):
+    from ocm_interfaces.srv import RunSkill
+
+    times = _start_stop_loop(launch, ros_session, 'ocm_skills', 'skill_server', RunSkill,
+                             '/ocm/run_skill', ['-p', 'backend:=abstract'], 100)
+    assert max(times) < STOP_BOUND_S
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_the_reward_node_starts_and_stops_100_times(launch, ros_session):
+    from ocm_interfaces.srv import ComputeReward
+
+    times = _start_stop_loop(launch, ros_session, 'ocm_learner', 'reward_node',
+                             ComputeReward, '/ocm/compute_reward', ['-p', 'task:=b'], 100)
+    assert max(times) < STOP_BOUND_S
