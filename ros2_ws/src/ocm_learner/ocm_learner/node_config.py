@@ -165,8 +165,10 @@ def guarded(error_code: int):
             try:
                 result = callback(self, request, response)
             except Exception as err:  # noqa: BLE001 - turned into an error response
-                self.get_logger().error(f'{callback.__name__} failed: {clip_text(err, 200)}'
-                                        f'\n{traceback.format_exc(limit=8)[-4000:]}')
+                text = (f'{callback.__name__} failed: {clip_text(err, 200)}'
+                        f'\n{traceback.format_exc(limit=8)[-4000:]}')
+                # A lone surrogate would make the logger itself raise inside the guard.
+                self.get_logger().error(text.encode('utf-8', 'backslashreplace').decode())
                 return error_response(
                     response, error_code,
                     f'internal error: {type(err).__name__}: {clip_text(err, 200)}')
