@@ -5,7 +5,7 @@ stands at the origin on the table and "in front of the robot" is +x. Quaternions
 (w, x, y, z). Nothing here imports ROS, PyBullet or torch.
 """
 
-import math
+import numpy as np
 
 #: Height of the table top plane (m). Objects resting on the table have bottom z = TABLE_Z.
 TABLE_Z = 0.0
@@ -44,14 +44,40 @@ REACH_RADIUS_MAX = 0.75
 #: Highest EE z (m) accepted as reachable with the tool pointing down.
 REACH_Z_MAX = 0.60
 
+#: Beyond this horizontal radius (m) the highest reachable EE z falls: the arm stretches
+#: out and cannot also reach up. From REACH_Z_MAX at REACH_FAR_RADIUS it falls linearly
+#: to REACH_Z_AT_MAX_RADIUS at REACH_RADIUS_MAX. Measured with the UR5's IK (tool down):
+#: the true limit is 0.583 m at r = 0.55, 0.504 m at 0.65 and 0.393 m at 0.75; this line
+#: stays 1.2 to 3.6 cm inside it, so whatever the model calls reachable, the arm reaches
+#: (tests/sim/test_reach.py checks the line against the IK).
+REACH_FAR_RADIUS = 0.50
+REACH_Z_AT_MAX_RADIUS = 0.38
+
 
 def in_workspace(position) -> bool:
     """Whether a position ``(3,)`` lies inside WORKSPACE_BOUNDS (bounds included)."""
     return all(lo <= float(p) <= hi for p, (lo, hi) in zip(position, WORKSPACE_BOUNDS))
 
 
+def reach_ceiling(radius):
+    """Highest reachable EE z (m) at horizontal radius ``radius`` (m); arrays broadcast."""
+    radius = np.asarray(radius, dtype=np.float64)
+    fall = (REACH_Z_MAX - REACH_Z_AT_MAX_RADIUS) / (REACH_RADIUS_MAX - REACH_FAR_RADIUS)
+    return REACH_Z_MAX - fall * np.clip(radius - REACH_FAR_RADIUS, 0.0, None)
+
+
+def reachable_mask(positions) -> np.ndarray:
+    """Whether EE positions ``(..., 3)`` are reachable top-down -> bool ``(...,)``.
+
+    The one reach rule (both environments, the action masks and the skills): horizontal
+    radius in [REACH_RADIUS_MIN, REACH_RADIUS_MAX], z in [TABLE_Z, reach_ceiling(r)].
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    radius = np.hypot(p[..., 0], p[..., 1])
+    return ((radius >= REACH_RADIUS_MIN) & (radius <= REACH_RADIUS_MAX)
+            & (p[..., 2] >= TABLE_Z) & (p[..., 2] <= reach_ceiling(radius)))
+
+
 def reachable(position) -> bool:
-    """Whether an EE position ``(3,)`` is reachable top-down (radius and height limits)."""
-    radius = math.hypot(float(position[0]), float(position[1]))
-    return (REACH_RADIUS_MIN <= radius <= REACH_RADIUS_MAX
-            and TABLE_Z <= float(position[2]) <= REACH_Z_MAX)
+    """Whether one EE position ``(3,)`` is reachable top-down (:func:`reachable_mask`)."""
+    return bool(reachable_mask(position))

@@ -7,13 +7,16 @@
 * :func:`transition`: the outcome of a skill *without the motion* (abstract env).
 * :func:`step_result`: reward, termination and info after every action (both envs).
 
-Transition table (docs/architecture.md, "Skill semantics"), with the two cases the
-contract leaves open decided here: ``move(held object)`` and placing onto / picking an
-object with a cylinder inside its hole are refused (TARGET_OCCUPIED / OBJECT_BLOCKED).
+Transition table (docs/architecture.md, "Skill semantics"), with the cases the contract
+leaves open decided here: ``move(held object)``, moving over an object whose stack
+reaches the hover pose, and placing onto / picking an object with a cylinder inside its
+hole are refused (TARGET_OCCUPIED / OBJECT_BLOCKED). The preconditions of every action are one
+vectorised function, :func:`precondition_table`, which the batched env calls too.
 
 ==========  ========================================================================
 arm_init    EE -> HOME_EE_POSITION, EE_DOWN_QUATERNION; holding unchanged.
-move(o)     o held -> TARGET_OCCUPIED. Unreachable -> UNREACHABLE. EE -> xy(o),
+move(o)     o held, or the stack on o reaching the hover pose (two 5 cm blocks) ->
+            TARGET_OCCUPIED. Unreachable -> UNREACHABLE. EE -> xy(o),
             z = top(o) + HOVER_HEIGHT (+ height(held) when holding).
 pick(o)     gripper closed -> PICK_WHILE_HOLDING; something on/in o -> OBJECT_BLOCKED;
             unreachable -> UNREACHABLE. EE -> xy(o), top(o) + HOVER_HEIGHT (pose1),
@@ -33,11 +36,15 @@ import enum
 import numpy as np
 
 from . import cell
-from .scene import Scene
+from .scene import Scene, stack_tops, support_relations
 from .task import HOLE_CLEARANCE
 
 SKILLS = ('arm_init', 'move', 'pick', 'place')
 ARM_INIT, MOVE, PICK, PLACE = range(4)
+
+#: Least clearance (m) move(o) needs between the top of the stack standing on o and the
+#: hover pose's lowest point (the EE tip, or the bottom of the held object).
+MOVE_CLEARANCE = 0.01
 
 
 class Outcome(enum.IntEnum):
@@ -86,10 +93,28 @@ def _held_height(scene: Scene) -> float:
     return 0.0 if scene.held is None else scene.height(scene.held)
 
 
+def _held_index(scene: Scene) -> int:
+    return -1 if scene.held is None else scene.held
+
+
+def hover_positions(positions, sizes, held) -> np.ndarray:
+    """EE targets (..., N, 3) of move(o) / pose1 of pick(o) and place(o), every o: xy of o,
+    z = top(o) + HOVER_HEIGHT + height(held) (0 when nothing is held), so a held object
+    clears o's top face by HOVER_HEIGHT.
+
+    positions (..., N, 3), sizes (N, 3), held (...,) int (-1: nothing).
+    """
+    sizes = np.asarray(sizes, dtype=np.float64)
+    held = np.asarray(held)
+    held_h = np.where(held >= 0, sizes[np.maximum(held, 0), 2], 0.0)
+    hover = np.array(positions, dtype=np.float64)
+    hover[..., 2] += 0.5 * sizes[:, 2] + cell.HOVER_HEIGHT + held_h[..., None]
+    return hover
+
+
 def hover_position(scene: Scene, obj: int) -> np.ndarray:
     """EE target (3,) of move(obj): above the top face, clear of the held object."""
-    return np.array([scene.positions[obj, 0], scene.positions[obj, 1],
-                     scene.top(obj) + cell.HOVER_HEIGHT + _held_height(scene)])
+    return hover_positions(scene.positions, scene.sizes, _held_index(scene))[obj]
 
 
 def place_position(scene: Scene, target: int, fits_into: bool) -> np.ndarray:
@@ -112,55 +137,81 @@ def graspable(scene: Scene, obj: int) -> bool:
     return bool(scene.hole_sides[obj] <= 0.0)
 
 
-def check_preconditions(scene: Scene, skill: int, obj: int) -> Outcome:
+def precondition_table(positions, sizes, hole_sides, held, gripper_closed) -> np.ndarray:
+    """Precondition outcome of every (skill, object): the one definition of the rules.
+
+    positions (..., N, 3), sizes (N, 3), hole_sides (N,), held (...,) int (-1: nothing),
+    gripper_closed (...,) bool -> int64 (..., 4, N) :class:`Outcome` codes; SUCCESS where
+    the action may be executed. Checked in this order per skill:
+
+    * arm_init: always SUCCESS.
+    * move(o): o held, or the stack standing on o rises to within MOVE_CLEARANCE of
+      the hover pose (``stack_tops(o) - top(o) > HOVER_HEIGHT - MOVE_CLEARANCE``) ->
+      TARGET_OCCUPIED. The lowest point of the EE, or of the held object hanging
+      below it, is at top(o) + HOVER_HEIGHT: with two 5 cm blocks on o the held block
+      is pressed onto the stack and shoves it off its place in physics (issue 11).
+      One block on o leaves 5 cm of clearance, and the move is allowed.
+    * pick(o): gripper closed -> PICK_WHILE_HOLDING; top not free -> OBJECT_BLOCKED.
+    * place(t): nothing held -> PLACE_WHILE_EMPTY; t held or top not free ->
+      TARGET_OCCUPIED.
+    * then, for move / pick / place, a hover pose out of reach -> UNREACHABLE.
+    """
+    closed = np.asarray(gripper_closed, dtype=bool)[..., None]
+    held = np.asarray(held)
+    n = np.shape(positions)[-2]
+    relations = support_relations(positions, sizes, hole_sides, held)
+    blocked = (relations[0] | relations[1]).any(axis=-2)
+    far = ~cell.reachable_mask(hover_positions(positions, sizes, held))
+    is_held = np.arange(n) == held[..., None]
+    occupied = blocked | is_held
+    holding = closed & (held >= 0)[..., None]
+    top = np.asarray(positions, dtype=np.float64)[..., 2] + 0.5 * np.asarray(sizes)[:, 2]
+    stack = stack_tops(positions, sizes, hole_sides, held, relations) - top
+    in_the_way = is_held | (stack > cell.HOVER_HEIGHT - MOVE_CLEARANCE)
+    table = np.zeros(blocked.shape[:-1] + (len(SKILLS), n), dtype=np.int64)  # SUCCESS
+    for skill in (MOVE, PICK, PLACE):
+        table[..., skill, :][far] = Outcome.UNREACHABLE
+    move, pick, place = table[..., MOVE, :], table[..., PICK, :], table[..., PLACE, :]
+    move[in_the_way] = Outcome.TARGET_OCCUPIED
+    pick[blocked] = Outcome.OBJECT_BLOCKED
+    pick[np.broadcast_to(closed, pick.shape)] = Outcome.PICK_WHILE_HOLDING
+    place[occupied] = Outcome.TARGET_OCCUPIED
+    place[np.broadcast_to(~holding, place.shape)] = Outcome.PLACE_WHILE_EMPTY
+    return table
+
+
+def mask_from_table(table, hole_sides) -> np.ndarray:
+    """bool (..., 4, N) action mask of a :func:`precondition_table`: SUCCESS, and for
+    pick a graspable object (a doomed pick of a holed cube is masked too)."""
+    mask = np.asarray(table) == Outcome.SUCCESS
+    mask[..., PICK, :] &= np.asarray(hole_sides) <= 0.0  # see graspable()
+    return mask
+
+
+def scene_table(scene: Scene) -> np.ndarray:
+    """:func:`precondition_table` of one scene: int64 (4, N)."""
+    return precondition_table(scene.positions, scene.sizes, scene.hole_sides,
+                              _held_index(scene), scene.gripper_closed)
+
+
+def check_preconditions(scene: Scene, skill: int, obj: int, table=None) -> Outcome:
     """The outcome decided before any motion: SUCCESS when the action may be executed,
-    a request error / precondition failure, or UNREACHABLE (pose out of reach)."""
+    a request error / precondition failure, or UNREACHABLE (pose out of reach); the
+    rules are :func:`precondition_table`'s. ``table``: that table of ``scene``, (4, N),
+    when the caller already has it (:func:`scene_table`)."""
     if not isinstance(skill, (int, np.integer)) or not 0 <= skill < len(SKILLS):
         return Outcome.UNKNOWN_SKILL
     if skill == ARM_INIT:
         return Outcome.SUCCESS
     if not isinstance(obj, (int, np.integer)) or not 0 <= obj < scene.n_objects:
         return Outcome.UNKNOWN_OBJECT
-    if skill == MOVE:
-        if obj == scene.held:
-            return Outcome.TARGET_OCCUPIED
-        target = hover_position(scene, obj)
-    elif skill == PICK:
-        if scene.gripper_closed:
-            return Outcome.PICK_WHILE_HOLDING
-        if scene.blockers(obj):
-            return Outcome.OBJECT_BLOCKED
-        target = hover_position(scene, obj)
-    else:
-        if not scene.gripper_closed or scene.held is None:
-            return Outcome.PLACE_WHILE_EMPTY
-        if obj == scene.held or scene.blockers(obj):
-            return Outcome.TARGET_OCCUPIED
-        target = hover_position(scene, obj)
-    if not cell.reachable(target):
-        return Outcome.UNREACHABLE
-    return Outcome.SUCCESS
+    return Outcome(int((scene_table(scene) if table is None else table)[skill, obj]))
 
 
-def action_mask(scene: Scene) -> np.ndarray:
-    """bool (4, N): True where check_preconditions gives SUCCESS (vectorised) and, for
-    pick, the object is graspable (a doomed pick of a holed cube is masked too)."""
-    n = scene.n_objects
-    blocked = scene.blocked()
-    hover = scene.positions.copy()
-    hover[:, 2] += 0.5 * scene.sizes[:, 2] + cell.HOVER_HEIGHT + _held_height(scene)
-    r = np.hypot(hover[:, 0], hover[:, 1])
-    reach = ((r >= cell.REACH_RADIUS_MIN) & (r <= cell.REACH_RADIUS_MAX)
-             & (hover[:, 2] >= cell.TABLE_Z) & (hover[:, 2] <= cell.REACH_Z_MAX))
-    is_held = np.arange(n) == (-1 if scene.held is None else scene.held)
-    holding = scene.gripper_closed and scene.held is not None
-    mask = np.zeros((len(SKILLS), n), dtype=bool)
-    mask[ARM_INIT] = True
-    mask[MOVE] = ~is_held & reach
-    mask[PICK] = (not scene.gripper_closed) & ~blocked & reach
-    mask[PICK] &= scene.hole_sides <= 0.0  # see graspable()
-    mask[PLACE] = holding & ~is_held & ~blocked & reach
-    return mask
+def action_mask(scene: Scene, table=None) -> np.ndarray:
+    """bool (4, N): True where check_preconditions gives SUCCESS and, for pick, the
+    object is graspable (:func:`mask_from_table`). ``table`` as in check_preconditions."""
+    return mask_from_table(scene_table(scene) if table is None else table, scene.hole_sides)
 
 
 def _carry(scene: Scene) -> None:
@@ -168,13 +219,14 @@ def _carry(scene: Scene) -> None:
         scene.positions[scene.held] = scene.ee_position - (0.0, 0.0, 0.5 * _held_height(scene))
 
 
-def transition(scene: Scene, skill: int, obj: int) -> tuple:
+def transition(scene: Scene, skill: int, obj: int, table=None) -> tuple:
     """Apply an action without motion: ``(scene_after, outcome)``; scene is not modified.
 
     On anything but SUCCESS the returned scene equals the input (a failed precondition
-    changes nothing; an execution failure ends the episode anyway).
+    changes nothing; an execution failure ends the episode anyway). ``table``: the
+    :func:`scene_table` of ``scene`` if the caller has it (saves recomputing it).
     """
-    outcome = check_preconditions(scene, skill, obj)
+    outcome = check_preconditions(scene, skill, obj, table)
     if outcome != Outcome.SUCCESS:
         return scene.copy(), outcome
     if skill == PICK and not graspable(scene, obj):

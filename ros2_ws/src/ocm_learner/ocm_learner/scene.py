@@ -19,6 +19,67 @@ DEFAULT_SIZE = (0.05, 0.05, 0.05)
 SUPPORT_Z_TOL = 0.01
 
 
+def support_relations(positions, sizes, hole_sides, held) -> tuple:
+    """Which objects rest on, or stand inside, which: the one definition of "support".
+
+    ``on_top[..., j, i]``: the centre of j lies within the xy half-size of i and
+    bottom(j) ~ top(i) (within SUPPORT_Z_TOL). ``inside[..., j, i]``: i has a through-hole
+    and j stands in it (xy within half the hole side, z ranges overlapping by more than
+    SUPPORT_Z_TOL). The held object rests on nothing and supports nothing.
+
+    positions (..., N, 3) object centres, sizes (N, 3), hole_sides (N,), held (...,) int
+    index of the held object (-1: nothing) -> two bool arrays (..., N, N), [j, i].
+    Used by :class:`Scene` and, with a batch axis, by the batched env.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    half = 0.5 * np.asarray(sizes, dtype=np.float64)
+    hole_sides = np.asarray(hole_sides, dtype=np.float64)
+    n = positions.shape[-2]
+    z = positions[..., 2]
+    top = z + half[:, 2]
+    bottom = z - half[:, 2]
+    dxy = np.abs(positions[..., :, None, :2] - positions[..., None, :, :2])   # [j, i]
+    dx, dy = dxy[..., 0], dxy[..., 1]
+    keep = ~np.eye(n, dtype=bool)
+    held = np.asarray(held)
+    if np.any(held >= 0):
+        excluded = np.arange(n) == held[..., None]                          # (..., N)
+        keep = keep & ~excluded[..., :, None] & ~excluded[..., None, :]
+    on_top = ((dx <= half[:, 0]) & (dy <= half[:, 1])
+              & (np.abs(bottom[..., :, None] - top[..., None, :]) <= SUPPORT_Z_TOL) & keep)
+    if not np.any(hole_sides > 0.0):
+        return on_top, np.zeros_like(on_top)
+    half_hole = 0.5 * hole_sides
+    inside = ((dx <= half_hole) & (dy <= half_hole) & (hole_sides > 0.0)
+              & (bottom[..., :, None] < top[..., None, :] - SUPPORT_Z_TOL)
+              & (top[..., :, None] > bottom[..., None, :] + SUPPORT_Z_TOL) & keep)
+    return on_top, inside
+
+
+def blocked_objects(positions, sizes, hole_sides, held) -> np.ndarray:
+    """(..., N) bool: something rests on or stands inside object i, so its top face is
+    not free (no pick of i, no place onto i, no move over i). Same arguments as
+    :func:`support_relations`."""
+    on_top, inside = support_relations(positions, sizes, hole_sides, held)
+    return (on_top | inside).any(axis=-2)
+
+
+def stack_tops(positions, sizes, hole_sides, held, relations=None) -> np.ndarray:
+    """(..., N) z of the highest top face among object i and everything standing on or
+    in it, transitively (the top of the stack on i; top(i) when nothing is on i). Same
+    arguments as :func:`support_relations`; ``relations``: its result, if at hand."""
+    if relations is None:
+        relations = support_relations(positions, sizes, hole_sides, held)
+    rel = relations[0] | relations[1]                                      # [j, i]
+    top = np.asarray(positions, dtype=np.float64)[..., 2] + 0.5 * np.asarray(sizes)[:, 2]
+    column = top
+    # A stack of k objects needs k passes; at most as many as objects resting on others.
+    for _ in range(int(rel.any(axis=-1).sum(axis=-1).max(initial=0))):
+        above = np.where(rel, column[..., :, None], -np.inf).max(axis=-2)
+        column = np.maximum(top, above)
+    return column
+
+
 @dataclass
 class Scene:
     """Poses of N objects (task objects in task-file order, then distractors) and the robot.
@@ -124,55 +185,23 @@ class Scene:
         """z of the bottom face of upright object i (m)."""
         return float(self.positions[i, 2] - 0.5 * self.sizes[i, 2])
 
-    def _over(self, j: int, i: int) -> bool:
-        # Centre of j inside the xy half-size of i (axis-aligned; yaw is small or zero).
-        d = np.abs(self.positions[j, :2] - self.positions[i, :2])
-        return bool(np.all(d <= 0.5 * self.sizes[i, :2]))
+    def _relations(self) -> tuple:
+        held = -1 if self.held is None else self.held
+        return support_relations(self.positions, self.sizes, self.hole_sides, held)
 
     def objects_on_top_of(self, i: int) -> list:
         """Indices j resting on object i: xy of j within the half-size of i and
         bottom(j) ~ top(i) (within SUPPORT_Z_TOL). The held object rests on nothing."""
-        out = []
-        for j in range(self.n_objects):
-            if j == i or j == self.held or i == self.held:
-                continue
-            if self._over(j, i) and abs(self.bottom(j) - self.top(i)) <= SUPPORT_Z_TOL:
-                out.append(j)
-        return out
+        return np.flatnonzero(self._relations()[0][:, i]).tolist()
 
     def objects_inside(self, i: int) -> list:
         """Indices j standing inside the through-hole of object i (a holed cube)."""
-        if self.hole_sides[i] <= 0.0:
-            return []
-        out = []
-        for j in range(self.n_objects):
-            if j == i or j == self.held or i == self.held:
-                continue
-            d = np.abs(self.positions[j, :2] - self.positions[i, :2])
-            if (np.all(d <= 0.5 * self.hole_sides[i])
-                    and self.bottom(j) < self.top(i) - SUPPORT_Z_TOL
-                    and self.top(j) > self.bottom(i) + SUPPORT_Z_TOL):
-                out.append(j)
-        return out
+        return np.flatnonzero(self._relations()[1][:, i]).tolist()
 
     def blocked(self) -> np.ndarray:
-        """(N,) bool: ``len(blockers(i)) > 0`` for every i, vectorised."""
-        n = self.n_objects
-        h = self.sizes[:, 2]
-        top = self.positions[:, 2] + 0.5 * h
-        bottom = self.positions[:, 2] - 0.5 * h
-        dxy = np.abs(self.positions[:, None, :2] - self.positions[None, :, :2])   # [j, i]
-        over = np.all(dxy <= 0.5 * self.sizes[None, :, :2], axis=-1)
-        on_top = over & (np.abs(bottom[:, None] - top[None, :]) <= SUPPORT_Z_TOL)
-        inside = (np.all(dxy <= 0.5 * self.hole_sides[None, :, None], axis=-1)
-                  & (self.hole_sides > 0.0)[None, :]
-                  & (bottom[:, None] < top[None, :] - SUPPORT_Z_TOL)
-                  & (top[:, None] > bottom[None, :] + SUPPORT_Z_TOL))
-        rel = (on_top | inside) & ~np.eye(n, dtype=bool)
-        if self.held is not None:
-            rel[self.held, :] = False
-            rel[:, self.held] = False
-        return rel.any(axis=0)
+        """(N,) bool: ``len(blockers(i)) > 0`` for every i (:func:`blocked_objects`)."""
+        held = -1 if self.held is None else self.held
+        return blocked_objects(self.positions, self.sizes, self.hole_sides, held)
 
     def blockers(self, i: int) -> list:
         """Objects that forbid picking i or placing onto i: resting on it or inside it."""

@@ -102,6 +102,18 @@ class AbstractManipulationEnv(gym.Env):
         self.steps = 0
         self.last_info = {}
 
+    @property
+    def scene(self):
+        """The current Scene (None before the first reset)."""
+        return self._scene
+
+    @scene.setter
+    def scene(self, scene):
+        # The precondition table of the current scene, computed once per scene: it gives
+        # the action mask and the next step's preconditions.
+        self._scene = scene
+        self._table = None if scene is None else markov.scene_table(scene)
+
     # -- gymnasium API --------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         """New episode. ``options={'scene': Scene}`` starts from a given scene."""
@@ -114,7 +126,7 @@ class AbstractManipulationEnv(gym.Env):
         self.target = self.task.instantiate_target(scene)
         self.reward_fn = make_reward_fn(self.reward_kind, self.task, self.target)
         self.steps = 0
-        info = {'action_mask': markov.action_mask(scene), 'success': False,
+        info = {'action_mask': markov.action_mask(scene, self._table), 'success': False,
                 'is_success': False}
         self.last_info = info
         return scene.observation(), info
@@ -123,12 +135,12 @@ class AbstractManipulationEnv(gym.Env):
         if self.scene is None:
             raise RuntimeError('call reset() before step()')
         skill, obj = self._decode(action)
-        scene_after, outcome = markov.transition(self.scene, skill, obj)
+        scene_after, outcome = markov.transition(self.scene, skill, obj, self._table)
         self.steps += 1
         reward, terminated, truncated, info = markov.step_result(
             self.task, self.reward_fn, scene_after, outcome, self.steps)
         self.scene = scene_after
-        info['action_mask'] = markov.action_mask(scene_after)
+        info['action_mask'] = markov.action_mask(scene_after, self._table)
         info['skill'] = markov.SKILLS[skill] if 0 <= skill < len(markov.SKILLS) else None
         info['object'] = int(obj)
         self.last_info = info
@@ -149,7 +161,7 @@ class AbstractManipulationEnv(gym.Env):
     # -- masks, state ---------------------------------------------------------------------
     def action_mask(self) -> np.ndarray:
         """bool (4, N) of the current scene."""
-        return markov.action_mask(self.scene)
+        return markov.action_mask(self.scene, self._table)
 
     def get_state(self) -> dict:
         """Everything needed to resume exactly, as plain python types (lists, floats,

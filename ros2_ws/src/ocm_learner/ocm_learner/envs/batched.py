@@ -18,16 +18,18 @@ from ..markov import (
     ARM_INIT,
     at_rest,
     EXECUTION_FAILURES,
+    hover_positions,
+    mask_from_table,
     MOVE,
     Outcome,
     PICK,
     PLACE,
     PRECONDITION_FAILURES,
+    precondition_table,
     REQUEST_ERRORS,
     SKILLS,
 )
 from ..reward import make_reward_fn
-from ..scene import SUPPORT_Z_TOL
 from ..task import HOLE_CLEARANCE, load_task
 from .abstract_env import observation_space
 
@@ -129,56 +131,13 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         obs[:, quat_cols] = np.clip(obs[:, quat_cols], -1.0, 1.0)
         return obs
 
-    def _blocked(self):
-        """(B, N) bool: something rests on or stands inside object i (Scene.blockers)."""
-        n = self.n_objects
-        h = self.heights
-        top = self.pos[:, :, 2] + 0.5 * h
-        bottom = self.pos[:, :, 2] - 0.5 * h
-        dxy = np.abs(self.pos[:, :, None, :2] - self.pos[:, None, :, :2])   # [b, j, i]
-        over = np.all(dxy <= 0.5 * self.sizes[None, None, :, :2], axis=-1)
-        on_top = over & (np.abs(bottom[:, :, None] - top[:, None, :]) <= SUPPORT_Z_TOL)
-        in_hole = (np.all(dxy <= 0.5 * self.holes[None, None, :, None], axis=-1)
-                   & (self.holes > 0)[None, None, :]
-                   & (bottom[:, :, None] < top[:, None, :] - SUPPORT_Z_TOL)
-                   & (top[:, :, None] > bottom[:, None, :] + SUPPORT_Z_TOL))
-        rel = on_top | in_hole
-        rel &= ~np.eye(n, dtype=bool)[None]
-        idx = np.arange(n)
-        held = self.held[:, None]
-        excluded = (idx[None] == held)                                      # (B, N)
-        rel &= ~excluded[:, :, None] & ~excluded[:, None, :]
-        return rel.any(axis=1)
+    def _table(self):
+        """(B, 4, N) precondition outcomes: markov.precondition_table, the one rule."""
+        return precondition_table(self.pos, self.sizes, self.holes, self.held, self.closed)
 
-    def _held_height(self):
-        return np.where(self.held >= 0, self.heights[np.maximum(self.held, 0)], 0.0)
-
-    def _hover(self, hh):
-        """(B, N, 3) move/pick/place pose1 over every object."""
-        hov = self.pos.copy()
-        hov[:, :, 2] += 0.5 * self.heights + cell.HOVER_HEIGHT + hh[:, None]
-        return hov
-
-    @staticmethod
-    def _reachable(p):
-        r = np.hypot(p[..., 0], p[..., 1])
-        return ((r >= cell.REACH_RADIUS_MIN) & (r <= cell.REACH_RADIUS_MAX)
-                & (p[..., 2] >= cell.TABLE_Z) & (p[..., 2] <= cell.REACH_Z_MAX))
-
-    def _mask(self):
+    def _mask(self, table=None):
         """(B, 4, N) bool, as markov.action_mask."""
-        b, n = self.num_envs, self.n_objects
-        blocked = self._blocked()
-        reach = self._reachable(self._hover(self._held_height()))
-        is_held = np.arange(n)[None] == self.held[:, None]
-        mask = np.zeros((b, len(SKILLS), n), dtype=bool)
-        mask[:, ARM_INIT] = True
-        mask[:, MOVE] = ~is_held & reach
-        mask[:, PICK] = ~self.closed[:, None] & ~blocked & reach
-        mask[:, PICK] &= (self.holes <= 0.0)[None, :]  # see markov.graspable()
-        holding = self.closed & (self.held >= 0)
-        mask[:, PLACE] = holding[:, None] & ~is_held & ~blocked & reach
-        return mask
+        return mask_from_table(self._table() if table is None else table, self.holes)
 
     def _shape_mask(self, mask):
         return mask.reshape(self.num_envs, -1) if self.flat else mask
@@ -187,31 +146,20 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         return self._shape_mask(self._mask())
 
     def _outcomes(self, skill, obj):
-        """(B,) outcome codes in the order of markov.check_preconditions."""
+        """(B,) outcome codes as markov.transition gives them (request errors, then
+        markov.precondition_table, then the pick of an ungraspable object)."""
         b = self.num_envs
         rows = np.arange(b)
         o = np.clip(obj, 0, self.n_objects - 1)
-        blocked = self._blocked()[rows, o]
-        hover = self._hover(self._held_height())[rows, o]
-        reach = self._reachable(hover)
-        is_held = o == self.held
-        out = np.full(b, int(Outcome.SUCCESS), dtype=np.int64)
-        pre = np.full(b, -1, dtype=np.int64)
-        pre = np.where((skill == MOVE) & is_held, Outcome.TARGET_OCCUPIED, pre)
-        pick_pre = np.where(self.closed, Outcome.PICK_WHILE_HOLDING,
-                            np.where(blocked, Outcome.OBJECT_BLOCKED, -1))
-        pre = np.where(skill == PICK, pick_pre, pre)
-        place_pre = np.where(~self.closed | (self.held < 0), Outcome.PLACE_WHILE_EMPTY,
-                             np.where(is_held | blocked, Outcome.TARGET_OCCUPIED, -1))
-        pre = np.where(skill == PLACE, place_pre, pre)
-        pre = np.where((pre < 0) & ~reach, Outcome.UNREACHABLE, pre)
-        out = np.where(pre >= 0, pre, out)
+        k = np.clip(skill, 0, len(SKILLS) - 1)
+        out = self._table()[rows, k, o]
         # markov.graspable(): the suction cup cannot seal on a holed cube's top ring.
         out = np.where((out == Outcome.SUCCESS) & (skill == PICK) & (self.holes[o] > 0.0),
                        Outcome.NOTHING_GRASPED, out)
         out = np.where((obj < 0) | (obj >= self.n_objects), Outcome.UNKNOWN_OBJECT, out)
         out = np.where(skill == ARM_INIT, Outcome.SUCCESS, out)
         out = np.where((skill < 0) | (skill >= len(SKILLS)), Outcome.UNKNOWN_SKILL, out)
+        hover = hover_positions(self.pos, self.sizes, self.held)[rows, o]
         return out, o, hover
 
     def _carry(self, rows):
