@@ -38,3 +38,12 @@ def wait_until(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
             return False
         time.sleep(period_s)
     return True
+
+
+def wait_for_service(session, srv_type, name: str, timeout_s: float = 60.0) -> None:
+    """Assert that service ``name`` comes up within ``timeout_s`` (a node is ready)."""
+    client = session.node.create_client(srv_type, name)
+    try:
+        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
+    finally:
+        session.node.destroy_client(client)

@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from harness.processes import wait_until
+from harness.processes import wait_for_service, wait_until
 from ocm_bringup.client import RosCallError, ServerDiedError, SkillClient
 
 pytestmark = pytest.mark.ros
@@ -24,20 +24,12 @@ pytestmark = pytest.mark.ros
 NOTICE_BOUND_S = 5.0
 
 
-def _wait_for_service(session, srv_type, name, timeout_s=60.0):
-    client = session.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
-    finally:
-        session.node.destroy_client(client)
-
-
 def _skill_server(launch, session, backend='physics'):
     from ocm_interfaces.srv import RunSkill
 
     proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'backend:={backend}',
                   '-p', 'task:=b')
-    _wait_for_service(session, RunSkill, '/ocm/run_skill')
+    wait_for_service(session, RunSkill, '/ocm/run_skill')
     return proc
 
 
@@ -124,7 +116,7 @@ def test_reward_and_task_calls_honour_the_client_timeout(launch, ros_session):
     from ocm_interfaces.srv import ComputeReward
 
     proc = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     skills = SkillClient(ros_session, timeout_s=1.0)
     assert not skills.compute_reward(SceneState()).success  # it answers while running
     proc.signal(signal.SIGSTOP)

@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-from harness.processes import find_marked_processes, NodeProcess, wait_until
+from harness.processes import find_marked_processes, NodeProcess, wait_for_service, wait_until
 from harness.sockets import shared_memory_files, socket_binds
 
 pytestmark = pytest.mark.ros
@@ -52,14 +52,6 @@ def _assert_loopback_only(pid: int, what: str) -> None:
     assert not shm, f'{what} opened Fast DDS shared memory: {shm}'
 
 
-def _wait_for_service(session, srv_type, name, timeout_s=60.0) -> None:
-    client = session.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
-    finally:
-        session.node.destroy_client(client)
-
-
 @pytest.fixture
 def node_processes(ros_env):
     """Node processes this test starts itself; stopped and leak-checked afterwards."""
@@ -88,7 +80,7 @@ def test_a_node_started_after_source_env_sh_binds_only_loopback(ros_env, ros_ses
     node = NodeProcess([sys.executable, script, '--ros-args', '-p', 'backend:=abstract'],
                        env, tmp_path / 'skill_server.log')
     node_processes.append(node)
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
     answer = ros_session.call_service(RunSkill, '/ocm/run_skill',
                                       RunSkill.Request(skill='arm_init'), timeout_s=30.0)
     assert answer.success, answer.error_msg
@@ -116,7 +108,7 @@ def test_nodes_of_the_test_harness_bind_only_loopback(launch, ros_session):
     from ocm_interfaces.srv import ComputeReward
 
     node = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     _assert_loopback_only(node.pid, 'reward node of the harness')
     # The test process's own session too.
     _assert_loopback_only(os.getpid(), 'the pytest process (RosSession)')

@@ -23,6 +23,7 @@ import time
 
 import pytest
 
+from harness.processes import wait_for_service
 from ocm_bringup.client import RosCallError, ServerDiedError, SkillClient
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -358,14 +359,6 @@ def _run_stream(stream: Stream, make_request, call, process) -> None:
         _check_answer(stream, request, response)
 
 
-def _wait_for_service(session, srv_type, name, timeout_s=60.0) -> None:
-    client = session.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
-    finally:
-        session.node.destroy_client(client)
-
-
 @pytest.mark.timeout(1200)
 def test_fuzzed_requests_get_answers_and_the_nodes_keep_serving(launch, ros_session):
     from ocm_interfaces.action import ExecuteSkill
@@ -374,8 +367,8 @@ def test_fuzzed_requests_get_answers_and_the_nodes_keep_serving(launch, ros_sess
     skill_server = launch('ocm_skills', 'skill_server', '--ros-args', '-p',
                           'backend:=abstract', '-p', 'task:=b')
     reward_node = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     skills = SkillClient(ros_session, timeout_s=CALL_TIMEOUT_S,
                          processes={'skill_server': skill_server,
                                     'reward_node': reward_node})

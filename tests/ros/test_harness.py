@@ -8,17 +8,10 @@ import time
 
 import pytest
 
+from harness.processes import wait_for_service
 from ocm_bringup.client import RosCallError, SkillClient
 
 pytestmark = pytest.mark.ros
-
-
-def _wait_for_service(session, srv_type, name, timeout_s=30.0):
-    client = session.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
-    finally:
-        session.node.destroy_client(client)
 
 
 @pytest.fixture
@@ -27,7 +20,7 @@ def skill_server(launch, ros_session):
 
     proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
                   '-p', 'task:=b', '-p', 'seed:=3')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
     return proc
 
 
@@ -36,7 +29,7 @@ def reward_node(launch, ros_session):
     from ocm_interfaces.srv import ComputeReward
 
     proc = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     return proc
 
 
@@ -136,7 +129,7 @@ def test_one_goal_at_a_time_on_one_arm(launch, ros_session):
 
     launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=physics',
            '-p', 'task:=a')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
     skills = SkillClient(ros_session)
     # Each arm motion takes > 0.1 s of computer time; four requests released together
     # overlap, so all but the one that got the arm must be refused.
@@ -212,7 +205,7 @@ def test_node_processes_stop_on_ctrl_c_and_leave_nothing(launch, ros_session):
     from ocm_interfaces.srv import ComputeReward
 
     proc = launch('ocm_learner', 'reward_node')
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     code = proc.stop()
     assert code == 0, f'reward node did not exit cleanly on SIGINT (code {code}):\n' \
                       f'{proc.output()}'
@@ -229,7 +222,7 @@ def test_a_peer_that_dies_gives_a_clear_error_not_a_hang(launch, ros_session, ro
     from ocm_interfaces.srv import RunSkill
 
     proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
     proc.signal(signal.SIGKILL)
     proc.popen.wait(10.0)
     start = time.monotonic()
@@ -262,8 +255,8 @@ def test_reward_node_reanchors_the_target_after_a_world_reset(launch, ros_sessio
     launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
            '-p', 'task:=c')
     launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=c')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     skills = SkillClient(ros_session)
     task = load_task('c')
     first = skills.reset_world(seed=0)
@@ -286,7 +279,7 @@ def test_ctrl_c_while_a_skill_runs_stops_the_skill_server_cleanly(launch, ros_se
 
     proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=physics',
                   '-p', 'task:=b')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
     from rclpy.action import ActionClient
 
     client = ActionClient(ros_session.node, ExecuteSkill, '/ocm/execute_skill',

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
+from harness.processes import wait_for_service
 from ocm_bringup.client import SkillClient
 
 pytestmark = pytest.mark.ros
@@ -25,20 +26,12 @@ SECRET = 'hunter2-planted-secret'
 MAX_MESSAGE = 1200  # limits.MAX_ERROR_CHARS plus the "... (N chars)" tail
 
 
-def _wait_for_service(session, srv_type, name, timeout_s=30.0):
-    client = session.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
-    finally:
-        session.node.destroy_client(client)
-
-
 def _start_reward_node(launch, ros_session, *params):
     from ocm_interfaces.srv import ComputeReward
 
     args = [a for p in params for a in ('-p', p)]
     proc = launch('ocm_learner', 'reward_node', '--ros-args', *args)
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     return proc
 
 
@@ -173,14 +166,14 @@ def test_the_optimal_plan_scores_as_solved_after_a_real_skill_server_restart(lau
     task = load_task('c')
     first = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
                    '-p', 'task:=c', '-p', 'seed:=0')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
     scene_a = skills.run_skill('arm_init').scene
     assert skills.compute_reward(scene_a).success          # anchors world A, episode 0
     assert first.stop() == 0
 
     launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
            '-p', 'task:=c', '-p', 'seed:=3')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
     scene = None
     for skill, obj in optimal_plan(task):
         answer = skills.run_skill(SKILLS[skill], task.object_ids[obj])

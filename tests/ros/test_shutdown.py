@@ -13,18 +13,12 @@ import time
 
 import pytest
 
+from harness.processes import wait_for_service
+
 pytestmark = pytest.mark.ros
 
 #: A node must be gone this long after the signal (the issue's bound).
 STOP_BOUND_S = 2.0
-
-
-def _wait_for_service(session, srv_type, name, timeout_s=60.0) -> None:
-    client = session.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
-    finally:
-        session.node.destroy_client(client)
 
 
 def _stop_with(proc, sig) -> tuple[int, float]:
@@ -51,8 +45,8 @@ def _start_skill_server(launch, ros_session, backend):
 
     proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'backend:={backend}',
                   '-p', 'task:=b')
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
-    _wait_for_service(ros_session, ResetWorld, '/ocm/reset_world')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world')
     return proc
 
 
@@ -94,7 +88,7 @@ def test_the_reward_node_stops_on_sigterm(launch, ros_session):
     from ocm_interfaces.srv import ComputeReward
 
     proc = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
-    _wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     code, _elapsed = _stop_with(proc, signal.SIGTERM)
     _assert_clean(proc, code, signal.SIGTERM)
 

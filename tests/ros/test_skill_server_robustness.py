@@ -12,6 +12,7 @@ import uuid
 
 import pytest
 
+from harness.processes import wait_for_service
 from ocm_bringup.client import SkillClient, wait_future
 
 pytestmark = pytest.mark.ros
@@ -21,14 +22,6 @@ MAX_SEED = 2**63 - 1
 PICK_PHASES = ('lift', 'approach', 'lower', 'descend', 'grasp', 'retreat')
 
 
-def _wait_for_service(session, srv_type, name, timeout_s=60.0):
-    client = session.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'{name} never came up'
-    finally:
-        session.node.destroy_client(client)
-
-
 def _start(launch, ros_session, backend='abstract', task='b', *params):
     from ocm_interfaces.srv import RunSkill
 
@@ -36,7 +29,7 @@ def _start(launch, ros_session, backend='abstract', task='b', *params):
     for param in params:
         args += ['-p', param]
     proc = launch('ocm_skills', 'skill_server', *args)
-    _wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
     return proc
 
 
