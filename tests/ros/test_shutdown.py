@@ -133,3 +133,54 @@ def test_the_reward_node_starts_and_stops_100_times(launch, ros_session):
     times = _start_stop_loop(launch, ros_session, 'ocm_learner', 'reward_node',
                              ComputeReward, '/ocm/compute_reward', ['-p', 'task:=b'], 100)
     assert max(times) < STOP_BOUND_S
+
+
+class _SignalWinsTheRace:
+    """The real rcl context handle, shut down right after ``ok()`` answers "yes".
+
+    That is the interleaving of rclpy's signal thread (it shuts the rcl context down
+    without the Python context's lock) with ``Context.try_shutdown``, made deterministic.
+    """
+
+    def __init__(self, handle):
+        self._handle = handle
+
+    def ok(self):
+        alive = self._handle.ok()
+        if alive:
+            self._handle.shutdown()
+        return alive
+
+    def __enter__(self):
+        return self._handle.__enter__()
+
+    def __exit__(self, *exc):
+        return self._handle.__exit__(*exc)
+
+    def __getattr__(self, name):
+        return getattr(self._handle, name)
+
+
+def test_a_signal_during_shutdown_is_a_clean_stop():
+    """Regression (CI, issue 8 defect 7): reward_node exited 1 with "rcl_shutdown already
+    called" when its own SIGINT handler shut the context down inside try_shutdown."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    from ocm_learner.node_config import shutdown_context
+
+    for stop, must_raise in ((rclpy.try_shutdown, True), (shutdown_context, False)):
+        context = Context()
+        rclpy.init(context=context)
+        handle = context._Context__context
+        context._Context__context = _SignalWinsTheRace(handle)
+        try:
+            if must_raise:  # the old call: proves the injection reproduces the race
+                with pytest.raises(rclpy_implementation.RCLError, match='already called'):
+                    stop(context=context)
+            else:
+                stop(context=context)
+            assert not rclpy.ok(context=context)
+        finally:
+            context._Context__context = handle

@@ -181,3 +181,21 @@ def guarded(error_code: int):
             return result
         return wrapper
     return decorate
+
+
+def shutdown_context(context=None) -> None:
+    """``rclpy.try_shutdown`` that survives losing the race to rclpy's signal handler.
+
+    rclpy's SIGINT/SIGTERM handler shuts the rcl context down from its own thread without
+    the Python context's lock. A signal between ``try_shutdown``'s ``ok()`` check and its
+    ``shutdown()`` then makes rcl raise "rcl_shutdown already called", and a clean stop
+    would exit with a traceback. A context that is down afterwards is what was wanted.
+    """
+    import rclpy  # here, not at load: this module is imported without ROS too
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    try:
+        rclpy.try_shutdown(context=context)
+    except rclpy_implementation.RCLError:
+        if rclpy.ok(context=context):
+            raise

@@ -44,7 +44,7 @@ from ocm_interfaces.srv import ComputeReward, SetTask
 from ocm_learner.limits import check_name, clip_text, MAX_ERROR_CHARS, MAX_TASK_YAML_BYTES
 from ocm_learner.markov import at_rest
 from ocm_learner.msg_conversions import msg_to_scene, SceneConversionError
-from ocm_learner.node_config import declare_config, doc_field, guarded
+from ocm_learner.node_config import declare_config, doc_field, guarded, shutdown_context
 from ocm_learner.reward import make_reward_fn
 from ocm_learner.task import (
     load_allowed_task,
@@ -295,7 +295,7 @@ def _run(args) -> None:
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_context()
 
 
 if __name__ == '__main__':

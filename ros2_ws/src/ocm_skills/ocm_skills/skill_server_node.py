@@ -80,6 +80,7 @@ from ocm_learner.node_config import (
     error_response,
     guarded,
     serialisation_error,
+    shutdown_context,
 )
 from ocm_skills.arm_interface import CancelFlag
 from ocm_skills.backends import BACKENDS, make_backend, validate_request
@@ -580,7 +581,7 @@ def main(args=None) -> None:
         executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_context()
     if exit_code:
         sys.exit(exit_code)
 
