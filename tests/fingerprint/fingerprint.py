@@ -1,0 +1,119 @@
+"""Fingerprints of seeded behaviour, recorded before the architecture move (issue 9).
+
+A fingerprint is what the same command must reproduce bit for bit after code moves:
+- short MAPPO and PPO trainings on tasks a and b: the hash of ``metrics.csv`` without its
+  wall-clock column and the hash of the final actor and critic weights;
+- the scripted optimal plan of every task on a few seeds, in the abstract and the physics
+  backend: the rounded object positions after each step, hashed, and each step's outcome.
+
+``python tests/fingerprint/fingerprint.py --write`` records ``reference.json``;
+``tests/fingerprint/test_fingerprint.py`` compares today's code with it.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import json
+from pathlib import Path
+import sys
+import tempfile
+
+import numpy as np
+
+REFERENCE = Path(__file__).with_name('reference.json')
+#: (task, algo, episodes): a few updates each, seconds per run.
+TRAININGS = (('a', 'mappo', 20), ('a', 'ppo', 20), ('b', 'mappo', 30), ('b', 'ppo', 30))
+PLAN_TASKS = ('a', 'b', 'c', 'd')
+PLAN_SEEDS = (0, 1)
+#: Physics positions are rounded to 0.1 mm before hashing (same machine, same wheels:
+#: bit-exact anyway; the rounding keeps the hash about the scene, not the last ulp).
+DECIMALS = {'abstract': 9, 'physics': 4}
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def training_fingerprint(task: str, algo: str, episodes: int, seed: int = 0) -> dict:
+    """{'metrics': hash of metrics.csv minus wall_time, 'weights': hash of the nets}."""
+    import torch
+
+    from ocm_learner.algos.checkpoint import load_checkpoint
+    from ocm_learner.train import run_training
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run = run_training(task, algo, 'ocm', seed, Path(tmp) / 'run', episodes=episodes,
+                           progress=False, resume=False)
+        with open(run / 'metrics.csv', newline='') as f:
+            rows = [{k: v for k, v in row.items() if k != 'wall_time'}
+                    for row in csv.DictReader(f)]
+        buf = io.StringIO()
+        for row in rows:
+            buf.write(','.join(f'{k}={row[k]}' for k in sorted(row)) + '\n')
+        learner = load_checkpoint(run / 'checkpoints' / 'final.pt')['learner']
+        digest = hashlib.sha256()
+        for part in ('actor', 'critic'):
+            for tensor in learner[part].values():  # definition order, names may change
+                digest.update(tensor.detach().cpu().to(torch.float64).numpy().tobytes())
+        return {'episodes': len(rows), 'metrics': _sha(buf.getvalue().encode()),
+                'weights': digest.hexdigest()[:16]}
+
+
+def _make_env(task: str, backend: str):
+    from ocm_learner.envs import make_env
+
+    return make_env(task, backend=backend).unwrapped
+
+
+def plan_fingerprint(task: str, backend: str, seeds=PLAN_SEEDS) -> dict:
+    """Per seed: the outcome names of the plan's steps and a hash of the scenes."""
+    from ocm_learner.planner import optimal_plan
+
+    env = _make_env(task, backend)
+    out = {}
+    try:
+        plan = optimal_plan(env.task)
+        for seed in seeds:
+            env.reset(seed=seed)
+            digest = hashlib.sha256()
+            outcomes = []
+            for action in plan:
+                _obs, reward, terminated, truncated, info = env.step(action)
+                scene = env.true_scene if hasattr(env, 'true_scene') else env.scene
+                digest.update(np.round(np.asarray(scene.positions, np.float64),
+                                       DECIMALS[backend]).tobytes())
+                digest.update(f'{reward:.6f}'.encode())
+                outcomes.append(info['outcome_name'])
+                if terminated or truncated:
+                    break
+            out[str(seed)] = {'outcomes': outcomes, 'scenes': digest.hexdigest()[:16]}
+    finally:
+        env.close()
+    return out
+
+
+def compute(physics: bool = True) -> dict:
+    result = {'trainings': {f'{t}/{a}': training_fingerprint(t, a, n)
+                            for t, a, n in TRAININGS},
+              'plans': {}}
+    for backend in ('abstract', 'physics') if physics else ('abstract',):
+        result['plans'][backend] = {t: plan_fingerprint(t, backend) for t in PLAN_TASKS}
+    return result
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--write', action='store_true', help=f'record {REFERENCE.name}')
+    args = parser.parse_args(argv)
+    result = compute()
+    text = json.dumps(result, indent=1, sort_keys=True) + '\n'
+    if args.write:
+        REFERENCE.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
