@@ -18,7 +18,7 @@ import time
 _ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(_ROOT / 'ros2_ws' / 'src' / 'ocm_learner'))
 
-from ocm_learner.experiment import experiment_main  # noqa: E402
+from ocm_experiment import experiment_main  # noqa: E402
 
 DEFAULTS = ['--results', 'results/bench_experiment', '--seeds', '2', '--budget-scale', '0.1',
             '--eval-episodes', '20', '--random-episodes', '20']

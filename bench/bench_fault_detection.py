@@ -35,9 +35,9 @@ sys.path.insert(0, str(REPO / 'tests'))
 
 def _trial(session, env: dict, log_dir: Path, mode: str, index: int) -> dict:
     from harness.processes import wait_until
-    from ocm_bringup.client import RosCallError, SkillClient
     from ocm_bringup.processes import NodeProcess
     from ocm_interfaces.srv import RunSkill
+    from ocm_ros.client import RosCallError, SkillClient
 
     cmd = [sys.executable, '-m', 'ocm_bringup.cli', 'run', 'ocm_skills', 'skill_server',
            '--ros-args', '-p', 'backend:=abstract', '-p', 'task:=b']
@@ -96,7 +96,7 @@ def main() -> int:
     with lease_domain() as lease, tempfile.TemporaryDirectory(prefix='bench_fault_') as tmp:
         os.environ['ROS_DOMAIN_ID'] = str(lease.domain_id)
         env = dict(os.environ, ROS_LOG_DIR=str(Path(tmp) / 'ros'))
-        from ocm_bringup.client import RosSession
+        from ocm_ros.client import RosSession
 
         with RosSession('bench_fault_detection') as session:
             for mode in modes:

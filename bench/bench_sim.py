@@ -1,7 +1,7 @@
 """Benchmark of the PyBullet cell and skills.
 
 Prints: physics steps per second, IK time per call, wall-clock and simulated time per
-skill, and the success rate of the scripted optimal plan (ocm_learner.planner) in the
+skill, and the success rate of the scripted optimal plan (ocm_core.planner) in the
 physics environment over `--seeds` seeds per task (default 100).
 
     PYTHONPATH=ros2_ws/src/ocm_learner:ros2_ws/src/ocm_sim:ros2_ws/src/ocm_skills:\
@@ -28,7 +28,7 @@ def _nproc() -> int:
 
 def bench_physics(steps: int) -> dict:
     """Raw stepping speed of the task d world (UR5 holding still, six cubes at rest)."""
-    from ocm_learner.task import load_task
+    from ocm_core.task import load_task
     from ocm_sim.world import World
 
     task = load_task('d')
@@ -43,7 +43,7 @@ def bench_physics(steps: int) -> dict:
 
 def bench_ik(calls: int) -> dict:
     """IK per call for random top-down targets in the placement region, seeded at home."""
-    from ocm_learner import cell
+    from ocm_core import cell
     from ocm_sim.world import World
     from ocm_skills.ik import IKSolver
 
@@ -72,7 +72,7 @@ def bench_skills(seeds: int) -> dict:
 
     Also the physics rate with the robot moving (steps taken / wall time in the skills).
     """
-    from ocm_learner.task import load_task
+    from ocm_core.task import load_task
     from ocm_perception.scene_builder import scene_from_world
     from ocm_sim.world import World
     from ocm_skills.ik import IKSolver
@@ -106,7 +106,7 @@ def bench_skills(seeds: int) -> dict:
 
 def bench_plans(tasks: str, seeds: int) -> dict:
     """Scripted optimal plans in the physics env: success rate and per-skill timings."""
-    from ocm_learner.planner import optimal_plan
+    from ocm_core.planner import optimal_plan
     from ocm_skills.physics_env import PhysicsManipulationEnv
 
     out = {}

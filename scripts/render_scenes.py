@@ -38,7 +38,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     print('command:', ' '.join([sys.executable] + sys.argv))
 
-    from ocm_learner.planner import optimal_plan, run_plan
+    from ocm_core.planner import optimal_plan
+    from ocm_learner.rollouts import run_plan
     from ocm_sim.camera import overhead_kinect, overview_camera
     from ocm_skills.physics_env import PhysicsManipulationEnv
 

@@ -4,7 +4,7 @@ ROS fixtures (see tests/harness):
 - ``ros_domain``: a DDS domain id held exclusively for the test.
 - ``ros_env``: environment for child processes (domain, the loopback-only DDS settings of
   ``ocm_bringup.dds``, a marker that finds leaked processes).
-- ``ros_session``: an ``ocm_bringup.client.RosSession`` (own context, node, executor in a
+- ``ros_session``: an ``ocm_ros.client.RosSession`` (own context, node, executor in a
   background thread) on the test's domain, torn down in order.
 - ``launch``: starts ``ocm run <pkg> <exe>`` processes and always stops them; after the
   test it checks that none of them (or their children) is left.
@@ -23,7 +23,8 @@ SRC = REPO / 'ros2_ws' / 'src'
 FASTDDS_PROFILE = SRC / 'ocm_bringup' / 'config' / 'fastdds_localhost.xml'
 
 # The pure-Python cores import from the source tree when the workspace is not sourced.
-for package in ('ocm_learner', 'ocm_sim', 'ocm_skills', 'ocm_perception', 'ocm_bringup'):
+for package in ('ocm_core', 'ocm_ros', 'ocm_sim', 'ocm_perception', 'ocm_skills', 'ocm_learner',
+                'ocm_experiment', 'ocm_bringup'):
     path = str(SRC / package)
     if path not in sys.path:
         sys.path.append(path)
@@ -72,7 +73,7 @@ def ros_env(ros_domain, tmp_path):
 def ros_session(ros_domain):
     """A RosSession on the test's domain; shut down after the test."""
     pytest.importorskip('rclpy')
-    from ocm_bringup.client import RosSession
+    from ocm_ros.client import RosSession
 
     session = RosSession(f'test_client_{uuid.uuid4().hex[:8]}', domain_id=ros_domain)
     try:

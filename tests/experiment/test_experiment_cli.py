@@ -4,7 +4,7 @@ import csv
 
 import pytest
 
-from ocm_learner.experiment import experiment_main, report
+from ocm_experiment import experiment_main, report
 
 
 @pytest.fixture(scope='module')

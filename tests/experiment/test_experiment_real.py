@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from ocm_learner.experiment import experiment_main
+from ocm_experiment import experiment_main
 
 pytest.importorskip('ocm_learner.train')
 
@@ -62,7 +62,7 @@ def test_real_backend_ctrl_c_checkpoints_and_resumes(tmp_path):
     import time
 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    cmd = [sys.executable, '-m', 'ocm_learner.experiment', '--results', str(tmp_path),
+    cmd = [sys.executable, '-m', 'ocm_experiment', '--results', str(tmp_path),
            '--tasks', 'c', '--seeds', '1', '--episodes', '3000', '--peers', '--only',
            'c/mappo-ocm,c/sb3_ppo-ocm', '--no-plots', '--eval-episodes', '3',
            '--random-episodes', '2']

@@ -2,7 +2,7 @@
 
 import pytest
 
-from ocm_learner.experiment import grid
+from ocm_experiment import grid
 
 
 def test_full_grid_shape():

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ocm_learner.experiment import metrics
+from ocm_experiment import metrics
 
 
 def test_smooth_is_trailing_mean():

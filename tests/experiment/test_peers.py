@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from ocm_learner.experiment import peers
+from ocm_experiment import peers
 
 
 class _Toy(gym.Env):

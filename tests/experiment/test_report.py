@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from ocm_learner.experiment import report
-from ocm_learner.experiment.grid import RunSpec
+from ocm_experiment import report
+from ocm_experiment.grid import RunSpec
 
 
 def _run(algo, reward, seed, episodes, lt, abs_lt):

@@ -10,7 +10,7 @@ import time
 import fake_backend
 import pytest
 
-from ocm_learner.experiment import grid, runner
+from ocm_experiment import grid, runner
 
 BACKEND = 'fake_backend'
 
@@ -82,7 +82,7 @@ def _children(pid: int) -> list[int]:
 def test_ctrl_c_stops_workers_and_rerun_resumes(tmp_path):
     env = dict(os.environ, FAKE_EPISODE_SLEEP='0.05',
                PYTHONPATH=os.pathsep.join(sys.path))
-    cmd = [sys.executable, '-m', 'ocm_learner.experiment', '--results', str(tmp_path),
+    cmd = [sys.executable, '-m', 'ocm_experiment', '--results', str(tmp_path),
            '--tasks', 'b', '--seeds', '1', '--episodes', '400', '--backend', BACKEND,
            '--no-plots']
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -5,7 +5,7 @@ import math
 import numpy as np
 from scipy import stats as sps
 
-from ocm_learner.experiment import stats as st
+from ocm_experiment import stats as st
 
 
 def test_mean_std():

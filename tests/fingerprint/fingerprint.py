@@ -69,7 +69,7 @@ def _make_env(task: str, backend: str):
 
 def plan_fingerprint(task: str, backend: str, seeds=PLAN_SEEDS) -> dict:
     """Per seed: the outcome names of the plan's steps and a hash of the scenes."""
-    from ocm_learner.planner import optimal_plan
+    from ocm_core.planner import optimal_plan
 
     env = _make_env(task, backend)
     out = {}

@@ -7,9 +7,8 @@ from gymnasium.utils.env_checker import check_env
 import numpy as np
 import pytest
 
-from ocm_learner import cell
-from ocm_learner.envs import AbstractManipulationEnv, FlatActionWrapper, make_env, make_vec_env
-from ocm_learner.markov import (
+from ocm_core import cell
+from ocm_core.markov import (
     action_mask,
     ARM_INIT,
     check_preconditions,
@@ -20,7 +19,8 @@ from ocm_learner.markov import (
     SKILLS,
     transition,
 )
-from ocm_learner.task import load_task
+from ocm_core.task import load_task
+from ocm_learner.envs import AbstractManipulationEnv, FlatActionWrapper, make_env, make_vec_env
 
 
 def idx(env, oid):
@@ -424,7 +424,7 @@ def test_a_failure_is_absorbing_so_ending_early_never_pays():
     """A doomed first action must return less than the optimal plan (task c, linear:
     the failure keeps costing the step reward until max_steps)."""
     from ocm_learner.envs import make_env, make_vec_env
-    from ocm_learner.planner import plan_return
+    from ocm_learner.rollouts import plan_return
 
     task = load_task('c')
     holed = [i for i, o in enumerate(task.all_objects) if o.shape == 'holed_cube']

@@ -11,7 +11,9 @@ import pytest
 
 from ocm_learner.cli import main
 
-SRC = Path(__file__).resolve().parents[2] / 'ros2_ws' / 'src' / 'ocm_learner'
+_SRC = Path(__file__).resolve().parents[2] / 'ros2_ws' / 'src'
+#: The learner and the model below it, from the source tree (no sourced workspace).
+SRC = os.pathsep.join(str(_SRC / p) for p in ('ocm_learner', 'ocm_core'))
 
 
 @pytest.mark.parametrize('argv,message', [
@@ -64,7 +66,7 @@ def _processes_mentioning(text):
 @pytest.mark.parametrize('algo', ['ppo', 'a3c'])
 def test_ctrl_c_writes_checkpoint_and_exits_cleanly(tmp_path, algo):
     run = tmp_path / f'run_{algo}'
-    env = dict(os.environ, PYTHONPATH=str(SRC), PYTHONUNBUFFERED='1')
+    env = dict(os.environ, PYTHONPATH=SRC, PYTHONUNBUFFERED='1')
     proc = subprocess.Popen(
         [sys.executable, '-m', 'ocm_learner.cli', 'train', '--task', 'a', '--algo', algo,
          '--episodes', '100000', '--run-dir', str(run), '--quiet'],

@@ -6,7 +6,8 @@ from pathlib import Path
 import subprocess
 import sys
 
-SRC = Path(__file__).resolve().parents[2] / 'ros2_ws' / 'src' / 'ocm_learner'
+_SRC = Path(__file__).resolve().parents[2] / 'ros2_ws' / 'src'
+SRC = _SRC / 'ocm_learner'
 
 BLOCKER = r"""
 import sys
@@ -28,7 +29,7 @@ for m in list(sys.modules):
 
 def _run(code):
     env = dict(os.environ)
-    env['PYTHONPATH'] = str(SRC)
+    env['PYTHONPATH'] = os.pathsep.join(str(_SRC / p) for p in ('ocm_learner', 'ocm_core'))
     return subprocess.run([sys.executable, '-c', BLOCKER + code], env=env,
                           capture_output=True, text=True, timeout=120)
 
@@ -39,8 +40,8 @@ def test_blocker_works():
 
 
 def test_core_imports_without_ros():
-    code = ('import ocm_learner, ocm_learner.reward, ocm_learner.envs, ocm_learner.task, '
-            'ocm_learner.markov, ocm_learner.planner, ocm_learner.scene, ocm_learner.cell\n'
+    code = ('import ocm_learner, ocm_core.reward, ocm_learner.envs, ocm_core.task, '
+            'ocm_core.markov, ocm_core.planner, ocm_core.scene, ocm_core.cell\n'
             'from ocm_learner.envs import make_env\n'
             'e = make_env("b"); e.reset(seed=0); e.step((2, 1))\n'
             'import sys\n'

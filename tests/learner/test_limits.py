@@ -1,9 +1,9 @@
-"""The bounds every node applies to what it echoes back (ocm_learner.limits)."""
+"""The bounds every node applies to what it echoes back (ocm_core.limits)."""
 from __future__ import annotations
 
 import pytest
 
-from ocm_learner.limits import check_finite, check_name, clip_text, MAX_ECHO_CHARS
+from ocm_core.limits import check_finite, check_name, clip_text, MAX_ECHO_CHARS
 
 
 @pytest.mark.parametrize('text', ['x' * 10_000, '\U000e0077' * 10_000, '\0\n\t' * 5000,

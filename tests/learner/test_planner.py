@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from ocm_core.markov import MOVE, PICK, PLACE
+from ocm_core.planner import optimal_plan
+from ocm_core.task import load_task, task_from_dict, tasks_dir
 from ocm_learner.envs import make_env
-from ocm_learner.markov import MOVE, PICK, PLACE
-from ocm_learner.planner import optimal_plan, plan_return, random_policy_return, run_plan
-from ocm_learner.task import load_task, task_from_dict, tasks_dir
+from ocm_learner.rollouts import plan_return, random_policy_return, run_plan
 
 
 @pytest.mark.parametrize('name,length', [('b', 2), ('c', 6), ('d', 6)])

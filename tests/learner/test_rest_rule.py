@@ -8,9 +8,8 @@ the learners use); tests/sim/test_rest_rule_physics.py replays the same traces i
 import numpy as np
 import pytest
 
-from ocm_learner import cell
-from ocm_learner.envs import BatchedAbstractEnv, make_env
-from ocm_learner.markov import (
+from ocm_core import cell
+from ocm_core.markov import (
     action_mask,
     ARM_INIT,
     at_rest,
@@ -20,7 +19,8 @@ from ocm_learner.markov import (
     PICK,
     PLACE,
 )
-from ocm_learner.task import load_task
+from ocm_core.task import load_task
+from ocm_learner.envs import BatchedAbstractEnv, make_env
 
 # Task d: 0 blue, 1 red, 2 yellow, 3 green, 4 orange, 5 purple.
 BLUE, RED, YELLOW, GREEN, ORANGE, PURPLE = range(6)
@@ -236,7 +236,8 @@ def test_a_tall_stack_at_full_stretch_is_out_of_reach():
 
 
 def test_the_optimal_plans_still_succeed_and_masks_allow_them():
-    from ocm_learner.planner import optimal_plan, run_plan
+    from ocm_core.planner import optimal_plan
+    from ocm_learner.rollouts import run_plan
 
     for name in 'abcd':
         env = make_env(name)

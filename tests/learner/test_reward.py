@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ocm_learner.reward import (
+from ocm_core.reward import (
     align_quaternions,
     canonical_quaternions,
     linear_reward,
@@ -13,7 +13,7 @@ from ocm_learner.reward import (
     ocm_reward,
     pearson,
 )
-from ocm_learner.task import load_task
+from ocm_core.task import load_task
 
 KW = {'r_final': 10.0, 'pos_tol': 0.015, 'ori_tol': 0.1}
 I4 = [1.0, 0.0, 0.0, 0.0]
@@ -186,8 +186,8 @@ def test_linear_reward_and_paper_penalties():
     # The paper's extra penalties, as the environments apply them (markov.step_result):
     # place while the gripper is open and pick while it is closed cost the task's
     # invalid_action_penalty on top of the reward of the (unchanged) scene.
+    from ocm_core.markov import Outcome, PICK, PLACE
     from ocm_learner.envs import make_env
-    from ocm_learner.markov import Outcome, PICK, PLACE
 
     for kind in ('ocm', 'linear'):
         env = make_env('b', reward=kind)

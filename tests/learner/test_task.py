@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from ocm_learner import cell
-from ocm_learner.task import (
+from ocm_core import cell
+from ocm_core.task import (
     available_tasks,
     load_task,
     ObjectSpec,
@@ -219,7 +219,7 @@ def test_user_task_round_trip(tmp_path):
 
 
 def test_scene_observation_support_and_validation():
-    from ocm_learner.scene import Scene
+    from ocm_core.scene import Scene
     task = load_task('d')
     s = task.sample_initial_scene(np.random.default_rng(0))
     obs = s.observation()

@@ -13,8 +13,8 @@ import time
 import pytest
 import yaml
 
-from ocm_learner.limits import MAX_ERROR_CHARS, MAX_NAME_CHARS, MAX_TASK_YAML_BYTES
-from ocm_learner.task import (
+from ocm_core.limits import MAX_ERROR_CHARS, MAX_NAME_CHARS, MAX_TASK_YAML_BYTES
+from ocm_core.task import (
     load_allowed_task,
     load_task,
     parse_task_yaml,
@@ -218,7 +218,7 @@ def test_infeasible_placement_is_refused_with_bounded_work():
     # Regression: 1 KB of YAML (max_attempts 100000, objects 0.3 m apart) kept the
     # load-time feasibility check busy for ~40 s, inside the reward node's SetTask. The
     # sampler now gives up after MAX_PLACEMENT_CANDIDATES draws in all.
-    from ocm_learner import task as task_module
+    from ocm_core import task as task_module
 
     raw = yaml.safe_load((tasks_dir() / 'task_b.yaml').read_text())
     raw['placement'].update(max_attempts=100_000, min_separation=0.3)

@@ -16,7 +16,7 @@ import time
 import pytest
 
 from harness.processes import wait_for_service, wait_until
-from ocm_bringup.client import RosCallError, ServerDiedError, SkillClient
+from ocm_ros.client import RosCallError, ServerDiedError, SkillClient
 
 pytestmark = pytest.mark.ros
 

@@ -24,7 +24,7 @@ import time
 import pytest
 
 from harness.processes import wait_for_service
-from ocm_bringup.client import RosCallError, ServerDiedError, SkillClient
+from ocm_ros.client import RosCallError, ServerDiedError, SkillClient
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -302,7 +302,7 @@ class Stream:
 
 
 def _check_answer(stream: Stream, request, response) -> None:
-    from ocm_learner import limits
+    from ocm_core import limits
 
     stream.counts['success' if response.success else 'failure'] += 1
     stream.codes[int(response.error_code)] += 1

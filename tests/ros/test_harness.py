@@ -9,7 +9,7 @@ import time
 import pytest
 
 from harness.processes import wait_for_service
-from ocm_bringup.client import RosCallError, SkillClient
+from ocm_ros.client import RosCallError, SkillClient
 
 pytestmark = pytest.mark.ros
 
@@ -57,10 +57,10 @@ def test_action_round_trip_between_two_processes(skill_server, ros_session):
 
 def test_service_round_trip_and_reward_matches_the_core(reward_node, skill_server,
                                                          ros_session):
-    """The reward node's answer equals ocm_learner.reward for the same scene."""
-    from ocm_learner.msg_conversions import msg_to_scene
-    from ocm_learner.reward import make_reward_fn
-    from ocm_learner.task import load_task
+    """The reward node's answer equals ocm_core.reward for the same scene."""
+    from ocm_core.reward import make_reward_fn
+    from ocm_core.task import load_task
+    from ocm_ros.msg_conversions import msg_to_scene
 
     skills = SkillClient(ros_session)
     scene_msg = skills.reset_world(seed=11).scene
@@ -247,10 +247,10 @@ def test_a_peer_that_dies_gives_a_clear_error_not_a_hang(launch, ros_session, ro
 def test_reward_node_reanchors_the_target_after_a_world_reset(launch, ros_session):
     """Task c anchors the holed cubes where they start: after a reset the reward node
     must score against the new episode's initial scene, not the old one."""
+    from ocm_core.markov import SKILLS
+    from ocm_core.planner import optimal_plan
+    from ocm_core.task import load_task
     from ocm_interfaces.srv import ComputeReward, RunSkill
-    from ocm_learner.markov import SKILLS
-    from ocm_learner.planner import optimal_plan
-    from ocm_learner.task import load_task
 
     launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
            '-p', 'task:=c')

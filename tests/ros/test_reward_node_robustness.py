@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from harness.processes import wait_for_service
-from ocm_bringup.client import SkillClient
+from ocm_ros.client import SkillClient
 
 pytestmark = pytest.mark.ros
 
@@ -36,15 +36,15 @@ def _start_reward_node(launch, ros_session, *params):
 
 
 def _scene_msg(task, scene, episode=0, world_id=''):
-    from ocm_learner.msg_conversions import scene_to_msg
+    from ocm_ros.msg_conversions import scene_to_msg
 
     return scene_to_msg(scene, episode=episode, world_id=world_id)
 
 
 def _plan_scenes(task, scene):
     """Scenes after each action of the optimal plan from ``scene`` (abstract dynamics)."""
-    from ocm_learner import markov
-    from ocm_learner.planner import optimal_plan
+    from ocm_core import markov
+    from ocm_core.planner import optimal_plan
 
     scenes = []
     for skill, obj in optimal_plan(task):
@@ -99,7 +99,7 @@ def test_a_new_world_id_drops_the_old_anchors(launch, ros_session):
     """World A's episode 0 anchored the holed cubes; world B (a restarted skill server)
     starts its own episode 0 elsewhere: the optimal plan there must score as solved."""
     from harness.processes import wait_until
-    from ocm_learner.task import load_task
+    from ocm_core.task import load_task
 
     proc = _start_reward_node(launch, ros_session, 'task:=c')
     skills = SkillClient(ros_session)
@@ -134,7 +134,7 @@ def test_without_world_ids_an_episode_counter_that_goes_back_is_a_restart(launch
                                                                            ros_session):
     """Publishers that leave world_id empty: a restart shows as episode 1 -> 0."""
     from harness.processes import wait_until
-    from ocm_learner.task import load_task
+    from ocm_core.task import load_task
 
     proc = _start_reward_node(launch, ros_session, 'task:=c')
     skills = SkillClient(ros_session)
@@ -156,10 +156,10 @@ def test_without_world_ids_an_episode_counter_that_goes_back_is_a_restart(launch
 def test_the_optimal_plan_scores_as_solved_after_a_real_skill_server_restart(launch,
                                                                               ros_session):
     """Needs the skill server to publish SceneState.world_id (new at every start)."""
+    from ocm_core.markov import SKILLS
+    from ocm_core.planner import optimal_plan
+    from ocm_core.task import load_task
     from ocm_interfaces.srv import RunSkill
-    from ocm_learner.markov import SKILLS
-    from ocm_learner.planner import optimal_plan
-    from ocm_learner.task import load_task
 
     _start_reward_node(launch, ros_session, 'task:=c')
     skills = SkillClient(ros_session)
@@ -192,7 +192,7 @@ def test_the_optimal_plan_scores_as_solved_after_a_real_skill_server_restart(lau
 # -- issue 11: complete only when the gripper lets go ---------------------------------------
 
 def test_a_block_held_at_its_target_pose_is_not_a_completed_task(launch, ros_session):
-    from ocm_learner.task import load_task
+    from ocm_core.task import load_task
 
     _start_reward_node(launch, ros_session, 'task:=b')
     skills = SkillClient(ros_session)
@@ -224,7 +224,7 @@ def task_folders(tmp_path):
     allowed, outside = tmp_path / 'allowed', tmp_path / 'outside'
     allowed.mkdir()
     outside.mkdir()
-    from ocm_learner.task import tasks_dir
+    from ocm_core.task import tasks_dir
 
     raw = yaml.safe_load((tasks_dir() / 'task_b.yaml').read_text())
     raw['name'] = 'my_stack'
@@ -304,10 +304,10 @@ def test_huge_and_hostile_task_yaml_is_refused_at_once(launch, ros_session):
 def test_absurd_scenes_are_refused_with_clear_messages(launch, ros_session):
     from geometry_msgs.msg import Quaternion
 
+    from ocm_core.limits import MAX_OBJECTS
+    from ocm_core.task import load_task
     from ocm_interfaces.msg import ObjectState
     from ocm_interfaces.srv import ComputeReward
-    from ocm_learner.limits import MAX_OBJECTS
-    from ocm_learner.task import load_task
 
     proc = _start_reward_node(launch, ros_session, 'task:=b')
     skills = SkillClient(ros_session)
@@ -402,7 +402,7 @@ def test_run_time_parameter_changes_are_checked(launch, ros_session, tmp_path):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    from ocm_learner.task import load_task
+    from ocm_core.task import load_task
 
     _start_reward_node(launch, ros_session, 'task:=b')
     skills = SkillClient(ros_session)

@@ -64,8 +64,8 @@ def test_the_physics_skill_server_stops_mid_skill(launch, ros_session, sig):
     answered, the world is closed only after it stopped stepping, and the exit is clean."""
     from action_msgs.msg import GoalStatus
 
-    from ocm_bringup.client import wait_future
     from ocm_interfaces.action import ExecuteSkill
+    from ocm_ros.client import wait_future
 
     proc = _start_skill_server(launch, ros_session, 'physics')
     client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
@@ -168,7 +168,7 @@ def test_a_signal_during_shutdown_is_a_clean_stop():
     from rclpy.context import Context
     from rclpy.impl.implementation_singleton import rclpy_implementation
 
-    from ocm_learner.node_config import shutdown_context
+    from ocm_ros.node_config import shutdown_context
 
     for stop, must_raise in ((rclpy.try_shutdown, True), (shutdown_context, False)):
         context = Context()

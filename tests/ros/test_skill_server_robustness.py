@@ -13,7 +13,7 @@ import uuid
 import pytest
 
 from harness.processes import wait_for_service
-from ocm_bringup.client import SkillClient, wait_future
+from ocm_ros.client import SkillClient, wait_future
 
 pytestmark = pytest.mark.ros
 
@@ -468,7 +468,7 @@ def test_an_exception_inside_a_skill_gives_internal_error_and_the_node_serves_on
 
 def test_an_unsendable_result_becomes_an_internal_error_result():
     from ocm_interfaces.action import ExecuteSkill
-    from ocm_learner.node_config import serialisation_error
+    from ocm_ros.node_config import serialisation_error
     from ocm_skills.skill_server_node import sendable_result
 
     good = ExecuteSkill.Result(success=True)

@@ -48,9 +48,9 @@ def test_ocm_run_finds_nodes_by_package_and_executable():
 
 
 def test_interfaces_build_with_result_codes_matching_the_core():
+    from ocm_core.markov import Outcome
     from ocm_interfaces.action import ExecuteSkill
     from ocm_interfaces.srv import RunSkill  # noqa: F401 - importable
-    from ocm_learner.markov import Outcome
 
     for outcome in Outcome:
         name = 'NONE' if outcome == Outcome.SUCCESS else outcome.name

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from ocm_learner.task import load_task
+from ocm_core.task import load_task
 
 
 @pytest.fixture(autouse=True, scope='session')

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ocm_learner import markov
+from ocm_core import markov
 from ocm_learner.envs import AbstractManipulationEnv, make_env
 
 

@@ -4,8 +4,9 @@ and the final configuration matches the target under the OCM check."""
 import numpy as np
 import pytest
 
-from ocm_learner.planner import optimal_plan, run_plan
-from ocm_learner.reward import make_reward_fn
+from ocm_core.planner import optimal_plan
+from ocm_core.reward import make_reward_fn
+from ocm_learner.rollouts import run_plan
 
 SEEDS = range(20)
 

@@ -4,7 +4,7 @@ abstract model calls reachable, the arm reaches with the tool pointing down."""
 import numpy as np
 import pytest
 
-from ocm_learner import cell
+from ocm_core import cell
 
 
 @pytest.fixture(scope='module')

@@ -15,9 +15,9 @@ import pytest
 # The agreement helpers of the existing abstract-vs-physics tests (same folder).
 from test_physics_env import _compare, _rollout
 
-from ocm_learner import markov
+from ocm_core import markov
+from ocm_core.markov import MOVE, Outcome, PICK, PLACE
 from ocm_learner.envs import AbstractManipulationEnv
-from ocm_learner.markov import MOVE, Outcome, PICK, PLACE
 
 BLUE, RED, YELLOW, GREEN, ORANGE, PURPLE = range(6)
 TRACE = [(PICK, RED), (PLACE, BLUE), (PICK, YELLOW), (PLACE, RED), (PICK, GREEN),

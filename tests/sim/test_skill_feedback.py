@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ocm_learner.markov import Outcome
+from ocm_core.markov import Outcome
 
 #: The contract, written out here rather than read from the code under test.
 EXPECTED = {

@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ocm_learner import cell
-from ocm_learner.markov import Outcome
-from ocm_learner.task import load_task
+from ocm_core import cell
+from ocm_core.markov import Outcome
+from ocm_core.task import load_task
 from ocm_skills.arm_interface import CancelFlag
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from ocm_learner import cell
-from ocm_learner.task import load_task
+from ocm_core import cell
+from ocm_core.task import load_task
 from ocm_sim import ur5_description as ur5
 from ocm_sim.camera import KINECT2_COLOR, overhead_kinect
 from ocm_sim.world import World

@@ -6,7 +6,7 @@ for tasks in d b c a; do
   for attempt in 1 2 3; do
     echo "=== $(date -Is) start --tasks $tasks (attempt $attempt)"
     s=$(date +%s)
-    python -m ocm_learner.experiment --results results/issue11 --tasks $tasks --no-plots
+    python -m ocm_experiment --results results/issue11 --tasks $tasks --no-plots
     rc=$?
     echo "=== $(date -Is) end --tasks $tasks rc=$rc wall=$(( $(date +%s) - s )) s"
     [ $rc -eq 0 ] && break

@@ -7,12 +7,15 @@
   <maintainer email="dev@example.com">ocm developers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>rclpy</exec_depend>
   <exec_depend>ocm_interfaces</exec_depend>
-  <exec_depend>ocm_learner</exec_depend>
+  <exec_depend>ocm_core</exec_depend>
+  <exec_depend>ocm_ros</exec_depend>
   <exec_depend>ocm_sim</exec_depend>
-  <exec_depend>ocm_skills</exec_depend>
   <exec_depend>ocm_perception</exec_depend>
+  <exec_depend>ocm_skills</exec_depend>
+  <exec_depend>ocm_learner</exec_depend>
+  <exec_depend>ocm_experiment</exec_depend>
+  <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -1,6 +1,4 @@
 """ament_python build of ocm_learner (console scripts go to lib/<package>)."""
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = 'ocm_learner'
@@ -13,13 +11,13 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/tasks', glob('ocm_learner/tasks/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='ocm developers',
     maintainer_email='dev@example.com',
-    description='Learner core, rewards, abstract environment, learners and their nodes.',
+    description=('The gymnasium env over any skill backend, the learners, training and '
+                 'evaluation, and the reward node.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

@@ -7,9 +7,9 @@
   <maintainer email="dev@example.com">ocm developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>ocm_core</exec_depend>
+  <exec_depend>ocm_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>ocm_interfaces</exec_depend>
-  <exec_depend>ocm_learner</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

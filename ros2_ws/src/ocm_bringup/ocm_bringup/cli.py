@@ -118,8 +118,8 @@ def _clip_line(text: str, limit: int = 400) -> str:
 
 
 def _service_call(args: argparse.Namespace) -> int:
-    from ocm_bringup.client import RosCallError, RosSession
     from ocm_bringup.message_yaml import message_to_flow_yaml, message_to_yaml
+    from ocm_ros.client import RosCallError, RosSession
 
     srv_type, request = _typed_message(args, 'Request', 'ocm service call')
     if request is None:
@@ -138,8 +138,8 @@ def _service_call(args: argparse.Namespace) -> int:
 
 
 def _action_send_goal(args: argparse.Namespace) -> int:
-    from ocm_bringup.client import RosCallError, RosSession
     from ocm_bringup.message_yaml import message_to_flow_yaml, message_to_yaml
+    from ocm_ros.client import RosCallError, RosSession
 
     action_type, goal = _typed_message(args, 'Goal', 'ocm action send_goal')
     if goal is None:
@@ -174,6 +174,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # Before any rclpy context exists here or in a node started by `run` (execv keeps it).
     apply_loopback(os.environ)
+    if argv and argv[0] == 'experiment':
+        # The Table 1 grid is its own package with its own parser.
+        from ocm_experiment.cli import experiment_main
+        return experiment_main(argv[1:])
     if argv and argv[0] in _LEARNER_COMMANDS:
         from ocm_learner.cli import main as learner_main
         return learner_main(argv)

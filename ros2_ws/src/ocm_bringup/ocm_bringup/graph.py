@@ -129,7 +129,7 @@ class Graph:
 
 def scene_observation(task, scene_msg):
     """Observation vector ``(7 N + 8,)`` of a SceneState, in the task's object order."""
-    from ocm_learner.msg_conversions import msg_to_scene
+    from ocm_ros.msg_conversions import msg_to_scene
 
     scene = msg_to_scene(scene_msg)
     order = [scene.object_ids.index(i) for i in task.object_ids]
@@ -142,15 +142,15 @@ def scene_observation(task, scene_msg):
 def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict:
     """One episode of a trained policy through the graph's services and action.
 
-    Reward, termination and penalties come from `ocm_learner.markov.step_result`, the
+    Reward, termination and penalties come from `ocm_core.markov.step_result`, the
     same function both environments use, on the scene the skill server reports; the
     reward node's OCM value for the same scene is printed beside it and must agree.
     """
     import numpy as np
     import torch
 
-    from ocm_learner import markov
-    from ocm_learner.reward import make_reward_fn
+    from ocm_core import markov
+    from ocm_core.reward import make_reward_fn
 
     reset = skills.reset_world(seed=seed)
     if not reset.success:
@@ -217,7 +217,7 @@ def _graph_main(argv: list[str]) -> int:
     parser.add_argument('--log-dir', default='',
                         help='folder for the node logs (default: runs/graph/<timestamp>)')
     args = parser.parse_args(argv)
-    from ocm_bringup.client import RosSession
+    from ocm_ros.client import RosSession
 
     config = GraphConfig(args.task, args.backend, args.seed, args.reward, args.log_dir)
     with RosSession('ocm_graph') as session, Graph(config) as graph:
@@ -252,9 +252,9 @@ def _demo_main(argv: list[str]) -> int:
                         help='learner config override (repeatable)')
     args = parser.parse_args(argv)
 
-    from ocm_bringup.client import RosSession, SkillClient
-    from ocm_learner.task import load_task
+    from ocm_core.task import load_task
     from ocm_learner.train import evaluate_checkpoint, load_policy, run_training
+    from ocm_ros.client import RosSession, SkillClient
 
     overrides = {}
     for item in args.set:

@@ -5,7 +5,6 @@
     python -m ocm_learner.cli evaluate --checkpoint PATH [--episodes 100] [--seed S] \\
         [--env abstract|physics] [--stochastic]
     python -m ocm_learner.cli config --algo mappo      # list the config fields
-    python -m ocm_learner.cli experiment --help        # the paper's Table 1 grid
 
 Exit codes: 0 ok, 1 env backend unavailable, 2 bad arguments (unknown task / algo / --set
 key, missing checkpoint), 130 interrupted (checkpoint written).
@@ -129,10 +128,6 @@ def main(argv=None) -> int:
     """Entry point; returns the exit code (0 ok, 1 backend missing, 2 bad arguments, 130
     interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == 'experiment':
-        # The Table 1 grid has its own parser (`ocm-learn experiment --help`).
-        from .experiment import experiment_main
-        return experiment_main(argv[1:])
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

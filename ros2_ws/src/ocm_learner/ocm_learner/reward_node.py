@@ -39,20 +39,20 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from ocm_interfaces.msg import SceneState
-from ocm_interfaces.srv import ComputeReward, SetTask
-from ocm_learner.limits import check_name, clip_text, MAX_ERROR_CHARS, MAX_TASK_YAML_BYTES
-from ocm_learner.markov import at_rest
-from ocm_learner.msg_conversions import msg_to_scene, SceneConversionError
-from ocm_learner.node_config import declare_config, doc_field, guarded, shutdown_context
-from ocm_learner.reward import make_reward_fn
-from ocm_learner.task import (
+from ocm_core.limits import check_name, clip_text, MAX_ERROR_CHARS, MAX_TASK_YAML_BYTES
+from ocm_core.markov import at_rest
+from ocm_core.reward import make_reward_fn
+from ocm_core.task import (
     load_allowed_task,
     load_task,
     parse_task_yaml,
     TaskPathError,
     TaskValidationError,
 )
+from ocm_interfaces.msg import SceneState
+from ocm_interfaces.srv import ComputeReward, SetTask
+from ocm_ros.msg_conversions import msg_to_scene, SceneConversionError
+from ocm_ros.node_config import declare_config, doc_field, guarded, shutdown_context
 
 #: Latched state, as the skill server publishes it.
 LATCHED_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -103,7 +103,7 @@ def parse_task_dirs(value: str) -> list[str]:
 
 
 class RewardNode(Node):
-    """Serves ComputeReward and SetTask around ocm_learner.reward (the one OCM)."""
+    """Serves ComputeReward and SetTask around ocm_core.reward (the one OCM)."""
 
     def __init__(self) -> None:
         super().__init__('reward_node')

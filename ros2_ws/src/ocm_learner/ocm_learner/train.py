@@ -92,7 +92,7 @@ def _make_env(task, reward, flat, backend):
 def _check_task(task: str) -> None:
     """Raise ConfigError when `task` cannot be loaded."""
     try:
-        from .task import load_task
+        from ocm_core.task import load_task
     except ImportError:  # task module not available: env creation reports the problem
         return
     try:

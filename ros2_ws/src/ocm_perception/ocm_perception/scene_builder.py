@@ -1,4 +1,4 @@
-"""Ground-truth poses -> `ocm_learner.scene.Scene`, with optional Gaussian pose noise.
+"""Ground-truth poses -> `ocm_core.scene.Scene`, with optional Gaussian pose noise.
 
 Stands in for the Kinect2 pose estimation of the paper: the simulator (or a real detector)
 gives object and end-effector poses; this module orders them like the task, fills sizes
@@ -8,7 +8,7 @@ noise never consumes the environment's `np_random`.
 
 import numpy as np
 
-from ocm_learner.scene import Scene
+from ocm_core.scene import Scene
 
 
 class SceneBuilder:

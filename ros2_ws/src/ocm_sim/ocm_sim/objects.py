@@ -1,7 +1,7 @@
 """Task objects as PyBullet bodies: cubes, cylinders and cubes with a square through hole.
 
 `ObjectGeometry` is the simulator's view of a task `ObjectSpec` (one source of truth: the
-task files of `ocm_learner`); `create_body` builds the rigid body. A holed cube is a compound
+task files of `ocm_core`); `create_body` builds the rigid body. A holed cube is a compound
 of four wall boxes around a square through hole, so a cylinder can really drop into it.
 """
 
@@ -74,7 +74,7 @@ class ObjectGeometry:
 
 
 def geometry_from_spec(spec) -> ObjectGeometry:
-    """Translate an `ocm_learner.task.ObjectSpec` (edge, radius, cylinder_height, hole_side,
+    """Translate an `ocm_core.task.ObjectSpec` (edge, radius, cylinder_height, hole_side,
     rgba, mass) into an `ObjectGeometry`."""
     if spec.shape == 'cylinder':
         size, height = 2.0 * float(spec.radius), float(spec.cylinder_height)

@@ -15,9 +15,9 @@ import math
 import numpy as np
 import pybullet as pb
 
+from ocm_core.transforms import quat_to_matrix_wxyz, wxyz_to_xyzw, xyzw_to_wxyz
 from ocm_sim import ur5_description as ur5
 from ocm_sim.objects import create_body, geometry_from_spec, ObjectGeometry
-from ocm_sim.transforms import quat_to_matrix_wxyz, wxyz_to_xyzw, xyzw_to_wxyz
 
 TIME_STEP = 1.0 / 240.0
 GRAVITY = 9.81
@@ -32,7 +32,7 @@ PARK_Z = -10.0
 
 def _cell():
     """The learner's cell constants (imported lazily: the learner core is the source)."""
-    from ocm_learner import cell
+    from ocm_core import cell
 
     return cell
 

@@ -5,7 +5,7 @@ Both keep the current scene and execute one named skill on one object id, return
 around a backend; nothing here imports rclpy.
 
 - ``AbstractSkillBackend``: the paper's virtual environment (outcomes without motion,
-  `ocm_learner.markov.transition`); instantaneous, for fast tests and dry runs.
+  `ocm_core.markov.transition`); instantaneous, for fast tests and dry runs.
 - ``PhysicsSkillBackend``: the simulated UR5 cell (`ocm_sim.world.World`) driven by
   `ocm_skills.skills.SkillExecutor` through the robot-agnostic `SimArm`.
 """
@@ -16,11 +16,11 @@ from typing import Callable
 
 import numpy as np
 
-from ocm_learner import markov
-from ocm_learner.limits import check_finite, check_name, clip_text, MAX_TIMEOUT_S
-from ocm_learner.markov import Outcome, SKILLS
-from ocm_learner.scene import Scene
-from ocm_learner.task import load_task
+from ocm_core import markov
+from ocm_core.limits import check_finite, check_name, clip_text, MAX_TIMEOUT_S
+from ocm_core.markov import Outcome, SKILLS
+from ocm_core.scene import Scene
+from ocm_core.task import load_task
 from ocm_skills.arm_interface import CancelFlag
 from ocm_skills.skills import precondition_message, SkillResult
 

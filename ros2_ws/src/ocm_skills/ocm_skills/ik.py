@@ -18,8 +18,8 @@ import time
 import numpy as np
 import pybullet as pb
 
+from ocm_core.transforms import quat_angle_wxyz, wxyz_to_xyzw, xyzw_to_wxyz
 from ocm_sim import ur5_description as ur5
-from ocm_sim.transforms import quat_angle_wxyz, wxyz_to_xyzw, xyzw_to_wxyz
 
 
 @dataclass

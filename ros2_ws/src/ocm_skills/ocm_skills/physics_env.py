@@ -2,7 +2,7 @@
 
 Same observation space (`Scene.observation`), action space (MultiDiscrete([4, N])),
 initial scenes (`Task.sample_initial_scene(self.np_random)`), target instantiation, reward
-and termination (`ocm_learner.markov.step_result`) and info keys as
+and termination (`ocm_core.markov.step_result`) and info keys as
 `ocm_learner.envs.AbstractManipulationEnv`, so a policy trained there runs here unchanged.
 The difference: actions are executed by `SkillExecutor` on the simulated UR5, and the
 next scene is read from the physics (ground-truth poses, optionally with Gaussian pose
@@ -17,9 +17,9 @@ import gymnasium as gym
 from gymnasium import spaces
 import numpy as np
 
-from ocm_learner import markov
+from ocm_core import markov
+from ocm_core.reward import make_reward_fn
 from ocm_learner.envs.abstract_env import env_task, observation_space, scene_text
-from ocm_learner.reward import make_reward_fn
 from ocm_perception.scene_builder import SceneBuilder
 from ocm_sim.world import World
 from ocm_skills.ik import IKSolver

@@ -60,10 +60,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from ocm_interfaces.action import ExecuteSkill
-from ocm_interfaces.msg import SceneState
-from ocm_interfaces.srv import ResetWorld, RunSkill
-from ocm_learner.limits import (
+from ocm_core.limits import (
     clip_text,
     MAX_ECHO_CHARS,
     MAX_NAME_CHARS,
@@ -72,9 +69,12 @@ from ocm_learner.limits import (
     MAX_TIMEOUT_S,
     MIN_TIMEOUT_S,
 )
-from ocm_learner.markov import Outcome
-from ocm_learner.msg_conversions import scene_to_msg
-from ocm_learner.node_config import (
+from ocm_core.markov import Outcome
+from ocm_interfaces.action import ExecuteSkill
+from ocm_interfaces.msg import SceneState
+from ocm_interfaces.srv import ResetWorld, RunSkill
+from ocm_ros.msg_conversions import scene_to_msg
+from ocm_ros.node_config import (
     declare_config,
     doc_field,
     error_response,

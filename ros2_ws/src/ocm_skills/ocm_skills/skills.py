@@ -1,7 +1,7 @@
 """The four skills of Liu et al. 2020 (section III.A, Figure 1) over an `ArmInterface`.
 
 `SkillExecutor.execute(skill, object_id, scene)` is the whole API: plain objects in (the
-skill name, an object id, the current `ocm_learner.scene.Scene` as perceived), a
+skill name, an object id, the current `ocm_core.scene.Scene` as perceived), a
 `SkillResult` out (an `Outcome` code, a message, the robot seconds it took). The executor
 holds no locks and no globals; a ROS action server wraps it and adds the one-goal-at-a-time
 lock. Cancellation is cooperative: a `CancelFlag` is checked between phases and while a
@@ -15,7 +15,7 @@ Motions (all with the tool pointing down, `cell.EE_DOWN_QUATERNION`):
 - transits between hover poses are joint-space moves at the hover height, lifted first /
   lowered last so a carried object never sweeps through a stack.
 
-Preconditions come from `ocm_learner.markov.check_preconditions`, the same function the
+Preconditions come from `ocm_core.markov.check_preconditions`, the same function the
 abstract environment uses, so both refuse the same actions.
 """
 
@@ -26,9 +26,9 @@ from typing import Callable
 
 import numpy as np
 
-from ocm_learner import cell
-from ocm_learner.limits import clip_text
-from ocm_learner.markov import check_preconditions, fits_into, Outcome, SKILLS
+from ocm_core import cell
+from ocm_core.limits import clip_text
+from ocm_core.markov import check_preconditions, fits_into, Outcome, SKILLS
 from ocm_sim import ur5_description as ur5
 from ocm_skills.arm_interface import ArmInterface, CancelFlag, ExecutionStatus
 from ocm_skills.ik import IKSolver

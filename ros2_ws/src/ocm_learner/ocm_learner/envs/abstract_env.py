@@ -11,10 +11,10 @@ import gymnasium as gym
 from gymnasium import spaces
 import numpy as np
 
-from .. import markov
-from ..reward import make_reward_fn
-from ..scene import Scene
-from ..task import load_task, TargetConfiguration
+from ocm_core import markov
+from ocm_core.reward import make_reward_fn
+from ocm_core.scene import Scene
+from ocm_core.task import load_task, TargetConfiguration
 
 #: Observation box bounds: positions (m) and quaternion components.
 POSITION_LIMIT = 2.0

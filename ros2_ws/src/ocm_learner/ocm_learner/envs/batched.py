@@ -12,8 +12,8 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 import numpy as np
 
-from .. import cell
-from ..markov import (
+from ocm_core import cell
+from ocm_core.markov import (
     absorbing_failure_cost,
     ARM_INIT,
     at_rest,
@@ -29,8 +29,9 @@ from ..markov import (
     REQUEST_ERRORS,
     SKILLS,
 )
-from ..reward import make_reward_fn
-from ..task import HOLE_CLEARANCE, load_task
+from ocm_core.reward import make_reward_fn
+from ocm_core.task import HOLE_CLEARANCE, load_task
+
 from .abstract_env import observation_space
 
 # Lookup tables over outcome codes, from the one definition in markov.

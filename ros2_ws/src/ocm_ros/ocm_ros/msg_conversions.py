@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ocm_learner.limits import (
+from ocm_core.limits import (
     check_finite,
     check_name,
     clip_text,
@@ -19,7 +19,7 @@ from ocm_learner.limits import (
     MAX_OBJECTS,
     QUATERNION_NORM_RANGE,
 )
-from ocm_learner.scene import Scene
+from ocm_core.scene import Scene
 
 
 class SceneConversionError(ValueError):

@@ -1,4 +1,4 @@
-"""Command line of ``ocm-learn experiment`` / ``python -m ocm_learner.experiment``."""
+"""Command line of ``ocm experiment`` / ``python -m ocm_experiment``."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from .metrics import EVAL_EPISODES, RANDOM_EPISODES
 from .runner import core_budget, DEFAULT_BACKEND, is_complete, run_grid
 
 
-def build_parser(prog: str = 'ocm-learn experiment') -> argparse.ArgumentParser:
+def build_parser(prog: str = 'ocm experiment') -> argparse.ArgumentParser:
     """The argument parser of the experiment command."""
     p = argparse.ArgumentParser(
         prog=prog, description=(
@@ -62,7 +62,7 @@ def experiment_main(argv: list[str] | None = None) -> int:
     """Run the experiment; returns 0 (all runs complete), 1 (failures) or 130 (interrupted)."""
     args = build_parser().parse_args(argv)
     argv_list = sys.argv[1:] if argv is None else list(argv)
-    command = 'ocm-learn experiment ' + shlex.join(argv_list)
+    command = 'ocm experiment ' + shlex.join(argv_list)
     specs = grid.build_grid(
         tasks=_split(args.tasks), seeds=args.seeds, seed_base=args.seed_base,
         budget_scale=args.budget_scale, episodes=args.episodes, only=_split(args.only) or None,

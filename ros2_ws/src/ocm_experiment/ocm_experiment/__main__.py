@@ -1,4 +1,4 @@
-"""``python -m ocm_learner.experiment``."""
+"""``python -m ocm_experiment``."""
 
 import sys
 

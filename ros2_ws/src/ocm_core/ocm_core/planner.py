@@ -1,4 +1,4 @@
-"""Scripted optimal plans and reference returns (tests, physics tests, experiments).
+"""Scripted optimal plans (tests, physics tests, experiments).
 
 The plan is read off the target configuration: every relative member is picked and
 placed onto the member it is relative to, bases first; an ``ee`` member relative to an
@@ -7,7 +7,6 @@ repeating its last action (stay matched) until ``max_steps``. Optimal for the sh
 tasks: each placement needs one pick and one place, nothing has to be unstacked.
 """
 
-import numpy as np
 
 from . import markov
 from .task import EE_ID, load_task
@@ -47,42 +46,3 @@ def optimal_plan(task, scene=None, max_steps=None) -> list:
         if plan:
             plan += [plan[-1]] * (n - len(plan))
     return plan
-
-
-def run_plan(env, plan, seed=None, options=None) -> dict:
-    """Run a plan in an (unwrapped MultiDiscrete) env: return, length, success, infos."""
-    env.reset(seed=seed, options=options)
-    total, infos = 0.0, []
-    for action in plan:
-        _, reward, terminated, truncated, info = env.step(np.array(action))
-        total += reward
-        infos.append(info)
-        if terminated or truncated:
-            break
-    return {'return': total, 'length': len(infos),
-            'success': bool(infos and infos[-1]['success']), 'infos': infos}
-
-
-def plan_return(task, reward='ocm', seeds=(0,)) -> float:
-    """Mean return of the optimal plan in the abstract env over the given seeds."""
-    from .envs import AbstractManipulationEnv
-    env = AbstractManipulationEnv(task, reward=reward)
-    return float(np.mean([run_plan(env, optimal_plan(env.task), seed=s)['return']
-                          for s in seeds]))
-
-
-def random_policy_return(task, reward='ocm', episodes=10, seed=0) -> float:
-    """Mean return of the uniform random policy (paper setting: no masks)."""
-    from .envs import AbstractManipulationEnv
-    env = AbstractManipulationEnv(task, reward=reward)
-    env.action_space.seed(seed)
-    returns = []
-    for e in range(episodes):
-        env.reset(seed=seed + e)
-        total, done = 0.0, False
-        while not done:
-            _, r, terminated, truncated, _ = env.step(env.action_space.sample())
-            total += r
-            done = terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns))

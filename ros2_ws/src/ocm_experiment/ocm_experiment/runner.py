@@ -11,7 +11,7 @@ next invocation. A run is *complete* when its run folder has ``DONE`` and its ev
 file exists; complete runs are skipped.
 
 The training, evaluation and reference computations come from a *backend* module (default
-:mod:`ocm_learner.experiment.backend`) with the functions ``train(spec, run_dir, progress)``,
+:mod:`ocm_experiment.backend`) with the functions ``train(spec, run_dir, progress)``,
 ``evaluate(spec, run_dir, episodes, seed) -> dict`` (``train`` may take a ``should_stop``
 callable: then SIGTERM asks it to checkpoint and stop instead of raising),
 ``reference_returns(task, reward, episodes, seed) -> dict`` and ``cores(spec) -> int``.
@@ -36,7 +36,7 @@ import traceback
 from .grid import RunSpec
 from .metrics import EVAL_EPISODES, EVAL_SEED, RANDOM_EPISODES
 
-DEFAULT_BACKEND = 'ocm_learner.experiment.backend'
+DEFAULT_BACKEND = 'ocm_experiment.backend'
 """Backend module used by the ``experiment`` command."""
 
 START_METHOD = 'fork'

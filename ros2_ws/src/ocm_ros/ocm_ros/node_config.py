@@ -15,7 +15,7 @@ import math
 import traceback
 from typing import Any, Sequence, TypeVar
 
-from ocm_learner.limits import clip_text
+from ocm_core.limits import clip_text
 
 T = TypeVar('T')
 

@@ -1,4 +1,4 @@
-"""Tasks as data: the YAML task files of ``ocm_learner/tasks`` and their loader.
+"""Tasks as data: the YAML task files of ``ocm_core/tasks`` and their loader.
 
 A task names its objects and distractor blocks, how they are placed at random on the
 table, the Objects Target Configuration (OTC, equation (2) of Liu et al. 2020), the
@@ -417,7 +417,7 @@ class Task:
 def tasks_dir() -> Path:
     """Directory of the shipped task files (package data)."""
     try:
-        path = Path(str(importlib.resources.files('ocm_learner') / 'tasks'))
+        path = Path(str(importlib.resources.files('ocm_core') / 'tasks'))
         if path.is_dir():
             return path
     except (ModuleNotFoundError, TypeError):

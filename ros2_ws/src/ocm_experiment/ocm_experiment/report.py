@@ -1,8 +1,8 @@
 """Collect the runs' metrics and write table.md, table.csv, runs.csv and verdicts.md.
 
-All numbers come from :mod:`ocm_learner.experiment.metrics` (per run) and
-:mod:`ocm_learner.experiment.stats` (across seeds). Paper values come from
-:data:`ocm_learner.experiment.grid.PAPER_TABLE1`.
+All numbers come from :mod:`ocm_experiment.metrics` (per run) and
+:mod:`ocm_experiment.stats` (across seeds). Paper values come from
+:data:`ocm_experiment.grid.PAPER_TABLE1`.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class RunResult:
     spec: RunSpec
     """The run."""
     metrics: dict
-    """:class:`~ocm_learner.experiment.metrics.RunMetrics` as a dict."""
+    """:class:`~ocm_experiment.metrics.RunMetrics` as a dict."""
     rewards: np.ndarray
     """Episode rewards in episode order."""
     references: dict | None = None

@@ -1,6 +1,6 @@
 """The experiment's default backend: our learners, the sb3 peers and the reference returns.
 
-Interface (see :mod:`ocm_learner.experiment.runner`): ``train(spec, run_dir, progress)``,
+Interface (see :mod:`ocm_experiment.runner`): ``train(spec, run_dir, progress)``,
 ``evaluate(spec, run_dir, episodes, seed) -> dict``, ``reference_returns(task, reward,
 episodes, seed) -> dict`` and ``cores(spec) -> int``. Everything heavy is imported lazily,
 inside the child process that needs it.
@@ -69,12 +69,12 @@ def evaluate(spec: RunSpec, run_dir: Path, episodes: int, seed: int) -> dict:
 def reference_returns(task: str, reward: str, episodes: int, seed: int) -> dict:
     """Random-policy and optimal-plan returns of (task, reward) on the same seeded episodes.
 
-    Both come from :mod:`ocm_learner.planner` (the one definition of the optimal plan and of
+    Both come from :mod:`ocm_learner.rollouts` (the one definition of the optimal plan and of
     the uniformly random, unmasked policy), over ``reset(seed=seed + i)``, i < ``episodes``.
     """
-    from ocm_learner import planner
+    from ocm_learner import rollouts
     seeds = range(seed, seed + episodes)
-    rnd = planner.random_policy_return(task, reward=reward, episodes=episodes, seed=seed)
-    opt = planner.plan_return(task, reward=reward, seeds=seeds)
+    rnd = rollouts.random_policy_return(task, reward=reward, episodes=episodes, seed=seed)
+    opt = rollouts.plan_return(task, reward=reward, seeds=seeds)
     return {'task': task, 'reward': reward, 'random_return': float(rnd),
             'optimal_return': float(opt), 'episodes': episodes, 'seed': seed}
