@@ -37,7 +37,6 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ocm_core.limits import check_name, clip_text, MAX_ERROR_CHARS, MAX_TASK_YAML_BYTES
 from ocm_core.markov import at_rest
@@ -53,10 +52,7 @@ from ocm_interfaces.msg import SceneState
 from ocm_interfaces.srv import ComputeReward, SetTask
 from ocm_ros.msg_conversions import msg_to_scene, SceneConversionError
 from ocm_ros.node_config import declare_config, doc_field, guarded, shutdown_context
-
-#: Latched state, as the skill server publishes it.
-LATCHED_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from ocm_ros.qos import LATCHED_STATE_QOS
 
 #: Reward functions the node offers.
 REWARDS = ('ocm', 'linear')
