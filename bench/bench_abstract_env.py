@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Abstract-environment throughput: decisions (env steps) per second.
 
-Single env (AbstractManipulationEnv), gymnasium SyncVectorEnv (make_vec_env 'sync') and
+Single env (ManipulationEnv, backend='abstract'), gymnasium SyncVectorEnv (make_vec_env 'sync') and
 the numpy-batched form (make_vec_env 'batched'), random actions, autoreset.
 
     python bench/bench_abstract_env.py --task c --steps 5000 --num-envs 64

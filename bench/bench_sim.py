@@ -107,13 +107,13 @@ def bench_skills(seeds: int) -> dict:
 def bench_plans(tasks: str, seeds: int) -> dict:
     """Scripted optimal plans in the physics env: success rate and per-skill timings."""
     from ocm_core.planner import optimal_plan
-    from ocm_skills.physics_env import PhysicsManipulationEnv
+    from ocm_learner.envs import ManipulationEnv
 
     out = {}
     skill_stats = defaultdict(lambda: {'wall': [], 'sim': []})
     ik_calls, ik_time = 0, 0.0
     for letter in tasks:
-        env = PhysicsManipulationEnv(letter)
+        env = ManipulationEnv(letter, backend='physics')
         plan = optimal_plan(env.task)
         wins, failures = 0, []
         steps0 = 0
@@ -131,13 +131,13 @@ def bench_plans(tasks: str, seeds: int) -> dict:
                     sim_total += res.duration
                 if term or trunc:
                     break
-            steps0 += env.world.step_count
+            steps0 += env.backend.world.step_count
             wins += bool(info['success'])
             if not info['success']:
                 failures.append((seed, info.get('outcome_name'), info.get('message')))
         wall = time.perf_counter() - t0
-        ik_calls += env.ik.calls
-        ik_time += env.ik.total_time
+        ik_calls += env.backend.ik.calls
+        ik_time += env.backend.ik.total_time
         out[letter] = {'seeds': seeds, 'successes': wins, 'rate': wins / seeds,
                        'wall_s': wall, 'wall_per_episode_s': wall / seeds,
                        'sim_per_episode_s': sim_total / seeds, 'failures': failures[:10]}

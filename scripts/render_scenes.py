@@ -39,32 +39,32 @@ def main(argv=None) -> int:
     print('command:', ' '.join([sys.executable] + sys.argv))
 
     from ocm_core.planner import optimal_plan
+    from ocm_learner.envs import ManipulationEnv
     from ocm_learner.rollouts import run_plan
     from ocm_sim.camera import overhead_kinect, overview_camera
-    from ocm_skills.physics_env import PhysicsManipulationEnv
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     view = overview_camera(args.scale)
     kinect = overhead_kinect(args.scale)
     for letter in args.tasks:
-        env = PhysicsManipulationEnv(letter)
+        env = ManipulationEnv(letter, backend='physics')
         env.reset(seed=args.seed)
-        _save_png(out / f'task_{letter}_initial.png', view.render(env.world.client).rgb)
+        _save_png(out / f'task_{letter}_initial.png', view.render(env.backend.world.client).rgb)
         if args.kinect:
             _save_png(out / f'task_{letter}_kinect_initial.png',
-                      kinect.render(env.world.client).rgb)
+                      kinect.render(env.backend.world.client).rgb)
         plan = optimal_plan(env.task)
         if not env.task.terminate_on_success:
             plan = plan[:1]  # task a: one move is the final configuration
         res = run_plan(env, plan, seed=args.seed)
         if env.task.terminate_on_success:
             # Final picture with the arm at home, out of the way (objects stay put).
-            env.executor.execute('arm_init', None, env.scene)
-        _save_png(out / f'task_{letter}_final.png', view.render(env.world.client).rgb)
+            env.backend.executor.execute('arm_init', None, env.scene)
+        _save_png(out / f'task_{letter}_final.png', view.render(env.backend.world.client).rgb)
         if args.kinect:
             _save_png(out / f'task_{letter}_kinect_final.png',
-                      kinect.render(env.world.client).rgb)
+                      kinect.render(env.backend.world.client).rgb)
         print(f'task {letter}: success={res["success"]} steps={res["length"]} -> '
               f'{out}/task_{letter}_initial.png, {out}/task_{letter}_final.png')
         env.close()

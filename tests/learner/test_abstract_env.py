@@ -1,4 +1,5 @@
-"""The abstract environment: spaces, skill semantics, termination, masks, state, vectors."""
+"""ManipulationEnv over the abstract backend: spaces, skill semantics, termination, masks,
+state, vectors."""
 
 import pickle
 
@@ -20,7 +21,7 @@ from ocm_core.markov import (
     transition,
 )
 from ocm_core.task import load_task
-from ocm_learner.envs import AbstractManipulationEnv, FlatActionWrapper, make_env, make_vec_env
+from ocm_learner.envs import FlatActionWrapper, make_env, make_vec_env, ManipulationEnv
 
 
 def idx(env, oid):
@@ -336,17 +337,70 @@ def test_make_env_errors():
         make_env('a', backend='gazebo')
     with pytest.raises(ValueError, match='reward'):
         make_env('a', reward='sparse')
-    assert isinstance(make_env(load_task('a')), AbstractManipulationEnv)
+    with pytest.raises(TypeError, match='SkillBackend'):
+        make_env('a', backend=object())
+    with pytest.raises(ValueError, match='camera'):
+        make_env('a', render_mode='rgb_array')
+    env = make_env(load_task('a'))
+    assert isinstance(env, ManipulationEnv) and env.backend.name == 'abstract'
     assert isinstance(make_env('a', flat=True), FlatActionWrapper)
-    try:
-        import ocm_skills.physics_env  # noqa: F401
-    except ImportError:
-        with pytest.raises(ImportError, match='physics'):
-            make_env('a', backend='physics')
+
+
+def test_backends_are_found_by_name_through_the_entry_point_group():
+    """The learner never imports ocm_skills: 'physics' is an entry point of
+    ocm.skill_backends, declared by ocm_skills' setup.py."""
+    from importlib.metadata import entry_points
+
+    from ocm_core.backend import AbstractBackend, backend_factories, ENTRY_POINT_GROUP
+
+    declared = {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    assert declared['physics'] == 'ocm_skills.backends:PhysicsBackend'
+    assert declared['abstract'] == 'ocm_core.backend:AbstractBackend'
+    assert backend_factories()['abstract'] is AbstractBackend
+
+
+def test_a_backend_object_runs_the_same_step_loop_as_a_backend_name():
+    from ocm_core.backend import AbstractBackend
+
+    by_name, by_object = make_env('b'), make_env('b', backend=AbstractBackend('b'))
+    rng = np.random.default_rng(3)
+    actions = [(int(rng.integers(4)), int(rng.integers(4))) for _ in range(30)]
+    for env in (by_name, by_object):
+        env.reset(seed=4)
+    for a in actions:
+        x, y = by_name.step(a), by_object.step(a)
+        np.testing.assert_array_equal(x[0], y[0])
+        assert x[1:4] == y[1:4] and x[4]['outcome'] == y[4]['outcome']
+        if x[2] or x[3]:
+            break
+
+
+def test_gym_make_gives_the_manipulation_env():
+    env = gym.make('ocm/Manipulation-v0', task='b')
+    assert isinstance(env.unwrapped, ManipulationEnv)
+    assert env.unwrapped.backend.name == 'abstract'
+    n = env.unwrapped.n_objects
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (7 * n + 8,) and info['action_mask'].shape == (4, n)
+    np.testing.assert_array_equal(obs, make_env('b').reset(seed=0)[0])
+    env.close()
+
+
+def test_out_of_range_actions_are_request_errors_not_crashes():
+    env = make_env('b')
+    env.reset(seed=0)
+    before = env.scene.observation()
+    *_, info = env.step((7, 0))
+    assert info['outcome'] == Outcome.UNKNOWN_SKILL and info['skill'] is None
+    *_, info = env.step((PICK, 5))
+    assert info['outcome'] == Outcome.UNKNOWN_OBJECT
+    np.testing.assert_array_equal(env.scene.observation(), before)
+    with pytest.raises(ValueError, match='skill, object'):
+        env.step((1, 2, 3))
 
 
 def test_render_ansi():
-    env = AbstractManipulationEnv('b', render_mode='ansi')
+    env = ManipulationEnv('b', render_mode='ansi')
     env.reset(seed=0)
     text = env.render()
     assert 'red_cube' in text and 'gripper open' in text

@@ -1,6 +1,5 @@
 """The learner core imports with rclpy (and pybullet) made unimportable."""
 
-import importlib.util
 import os
 from pathlib import Path
 import subprocess
@@ -52,9 +51,13 @@ def test_core_imports_without_ros():
     assert res.stdout.strip() == 'ok'
 
 
-def test_algos_import_without_ros_if_present():
-    if importlib.util.find_spec('ocm_learner.algos') is None and not (
-            SRC / 'ocm_learner' / 'algos' / '__init__.py').exists():
-        return
-    res = _run('import ocm_learner.algos\nprint("ok")\n')
+def test_algos_import_without_ros():
+    """Every learner module (the algorithms, train, cli) imports with ROS blocked."""
+    algos = sorted(p.stem for p in (SRC / 'ocm_learner' / 'algos').glob('*.py')
+                   if p.stem != '__init__')
+    assert {'mappo', 'ppo', 'networks', 'onpolicy'} <= set(algos), algos
+    modules = [f'ocm_learner.algos.{m}' for m in algos] + [
+        'ocm_learner.train', 'ocm_learner.cli', 'ocm_learner.rollouts']
+    res = _run(''.join(f'import {m}\n' for m in modules) + 'print("ok")\n')
     assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == 'ok'

@@ -1,6 +1,5 @@
 """Scripted optimal plans solve every shipped task in the abstract env."""
 
-import numpy as np
 import pytest
 
 from ocm_core.markov import MOVE, PICK, PLACE
@@ -54,7 +53,9 @@ def test_absolute_targets_are_not_plannable():
         optimal_plan(task_from_dict(raw))
 
 
-def test_plan_does_not_depend_on_the_scene():
-    task = load_task('c')
-    scenes = [task.sample_initial_scene(np.random.default_rng(s)) for s in range(3)]
-    assert len({tuple(optimal_plan(task, s)) for s in scenes}) == 1
+def test_the_second_argument_is_the_padding_length():
+    """The plan depends on the task only (one plan solves 20 seeds above): no scene
+    argument, the second one pads a non-terminating task's plan."""
+    task = load_task('a')
+    assert optimal_plan(task, 5) == [(MOVE, task.index('blue_cube'))] * 5
+    assert optimal_plan('b', 5) == optimal_plan('b')  # terminating tasks are not padded

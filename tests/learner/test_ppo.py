@@ -1,20 +1,117 @@
-"""PPO baseline: the MAPPO learner over the flat Discrete(4 N) action."""
+"""PPO: the general clipped-PPO learner over any masked categorical actor.
 
+The PPO baseline is PPO with the flat actor over all (skill, object) pairs; manipulation-set
+PPO (MAPPO) is PPO with the factored two-head actor.
+"""
+
+import dataclasses
+
+import numpy as np
 import pytest
 import torch
+from torch import nn
 
-from ocm_learner.algos.config import PPOConfig
+from ocm_learner.algos.buffer import RolloutBuffer
+from ocm_learner.algos.config import CONFIGS, describe, make_config, MAPPOConfig, PPOConfig
 from ocm_learner.algos.mappo import MAPPO
-from ocm_learner.algos.networks import FlatActor
+from ocm_learner.algos.networks import FactoredActor, FlatActor, masked_log_softmax, sample
 from ocm_learner.algos.ppo import PPO
-from ocm_learner.train import evaluate_checkpoint, run_training
+from ocm_learner.train import evaluate_checkpoint, load_policy, make_learner, run_training
 
 
-def test_ppo_shares_the_mappo_update():
-    assert issubclass(PPO, MAPPO) and PPO.update is MAPPO.update
-    learner = PPO(20, 3, PPOConfig())
+def _rollout(learner, steps=16, envs=2, obs_dim=10, rewarded=lambda a: a[:, 0] == 1,
+             seed=3):
+    """A one-step-episode rollout (contextual bandit) rewarding `rewarded(actions)`."""
+    gen = torch.Generator().manual_seed(seed)
+    buf = RolloutBuffer(steps, envs, obs_dim, learner.action_dim)
+    for t in range(steps):
+        obs = torch.randn(envs, obs_dim, generator=gen)
+        a, lp, v = learner.act(obs)
+        buf.add(t, obs, a, lp, v, rewarded(a).float().numpy(), np.ones(envs, bool),
+                np.zeros(envs, bool), np.zeros(envs))
+    buf.compute(np.zeros(envs), learner.config.gamma, learner.config.advantage,
+                learner.config.gae_lambda)
+    return buf
+
+
+def _flat_weights(learner) -> list:
+    return [p.detach().clone() for p in (*learner.actor.parameters(),
+                                         *learner.critic.parameters())]
+
+
+def test_ppo_with_the_factored_actor_updates_exactly_like_mappo():
+    """Same seed, same rollout: PPO(FactoredActor) and MAPPO give bit-identical nets."""
+    cfg = MAPPOConfig(num_envs=2, num_steps=16, update_epochs=3, critic_epochs=2)
+    runs = []
+    for build in (lambda: MAPPO(10, 3, cfg), lambda: PPO(FactoredActor(10, 3), cfg)):
+        torch.manual_seed(7)
+        learner = build()
+        before = _flat_weights(learner)
+        buf = _rollout(learner)
+        stats = [learner.update(buf) for _ in range(2)]
+        runs.append((before, _flat_weights(learner), stats, torch.randn(3)))
+    (init_a, after_a, stats_a, rng_a), (init_b, after_b, stats_b, rng_b) = runs
+    for x, y in zip(init_a + after_a, init_b + after_b, strict=True):
+        assert torch.equal(x, y)
+    assert stats_a == stats_b
+    assert torch.equal(rng_a, rng_b)  # the same number of RNG draws
+    assert any(not torch.equal(x, y) for x, y in zip(init_a, after_a))  # it did learn
+
+
+def test_flat_ppo_raises_the_rewarded_pair():
+    """The PPO baseline (flat actor over 4 N pairs) learns which flat index pays."""
+    torch.manual_seed(0)
+    cfg = PPOConfig(num_envs=4, num_steps=32, update_epochs=4, critic_epochs=2,
+                    learning_rate=3e-3)
+    learner = make_learner('ppo', 10, 3, cfg)
     assert isinstance(learner.actor, FlatActor)
-    assert learner.mask_shape == (12,) and learner.action_dim == 1
+    assert learner.action_dim == 1 and learner.mask_shape == (12,)
+    obs = torch.randn(64, 10, generator=torch.Generator().manual_seed(1))
+    target = torch.full((64, 1), 5)
+    with torch.no_grad():
+        before = learner.actor.evaluate(obs, target)[0].exp().mean()
+    for k in range(6):
+        learner.update(_rollout(learner, 32, 4, rewarded=lambda a: a[:, 0] == 5, seed=k))
+    with torch.no_grad():
+        after = learner.actor.evaluate(obs, target)[0].exp().mean()
+    assert float(after) > 2 * float(before), (float(before), float(after))
+    # the env gets flat indices (E,), the factored actor's env gets (E, 2)
+    assert learner.env_actions(torch.tensor([[5], [7]])).tolist() == [5, 7]
+    mappo = make_learner('mappo', 10, 3, MAPPOConfig())
+    assert isinstance(mappo, MAPPO) and isinstance(mappo.actor, FactoredActor)
+    assert mappo.env_actions(torch.tensor([[1, 2]])).tolist() == [[1, 2]]
+
+
+class _BanditActor(nn.Module):
+    """A state-free policy over 3 actions: the least an actor needs to give PPO."""
+
+    obs_dim, action_dim, mask_shape = 4, 1, (3,)
+
+    def __init__(self):
+        super().__init__()
+        self.logits = nn.Parameter(torch.zeros(3))
+
+    def act(self, obs, mask=None, deterministic=False):
+        logp = masked_log_softmax(self.logits.expand(len(obs), 3), mask)
+        a = sample(logp, deterministic)
+        return a[:, None], logp.gather(-1, a[:, None])[:, 0]
+
+    def evaluate(self, obs, actions, mask=None):
+        logp = masked_log_softmax(self.logits.expand(len(obs), 3), mask)
+        return logp.gather(-1, actions)[:, 0], -(logp.exp() * logp).sum(-1)
+
+    def env_actions(self, actions):
+        return actions.numpy()[:, 0]
+
+
+def test_ppo_takes_any_actor():
+    torch.manual_seed(0)
+    learner = PPO(_BanditActor(), PPOConfig(learning_rate=0.05, ent_coef=0.0))
+    for k in range(5):
+        learner.update(_rollout(learner, 16, 4, obs_dim=4, rewarded=lambda a: a[:, 0] == 2,
+                                seed=k))
+    probs = torch.softmax(learner.actor.logits.detach(), -1)
+    assert int(probs.argmax()) == 2 and float(probs[2]) > 0.5
 
 
 def test_flat_masked_sampling_is_valid():
@@ -28,6 +125,27 @@ def test_flat_masked_sampling_is_valid():
     logp2, ent = actor.evaluate(obs, a, mask)
     torch.testing.assert_close(logp, logp2)
     assert torch.isfinite(ent).all()
+
+
+@pytest.mark.parametrize('algo,actor_type', [('mappo', FactoredActor), ('ppo', FlatActor)])
+def test_load_policy_rebuilds_the_trained_actor(tmp_path, algo, actor_type):
+    over = {'num_steps': 20, 'update_epochs': 1, 'critic_epochs': 1}
+    run = run_training('a', algo, 'ocm', 0, tmp_path / 'run', episodes=4, overrides=over,
+                       progress=False)
+    actor, ckpt = load_policy(run)
+    assert type(actor) is actor_type and ckpt['algo'] == algo
+    saved = ckpt['learner']['actor']
+    assert saved.keys() == actor.state_dict().keys()
+    assert all(torch.equal(saved[k], v) for k, v in actor.state_dict().items())
+
+
+@pytest.mark.parametrize('algo', sorted(CONFIGS))
+def test_every_config_field_is_described(algo):
+    docs = describe(CONFIGS[algo])
+    assert list(docs) == [f.name for f in dataclasses.fields(CONFIGS[algo])]
+    assert all(len(doc) > 10 for doc in docs.values()), docs
+    with pytest.raises(ValueError, match="'activation' must be one of"):
+        make_config(algo, {'activation': 'sigmoid'})
 
 
 @pytest.mark.slow

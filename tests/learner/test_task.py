@@ -1,22 +1,38 @@
 """Task files: loading, schema validation, initial scenes and target instantiation."""
 
 import copy
+import dataclasses
+import json
 import math
+import os
+from pathlib import Path
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import yaml
 
 from ocm_core import cell
+from ocm_core.markov import fits_table
 from ocm_core.task import (
     available_tasks,
     load_task,
+    MemberSpec,
     ObjectSpec,
+    PlacementModel,
+    PlacementSpec,
     Task,
     task_from_dict,
+    task_json_schema,
+    TaskFile,
     tasks_dir,
     TaskValidationError,
 )
+
+#: Every field of the built-in tasks (and of two tasks that use every optional field) as
+#: the hand-written loader gave them before the pydantic schema replaced it.
+REFERENCE = Path(__file__).with_name('task_reference.json')
 
 
 def test_shipped_tasks_are_found_by_every_name_form():
@@ -55,10 +71,18 @@ def test_object_dimensions_and_fit():
     assert cube.footprint_radius == pytest.approx(0.05 / math.sqrt(2))
     assert cyl.radius == 0.015 and cyl.height == 0.05 and cyl.footprint_radius == 0.015
     assert hc.edge == 0.05 and hc.hole_side == 0.036 and hc.height == 0.05
-    assert cyl.fits_into(hc)
-    assert not cube.fits_into(hc) and not hc.fits_into(cyl) and not cyl.fits_into(cube)
-    fat = ObjectSpec('fat', 'cylinder', 'red', (1, 0, 0, 1), radius=0.02)
-    assert not fat.fits_into(hc)
+    # The model's one fits-into rule (markov.fits_table) on the task's sizes and holes.
+    fits = fits_table(c.sizes, c.hole_sides)
+    i = c.object_ids.index
+    assert fits[i('red_cylinder'), i('red_holed_cube')]
+    assert fits[i('blue_cylinder'), i('red_holed_cube')]       # any colour fits
+    assert not fits[i('red_holed_cube'), i('red_cylinder')]
+    assert not fits[i('red_cylinder'), i('green_cylinder')]
+    assert not fits[i('yellow_block'), i('red_holed_cube')]    # a 5 cm cube is too wide
+    raw = _raw_c()
+    raw['objects'][3]['dimensions'] = {'radius': 0.02}          # red_cylinder, 4 cm wide
+    fat = task_from_dict(raw)
+    assert not fits_table(fat.sizes, fat.hole_sides)[i('red_cylinder'), i('red_holed_cube')]
 
 
 @pytest.mark.parametrize('name', ['a', 'b', 'c', 'd'])
@@ -140,10 +164,14 @@ def _raw_b():
     return yaml.safe_load((tasks_dir() / 'task_b.yaml').read_text())
 
 
+def _raw_c():
+    return yaml.safe_load((tasks_dir() / 'task_c.yaml').read_text())
+
+
 def _set(d, path, value):
-    keys = path.split('.')
+    keys = [int(k) if k.isdigit() else k for k in path.split('.')]
     for k in keys[:-1]:
-        d = d[int(k)] if isinstance(d, list) else d[k]
+        d = d[k]
     if value is _DELETE:
         del d[keys[-1]]
     else:
@@ -179,6 +207,38 @@ BAD = [
     ('target.members.yellow_cube.anchor', 'initial', 'target.members.yellow_cube',
      'exactly one of'),
     ('bogus', 1, 'bogus', 'unknown field'),
+    ('reward.linear.bogus', 1, 'reward.linear.bogus', "unknown field (allowed: ['step', "),
+    ('objects.0.dimensions', {'radius': 0.1}, 'objects[0].dimensions.radius',
+     "unknown field (allowed: ['edge'])"),
+    ('objects.0.dimensions', {'edge': -1}, 'objects[0].dimensions.edge', 'must be > 0'),
+    ('objects.0.rgba', [2, 0, 0, 1], 'objects[0].rgba[0]', 'must be <= 1, got 2'),
+    ('objects.0.mass', float('nan'), 'objects[0].mass', 'expected a finite number, got nan'),
+    ('objects.0.id', 'ee', 'objects[0].id', 'reserved for the end effector'),
+    ('objects.0', 5, 'objects[0]', 'expected a mapping, got int'),
+    ('distractors.1.shape', None, 'distractors[1].shape', 'expected a non-empty string'),
+    ('objects', [], 'objects', 'expected a non-empty list of objects'),
+    ('placement.max_attempts', 10**6, 'placement.max_attempts', 'must be <= 100000'),
+    ('placement.max_attempts', 1.5, 'placement.max_attempts', 'expected an integer'),
+    ('max_steps', True, 'max_steps', 'expected an integer, got bool True'),
+    ('max_steps', 0, 'max_steps', 'must be > 0, got 0'),
+    ('success.orientation_tolerance', float('inf'), 'success.orientation_tolerance',
+     'expected a finite number, got inf'),
+    ('description', 5, 'description', 'expected a string, got int 5'),
+    ('target.members.yellow_cube.offset', [0, 0, 'a'],
+     'target.members.yellow_cube.offset[2]', "expected a number, got str 'a'"),
+    ('target.members.yellow_cube.quaternion', 'final', 'target.members.yellow_cube.quaternion',
+     "expected 'initial' or a list of 4 numbers [w, x, y, z], got 'final'"),
+    ('target.members.red_cube.anchor', 'now', 'target.members.red_cube.anchor',
+     "expected 'initial', got 'now'"),
+    ('target.members.red_cube', {'anchor': 'initial', 'offset': [0, 0, 0]},
+     'target.members.red_cube', 'an anchored member takes neither offset nor quaternion'),
+    ('target.members.yellow_cube', {'position': [0.5, 0, 0.1], 'offset': [0, 0, 0]},
+     'target.members.yellow_cube.offset', 'offset needs relative_to'),
+    ('target.members.yellow_cube.relative_to', 'yellow_cube',
+     'target.members.yellow_cube.relative_to', 'a member cannot be relative to itself'),
+    ('target.members', {'red_cube': {'anchor': 'initial'}}, 'target.members',
+     'need the reference and at least one more member'),
+    ('target.members', [], 'target.members', 'expected a mapping, got list'),
 ]
 
 
@@ -193,6 +253,9 @@ def test_validation_errors_name_file_field_and_problem(tmp_path, path, value, fi
     msg = str(err.value)
     assert str(f) in msg and field in msg and problem in msg, msg
     assert err.value.file == str(f)
+    assert msg == f'{f}: {err.value.field}: {err.value.problem}'
+    assert err.value.field.startswith(field) and problem in err.value.problem
+    assert '\n' not in msg
 
 
 def test_invalid_yaml_and_non_mapping(tmp_path):
@@ -255,3 +318,128 @@ def test_scene_observation_support_and_validation():
     bad.gripper_closed = True
     with pytest.raises(ValueError, match='out of range'):
         bad.validate()
+
+
+def _json_ready(value):
+    """The task record of tests/learner/task_reference.json: every field, tuples as lists."""
+    if dataclasses.is_dataclass(value):
+        return {f.name: _json_ready(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return [_json_ready(v) for v in value]
+    assert value is None or isinstance(value, (str, bool, int, float)), type(value)
+    return value
+
+
+def _types(value):
+    if dataclasses.is_dataclass(value):
+        return {f.name: _types(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return ['tuple'] + [_types(v) for v in value]
+    return type(value).__name__
+
+
+def _record(task) -> dict:
+    record = _json_ready(task)
+    record['source'] = os.path.basename(task.source)
+    record['_types'] = _types(task)
+    scene = task.sample_initial_scene(np.random.default_rng(0))
+    record['_derived'] = {
+        'object_ids': list(task.object_ids), 'sizes': task.sizes.tolist(),
+        'heights': task.heights.tolist(), 'hole_sides': task.hole_sides.tolist(),
+        'member_ids': list(task.member_ids), 'member_indices': task.member_indices.tolist(),
+        'scene_positions': scene.positions.tolist(),
+        'scene_quaternions': scene.quaternions.tolist(),
+        'target': task.instantiate_target(scene).poses.tolist(),
+    }
+    return record
+
+
+def _same(record, expected):
+    # JSON text: 1 and 1.0 differ, floats are exact, member order counts.
+    return json.dumps(record, sort_keys=True) == json.dumps(expected, sort_keys=True)
+
+
+@pytest.mark.parametrize('name', ['a', 'b', 'c', 'd'])
+def test_built_in_tasks_load_exactly_as_before_the_schema(name):
+    expected = json.loads(REFERENCE.read_text())['builtin'][name]
+    task = load_task(name)
+    assert task.source == str(tasks_dir() / f'task_{name}.yaml')
+    assert _same(_record(task), expected), (_record(task), expected)
+
+
+def test_every_optional_field_loads_exactly_as_before_the_schema():
+    variants = json.loads(REFERENCE.read_text())['variants']
+    assert variants
+    for key, case in variants.items():
+        task = task_from_dict(case['input'], source=f'{key}.yaml')
+        assert _same(_record(task), case['loaded']), key
+
+
+def test_task_and_its_parts_take_keywords_only_and_have_no_defaults():
+    # The defaults of a task file live in one place, the schema (TaskFile).
+    for cls in (Task, ObjectSpec, PlacementSpec, MemberSpec):
+        for f in dataclasses.fields(cls):
+            assert f.kw_only, (cls.__name__, f.name)
+            assert f.default is dataclasses.MISSING, (cls.__name__, f.name)
+            assert f.default_factory is dataclasses.MISSING, (cls.__name__, f.name)
+    task = load_task('b')
+    with pytest.raises(TypeError):
+        Task(*[getattr(task, f.name) for f in dataclasses.fields(Task)])
+    assert Task(**{f.name: getattr(task, f.name) for f in dataclasses.fields(Task)}) == task
+    assert dataclasses.replace(task, max_steps=3).max_steps == 3
+
+
+def test_omitted_fields_take_the_schema_defaults():
+    raw = _raw_b()
+    for key in ('description', 'distractors', 'terminate_on_success'):
+        raw.pop(key, None)
+    task = task_from_dict(raw)
+    defaults = {k: f.default for k, f in TaskFile.model_fields.items() if not f.is_required()}
+    assert defaults == {'description': '', 'distractors': [], 'terminate_on_success': True}
+    assert (task.description, list(task.distractors), task.terminate_on_success) == (
+        '', [], True)
+    placement = PlacementModel.model_fields
+    assert task.placement.yaw_range == placement['yaw_range'].default == 0.0
+    assert task.placement.max_attempts == placement['max_attempts'].default == 2000
+    assert task.spec('red_cube').mass == 0.075
+    assert task.members[1].offset == (0.0, 0.0, 0.05) and task.members[0].offset == (0, 0, 0)
+
+
+def test_json_schema_of_the_task_format_describes_the_files():
+    schema = task_json_schema()
+    assert schema['$schema'].endswith('2020-12/schema') and schema['type'] == 'object'
+    assert set(schema['required']) == {'name', 'objects', 'placement', 'target', 'reward',
+                                       'success', 'max_steps'}
+    assert schema['additionalProperties'] is False
+    assert set(schema['properties']) == set(TaskFile.model_fields)
+    defs = schema['$defs']
+    placement = defs['PlacementModel']['properties']
+    assert placement['max_attempts']['default'] == 2000
+    assert placement['max_attempts']['maximum'] == 100_000
+    assert defs['ObjectModel']['properties']['mass']['default'] == 0.075
+    assert defs['ObjectModel']['properties']['shape']['enum'] == ['cube', 'cylinder',
+                                                                  'holed_cube']
+    assert 'reserved for the end effector' in defs['ObjectModel']['properties']['id'][
+        'description']
+    assert defs['SuccessModel']['properties']['position_tolerance']['exclusiveMinimum'] == 0
+    # Every shipped task uses only fields the schema names.
+    for name in available_tasks():
+        raw = yaml.safe_load((tasks_dir() / f'{name}.yaml').read_text())
+        assert set(raw) <= set(schema['properties'])
+        assert set(schema['required']) <= set(raw)
+    # The command line prints the same schema.
+    out = subprocess.run([sys.executable, '-m', 'ocm_core.task', '--schema'], check=True,
+                         capture_output=True, text=True, timeout=60).stdout
+    assert json.loads(out) == schema
+
+
+def test_the_command_line_checks_task_files(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    raw = _raw_b()
+    raw['max_steps'] = 'ten'
+    bad.write_text(yaml.safe_dump(raw))
+    run = subprocess.run([sys.executable, '-m', 'ocm_core.task', 'b', str(bad)],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 1
+    assert 'task_b.yaml: ok (task_b, 4 objects)' in run.stdout
+    assert run.stderr.strip() == f"{bad}: max_steps: expected an integer, got str 'ten'"

@@ -123,38 +123,52 @@ def test_bad_requests_get_error_responses_and_the_node_keeps_serving(skill_serve
 
 
 def test_one_goal_at_a_time_on_one_arm(launch, ros_session):
-    """Requests that arrive while a (physics) skill runs are refused with BUSY."""
+    """Requests that arrive while a (physics) skill runs are refused with BUSY.
+
+    No race: the server paces its physics to real time (a pick takes about 3 s of wall
+    time, against milliseconds for a refusal), the other requests are sent only after the
+    first goal's first feedback (its pick is moving the arm), and the test checks that
+    the pick was still running when their answers came back, so a BUSY answer can only
+    mean "the arm was taken".
+    """
     from ocm_interfaces.action import ExecuteSkill
     from ocm_interfaces.srv import RunSkill
 
     launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=physics',
-           '-p', 'task:=a')
+           '-p', 'task:=b', '-p', 'real_time_factor:=1.0')
     wait_for_service(ros_session, RunSkill, '/ocm/run_skill', timeout_s=60.0)
-    skills = SkillClient(ros_session)
-    # Each arm motion takes > 0.1 s of computer time; four requests released together
-    # overlap, so all but the one that got the arm must be refused.
-    answers: list = []
-    barrier = threading.Barrier(4)
+    skills = SkillClient(ros_session, timeout_s=120.0)
+    phases: list = []
+    moving = threading.Event()  # the first feedback: the pick holds the arm
+    first: dict = {}
 
-    def request(call, skill: str, object_id: str) -> None:
-        barrier.wait(10.0)
-        answers.append(call(skill, object_id))
+    def on_feedback(feedback) -> None:
+        phases.append(feedback.phase)
+        moving.set()
 
-    # Two through the RunSkill service, two as ExecuteSkill action goals.
-    workers = [threading.Thread(target=request, args=args) for args in
-               [(skills.run_skill, 'move', 'blue_cube'), (skills.execute, 'arm_init', ''),
-                (skills.execute, 'move', 'blue_cube'), (skills.run_skill, 'arm_init', '')]]
-    for worker in workers:
-        worker.start()
-    for worker in workers:
+    def pick() -> None:
+        first['result'] = skills.execute('pick', 'yellow_cube', feedback=on_feedback)
+
+    worker = threading.Thread(target=pick)
+    worker.start()
+    try:
+        assert moving.wait(60.0), 'the pick sent no feedback'
+        # Two as ExecuteSkill action goals, two through the services.
+        answers = [skills.execute('move', 'red_cube'), skills.execute('arm_init'),
+                   skills.run_skill('arm_init'), skills.run_skill('move', 'red_cube')]
+        still_running = worker.is_alive() and 'done' not in phases
+    finally:
         worker.join(120.0)
-    codes = sorted(a.error_code for a in answers)
-    busy = [a for a in answers if a.error_code == ExecuteSkill.Result.BUSY]
-    assert len(answers) == 4
-    assert busy, f'no concurrent request was refused: codes {codes}'
-    assert all('busy' in a.error_msg for a in busy)
-    assert all(a.success for a in answers if a not in busy), codes
-    assert len(busy) < 4
+    assert still_running, f'the pick ended before the other requests were answered: {phases}'
+    for answer in answers:
+        assert answer.error_code == ExecuteSkill.Result.BUSY, answer.error_msg
+        assert not answer.success and 'busy' in answer.error_msg
+    result = first['result']
+    assert result.success, result.error_msg
+    assert result.scene.held_object_id == 'yellow_cube'
+    assert phases[-1] == 'done'
+    # The arm is free again: the next request runs.
+    assert skills.run_skill('arm_init').success
 
 
 def test_missing_server_times_out_within_its_bound(ros_session):

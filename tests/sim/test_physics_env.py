@@ -1,10 +1,12 @@
-"""Physics env = abstract env interface: spaces, outcomes, success, poses, determinism."""
+"""ManipulationEnv over the physics backend = over the abstract one: spaces, outcomes,
+success, poses, determinism; the physics env is reached through gymnasium and the
+entry point."""
 
 import numpy as np
 import pytest
 
 from ocm_core import markov
-from ocm_learner.envs import AbstractManipulationEnv, make_env
+from ocm_learner.envs import make_env, ManipulationEnv
 
 
 def _rollout(env, actions, seed):
@@ -41,15 +43,13 @@ def _compare(abstract, physics, tol=0.006):
 
 @pytest.fixture(scope='module')
 def physics_d():
-    from ocm_skills.physics_env import PhysicsManipulationEnv
-
-    env = PhysicsManipulationEnv('d')
+    env = ManipulationEnv('d', backend='physics')
     yield env
     env.close()
 
 
 def test_spaces_match_abstract(physics_d):
-    ab = AbstractManipulationEnv('d')
+    ab = ManipulationEnv('d')
     assert physics_d.observation_space == ab.observation_space
     assert physics_d.action_space == ab.action_space
     o1, i1 = ab.reset(seed=3)
@@ -78,7 +78,7 @@ SEQUENCE_D = [
 
 @pytest.mark.parametrize('seed', [0, 7])
 def test_abstract_and_physics_agree(physics_d, seed):
-    ab = AbstractManipulationEnv('d')
+    ab = ManipulationEnv('d')
     a = _rollout(ab, SEQUENCE_D, seed)
     p = _rollout(physics_d, SEQUENCE_D, seed)
     _compare(a, p)
@@ -89,11 +89,9 @@ def test_abstract_and_physics_agree(physics_d, seed):
 
 def test_random_valid_actions_agree():
     """Masked random actions in task b: outcome by outcome, the same story."""
-    from ocm_skills.physics_env import PhysicsManipulationEnv
-
     rng = np.random.default_rng(11)
-    ab = AbstractManipulationEnv('b')
-    ph = PhysicsManipulationEnv('b')
+    ab = ManipulationEnv('b')
+    ph = ManipulationEnv('b', backend='physics')
     try:
         for seed in (1, 2):
             ab.reset(seed=seed)
@@ -108,7 +106,7 @@ def test_random_valid_actions_agree():
                 *_, term, trunc, _ = ab.step(np.array([k, o]))
                 if term or trunc:
                     break
-            _compare(_rollout(AbstractManipulationEnv('b'), actions, seed),
+            _compare(_rollout(ManipulationEnv('b'), actions, seed),
                      _rollout(ph, actions, seed))
     finally:
         ph.close()
@@ -132,10 +130,8 @@ def test_make_env_physics_backend_and_flat_wrapper():
 
 
 def test_same_seed_same_poses(physics_d):
-    from ocm_skills.physics_env import PhysicsManipulationEnv
-
     runs = []
-    other = PhysicsManipulationEnv('d')
+    other = ManipulationEnv('d', backend='physics')
     try:
         for env, seed in ((physics_d, 5), (physics_d, 6), (physics_d, 5), (other, 5)):
             runs.append([x for _, x, _, _ in _rollout(env, SEQUENCE_D[2:6], seed)])
@@ -147,10 +143,8 @@ def test_same_seed_same_poses(physics_d):
 
 
 def test_pose_noise_own_rng():
-    from ocm_skills.physics_env import PhysicsManipulationEnv
-
-    clean = AbstractManipulationEnv('b')
-    noisy = PhysicsManipulationEnv('b', pose_noise_std=0.003)
+    clean = ManipulationEnv('b')
+    noisy = ManipulationEnv('b', backend='physics', pose_noise_std=0.003)
     try:
         o0, _ = clean.reset(seed=4)
         o1, _ = noisy.reset(seed=4)
@@ -170,11 +164,9 @@ def test_pose_noise_own_rng():
 
 
 def test_render_and_scene_option():
-    from ocm_skills.physics_env import PhysicsManipulationEnv
-
-    ab = AbstractManipulationEnv('b')
+    ab = ManipulationEnv('b')
     ab.reset(seed=2)
-    env = PhysicsManipulationEnv('b', render_mode='rgb_array', camera_scale=0.05)
+    env = ManipulationEnv('b', backend='physics', render_mode='rgb_array', camera_scale=0.05)
     try:
         obs, _ = env.reset(seed=0, options={'scene': ab.scene})
         assert np.allclose(obs[:3], ab.scene.positions[0], atol=2e-3)
@@ -187,10 +179,58 @@ def test_render_and_scene_option():
 def test_gymnasium_env_checker():
     from gymnasium.utils.env_checker import check_env
 
-    from ocm_skills.physics_env import PhysicsManipulationEnv
-
-    env = PhysicsManipulationEnv('b')
+    env = ManipulationEnv('b', backend='physics')
     try:
         check_env(env, skip_render_check=True)
     finally:
         env.close()
+
+
+TASK_B_SEQUENCE = [
+    (markov.PLACE, 0),  # place while empty: penalised
+    (markov.PICK, 1),  # yellow
+    (markov.PICK, 0),  # pick while holding
+    (markov.MOVE, 1),  # over the held object: occupied
+    (markov.ARM_INIT, 0),
+    (markov.PLACE, 0),  # yellow on red: success
+]
+
+
+def test_physics_env_is_reached_through_gym_make_and_the_entry_point():
+    """gym.make builds the one env class; the physics backend comes from the entry point
+    ocm.skill_backends, not from an import in the learner."""
+    import sys
+
+    import gymnasium as gym
+
+    from ocm_core.backend import backend_factories
+
+    env = gym.make('ocm/PhysicsManipulation-v0', task='b')
+    try:
+        inner = env.unwrapped
+        assert type(inner) is ManipulationEnv and inner.backend.name == 'physics'
+        assert type(inner.backend).__module__ == 'ocm_skills.backends'
+        assert backend_factories()['physics'].value == 'ocm_skills.backends:PhysicsBackend'
+        assert 'ocm_skills.physics_env' not in sys.modules
+        obs, info = env.reset(seed=3)
+        *_, info = env.step(np.array([markov.PICK, 1]))
+        assert info['outcome'] == 0 and info['sim_time'] > 0.1
+    finally:
+        env.close()
+
+
+def test_one_step_loop_over_both_backends_gives_the_same_episode():
+    """The same env class over the abstract and the physics backend: the same action
+    sequence gives the same outcomes, rewards, successes and (to 6 mm) the same scenes."""
+    ab = ManipulationEnv('b')
+    ph = ManipulationEnv('b', backend='physics')
+    try:
+        assert type(ab) is type(ph) and ab.step.__func__ is ph.step.__func__
+        for seed in (0, 5):
+            a, p = _rollout(ab, TASK_B_SEQUENCE, seed), _rollout(ph, TASK_B_SEQUENCE, seed)
+            _compare(a, p)
+            assert [o for o, *_ in p[1:]] == [5, 0, 4, 7, 0, 0]
+            assert [r for *_, r in a[1:]] == pytest.approx([r for *_, r in p[1:]], abs=0.35)
+            assert a[-1][2] and p[-1][2]
+    finally:
+        ph.close()

@@ -17,7 +17,7 @@ from test_physics_env import _compare, _rollout
 
 from ocm_core import markov
 from ocm_core.markov import MOVE, Outcome, PICK, PLACE
-from ocm_learner.envs import AbstractManipulationEnv
+from ocm_learner.envs import ManipulationEnv
 
 BLUE, RED, YELLOW, GREEN, ORANGE, PURPLE = range(6)
 TRACE = [(PICK, RED), (PLACE, BLUE), (PICK, YELLOW), (PLACE, RED), (PICK, GREEN),
@@ -27,18 +27,17 @@ TRACE_OUTCOMES = [0, 0, 0, 0, 0, Outcome.TARGET_OCCUPIED, 0, 0]
 
 @pytest.fixture(scope='module')
 def physics_d():
-    from ocm_skills.physics_env import PhysicsManipulationEnv
-
-    env = PhysicsManipulationEnv('d')
+    env = ManipulationEnv('d', backend='physics')
     yield env
     env.close()
 
 
 def _still_matched_after(env, seconds):
     """Let the physics run on with the arm holding still; is the OTC still matched?"""
-    env.arm.wait(seconds)
-    scene = env._true_scene()
-    speeds = [env.world.object_speed(o) for o in env.task.object_ids]
+    env.backend.arm.wait(seconds)
+    env.backend.observe()
+    scene = env.true_scene
+    speeds = [env.backend.world.object_speed(o) for o in env.task.object_ids]
     terms = env.reward_fn(env.task.current_configuration(scene),
                           markov.at_rest(scene.held, scene.gripper_closed))
     return bool(terms.matched[0]), max(speeds)
@@ -46,7 +45,7 @@ def _still_matched_after(env, seconds):
 
 @pytest.mark.parametrize('seed', [0, 7])
 def test_issue_trace_agrees_and_ends_in_a_lasting_success(physics_d, seed):
-    ab = _rollout(AbstractManipulationEnv('d'), TRACE, seed)
+    ab = _rollout(ManipulationEnv('d'), TRACE, seed)
     ph = _rollout(physics_d, TRACE, seed)
     _compare(ab, ph)
     assert [o for o, *_ in ph[1:]] == TRACE_OUTCOMES
@@ -79,7 +78,7 @@ def test_random_walks_in_task_d_agree(physics_d):
     blocks."""
     rng = np.random.default_rng(5)
     for seed in (21, 22, 23):
-        ab = AbstractManipulationEnv('d')
+        ab = ManipulationEnv('d')
         ab.reset(seed=seed)
         actions = []
         for _ in range(15):
@@ -91,7 +90,7 @@ def test_random_walks_in_task_d_agree(physics_d):
             *_, term, trunc, _ = ab.step(np.array([k, o]))
             if term or trunc:
                 break
-        _compare(_rollout(AbstractManipulationEnv('d'), actions, seed),
+        _compare(_rollout(ManipulationEnv('d'), actions, seed),
                  _rollout(physics_d, actions, seed))
 
 
@@ -99,7 +98,7 @@ def test_random_walks_in_task_d_agree(physics_d):
                    'of its end poses and sweeps a carried block through a taller stack on '
                    'the way (issue 11 report; the abstract model has no paths)')
 def test_carrying_a_block_past_a_tall_tower_leaves_the_tower_standing(physics_d):
-    ab = AbstractManipulationEnv('d')
+    ab = ManipulationEnv('d')
     ab.reset(seed=0)
     scene = ab.scene.copy()
     for k, obj in enumerate((BLUE, RED, YELLOW, ORANGE)):

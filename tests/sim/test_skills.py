@@ -136,6 +136,26 @@ def test_timeout_short_budget(cell_b):
     assert r.duration == pytest.approx(0.5, abs=0.02)
 
 
+def test_an_arm_that_cannot_follow_reports_unreachable_not_timeout(cell_b):
+    """A seized shoulder-pan joint (held where the skill started) stops the arm short of
+    the goal with most of the time budget left: the pose was not reached (UNREACHABLE),
+    the budget did not run out (it used to be reported as TIMEOUT)."""
+    import pybullet as pb
+
+    cell_b.reset(0)
+    pan = float(cell_b.world.joint_positions()[0])
+
+    def seize(w):
+        pb.resetJointState(w.robot, w.arm_joints[0], pan, 0.0, physicsClientId=w.client)
+
+    cell_b.arm.step_hooks.append(seize)
+    r = cell_b.run('move', 'red_cube', time_budget=20.0)
+    cell_b.arm.step_hooks.clear()
+    assert r.outcome == Outcome.UNREACHABLE, r.message
+    assert 'did not reach the goal' in r.message
+    assert r.duration < 10.0
+
+
 def test_dropped_when_constraint_removed(cell_b):
     cell_b.reset(3)
     assert cell_b.run('pick', 'yellow_cube').outcome == Outcome.SUCCESS

@@ -8,6 +8,7 @@ import pytest
 
 from ocm_core import cell
 from ocm_core.task import load_task
+from ocm_core.transforms import quat_to_matrix_wxyz, wxyz_to_xyzw
 from ocm_sim import ur5_description as ur5
 from ocm_sim.camera import KINECT2_COLOR, overhead_kinect
 from ocm_sim.world import World
@@ -80,6 +81,20 @@ def test_suction_needs_top_face_contact(cell_b):
     w.gripper.set_vacuum(False)
 
 
+def test_the_suction_gripper_is_its_own_module(cell_b):
+    from ocm_sim.gripper import _matrix_to_xyzw, SuctionGripper, SuctionParams
+
+    assert isinstance(cell_b.world.gripper, SuctionGripper)
+    assert isinstance(cell_b.world.gripper.params, SuctionParams)
+    # The hold constraint's orientation: rotation matrix -> (x, y, z, w), all branches.
+    rng = np.random.default_rng(0)
+    quats = [*rng.normal(size=(50, 4)), [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    for q in quats:
+        q = np.asarray(q, float) / np.linalg.norm(q)  # (w, x, y, z)
+        back = np.asarray(_matrix_to_xyzw(quat_to_matrix_wxyz(q)))
+        assert abs(float(np.dot(back, wxyz_to_xyzw(q)))) == pytest.approx(1.0, abs=1e-9)
+
+
 def test_kinect_camera_intrinsics_and_depth(cell_b):
     cell_b.reset(0)
     assert (KINECT2_COLOR.width, KINECT2_COLOR.height) == (1920, 1080)
@@ -123,11 +138,36 @@ def test_determinism_same_seed_same_poses():
 
 
 def test_reset_with_seed_uses_the_task_sampler(cell_b):
-    from ocm_learner.envs import AbstractManipulationEnv
+    from ocm_learner.envs import ManipulationEnv
 
     placed = cell_b.world.reset(seed=9)
-    obs, _ = AbstractManipulationEnv('b').reset(seed=9)
+    obs, _ = ManipulationEnv('b').reset(seed=9)
     assert np.allclose(placed.positions.reshape(-1), np.concatenate(
         [obs[7 * i:7 * i + 3] for i in range(placed.n_objects)]), atol=1e-6)
     for i, oid in enumerate(placed.object_ids):
         assert np.allclose(cell_b.pos(oid), placed.positions[i], atol=1e-3)
+
+
+def test_real_time_pacing_holds_physics_to_the_wall_clock():
+    """real_time_factor 1: half a simulated second takes at least half a wall second, and
+    a pause between skills is not spent afterwards as a burst of unpaced steps."""
+    import time
+
+    from ocm_core.task import load_task
+    from ocm_sim.world import World
+
+    world = World(load_task('b'))
+    try:
+        steps = int(round(0.5 / world.time_step))
+        world.real_time_factor = 1.0
+        for _ in range(2):  # the second round comes after an idle pause
+            start = time.monotonic()
+            world.step(steps)
+            assert time.monotonic() - start >= 0.5 - world.time_step
+            time.sleep(0.6)
+        world.real_time_factor = 2.0
+        start = time.monotonic()
+        world.step(steps)
+        assert time.monotonic() - start >= 0.25 - world.time_step
+    finally:
+        world.close()

@@ -26,5 +26,8 @@ setup(
     entry_points={
         'console_scripts': [
         ],
+        'ocm.skill_backends': [
+            'abstract = ocm_core.backend:AbstractBackend',
+        ],
     },
 )

@@ -22,5 +22,8 @@ setup(
         'console_scripts': [
             'skill_server = ocm_skills.skill_server_node:main',
         ],
+        'ocm.skill_backends': [
+            'physics = ocm_skills.backends:PhysicsBackend',
+        ],
     },
 )

@@ -127,82 +127,69 @@ class Graph:
         self.stop()
 
 
-def scene_observation(task, scene_msg):
-    """Observation vector ``(7 N + 8,)`` of a SceneState, in the task's object order."""
-    from ocm_ros.msg_conversions import msg_to_scene
-
-    scene = msg_to_scene(scene_msg)
-    order = [scene.object_ids.index(i) for i in task.object_ids]
-    held = None if scene.held is None else order.index(scene.held)
-    return task.make_scene(scene.positions[order], scene.quaternions[order],
-                           scene.ee_position, scene.ee_quaternion, scene.gripper_closed,
-                           held)
-
-
 def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict:
     """One episode of a trained policy through the graph's services and action.
 
-    Reward, termination and penalties come from `ocm_core.markov.step_result`, the
-    same function both environments use, on the scene the skill server reports; the
-    reward node's OCM value for the same scene is printed beside it and must agree.
+    The episode is `ocm_learner.envs.ManipulationEnv` over a `RosBackend`: the same step
+    loop, action decoding (`FlatActionWrapper` for flat policies) and reward
+    (`ocm_core.markov.step_result`) as in the abstract and physics envs, on the scenes the
+    skill server reports. The reward node's OCM value for the same scene is printed
+    beside it and must agree.
     """
     import numpy as np
     import torch
 
-    from ocm_core import markov
-    from ocm_core.reward import make_reward_fn
+    from ocm_bringup.ros_backend import RosBackend
+    from ocm_core.markov import Outcome
+    from ocm_learner.envs import FlatActionWrapper, ManipulationEnv
 
-    reset = skills.reset_world(seed=seed)
-    if not reset.success:
-        raise RuntimeError(f'reset_world failed: {reset.error_msg}')
-    # The reward node anchors the target configuration to this episode's initial scene.
-    set_task = skills.set_task(task=str(task.source), initial_scene=reset.scene)
+    backend = RosBackend(task, skills)
+    flat = ckpt['algo'] != 'mappo'
+    env = ManipulationEnv(task, backend=backend, reward=ckpt['reward'])
+    env = FlatActionWrapper(env) if flat else env
+    obs, info = env.reset(seed=seed)
+    # The reward node anchors the target configuration to this episode's initial scene,
+    # the one the env sampled and anchored its own target to.
+    set_task = skills.set_task(task=str(task.source),
+                               initial_scene=backend.initial_scene_msg())
     if not set_task.success:
         raise RuntimeError(f'set_task failed: {set_task.error_msg}')
-    initial = scene_observation(task, reset.scene)
-    reward_fn = make_reward_fn(ckpt['reward'], task, task.instantiate_target(initial))
-    scene_msg, total, info, steps = reset.scene, 0.0, {'success': False}, 0
-    flat = ckpt['algo'] != 'mappo'
+    mask_actions = bool(ckpt['config'].get('mask_actions', False))
+    total, steps, done = 0.0, 0, False
     last_line, repeats = '', 0
-    for step in range(1, task.max_steps + 1):
-        scene = scene_observation(task, scene_msg)
-        obs = torch.as_tensor(scene.observation(), dtype=torch.float32)[None]
+    while not done:
+        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)[None]
         mask = None
-        if ckpt['config'].get('mask_actions', False):
-            m = markov.action_mask(scene)
+        if mask_actions:
+            m = np.asarray(info['action_mask'], bool)
             mask = torch.as_tensor(m.reshape(1, -1) if flat else m[None])
         with torch.no_grad():
-            action, _ = actor.act(obs, mask, True)
-        a = np.asarray(action[0]).reshape(-1)
-        skill_idx, obj_idx = ((int(a[0]) // task.n_objects, int(a[0]) % task.n_objects)
-                              if flat else (int(a[0]), int(a[1])))
-        skill = markov.SKILLS[skill_idx]
-        object_id = '' if skill == 'arm_init' else task.object_ids[obj_idx]
-        result = skills.execute(skill, object_id)
-        scene_msg = result.scene
-        scored = skills.compute_reward(scene_msg)
+            action, _ = actor.act(o, mask, True)
+        obs, reward, terminated, truncated, info = env.step(
+            int(action[0, 0]) if flat else action[0].numpy())
+        scored = skills.compute_reward(backend.scene_msg)
         if not scored.success:
             raise RuntimeError(f'compute_reward failed: {scored.error_msg}')
-        reward, terminated, truncated, info = markov.step_result(
-            task, reward_fn, scene_observation(task, scene_msg), result.error_code, step)
         if abs(info['base_reward'] - scored.reward) > 1e-6:
             raise RuntimeError(f'reward node says {scored.reward}, the core '
                                f"{info['base_reward']}: the target configurations differ")
         total += reward
-        steps = step
+        steps = info['step']
+        skill = info['skill'] or '?'
+        object_id = '' if skill == 'arm_init' else task.object_ids[info['object']]
+        outcome = info['outcome']
         line = (f'{skill:8s} {object_id:16s} '
-                f'{"ok" if result.success else markov.Outcome(result.error_code).name:18s} '
-                f'{result.duration_s:5.2f} s sim  reward {scored.reward:+8.3f}'
+                f'{"ok" if outcome == Outcome.SUCCESS else Outcome(outcome).name:18s} '
+                f'{info["sim_time"]:5.2f} s sim  reward {scored.reward:+8.3f}'
                 f'{"  task complete" if info["success"] else ""}')
         if line != last_line:
             if repeats:
                 out(f'  ... the same for {repeats} more step(s)')
-            out(f'  step {step:2d}  {line}')
+            out(f'  step {steps:2d}  {line}')
             last_line, repeats = line, 0
         else:
             repeats += 1
-        if terminated or truncated:
-            break
+        done = terminated or truncated
     if repeats:
         out(f'  ... the same for {repeats} more step(s)')
     return {'seed': seed, 'success': bool(info['success']), 'reward': total, 'steps': steps}

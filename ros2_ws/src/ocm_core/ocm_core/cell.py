@@ -54,11 +54,6 @@ REACH_FAR_RADIUS = 0.50
 REACH_Z_AT_MAX_RADIUS = 0.38
 
 
-def in_workspace(position) -> bool:
-    """Whether a position ``(3,)`` lies inside WORKSPACE_BOUNDS (bounds included)."""
-    return all(lo <= float(p) <= hi for p, (lo, hi) in zip(position, WORKSPACE_BOUNDS))
-
-
 def reach_ceiling(radius):
     """Highest reachable EE z (m) at horizontal radius ``radius`` (m); arrays broadcast."""
     radius = np.asarray(radius, dtype=np.float64)

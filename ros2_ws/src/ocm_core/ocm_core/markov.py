@@ -10,8 +10,12 @@
 Transition table (docs/architecture.md, "Skill semantics"), with the cases the contract
 leaves open decided here: ``move(held object)``, moving over an object whose stack
 reaches the hover pose, and placing onto / picking an object with a cylinder inside its
-hole are refused (TARGET_OCCUPIED / OBJECT_BLOCKED). The preconditions of every action are one
-vectorised function, :func:`precondition_table`, which the batched env calls too.
+hole are refused (TARGET_OCCUPIED / OBJECT_BLOCKED). Every rule is one function over a
+leading batch axis (:func:`precondition_table`, :func:`action_outcomes`,
+:func:`transition_outcomes`, :func:`apply_transitions`, :func:`fits_table`,
+:func:`step_terms`); the single-scene functions call them on a batch of one, and the
+batched env on all its episodes. :func:`check_action` / :func:`refusal_message` word
+every refusal, for the abstract backend and the physics skills alike.
 
 ==========  ========================================================================
 arm_init    EE -> HOME_EE_POSITION, EE_DOWN_QUATERNION; holding unchanged.
@@ -36,7 +40,8 @@ import enum
 import numpy as np
 
 from . import cell
-from .scene import Scene, stack_tops, support_relations
+from .limits import clip_text
+from .scene import blocked_objects, Scene, stack_tops, support_relations, top_faces
 from .task import HOLE_CLEARANCE
 
 SKILLS = ('arm_init', 'move', 'pick', 'place')
@@ -89,18 +94,14 @@ def is_execution_failure(outcome) -> bool:
 # Transitions
 # ---------------------------------------------------------------------------------------
 
-def _held_height(scene: Scene) -> float:
-    return 0.0 if scene.held is None else scene.height(scene.held)
-
-
 def _held_index(scene: Scene) -> int:
     return -1 if scene.held is None else scene.held
 
 
-def hover_positions(positions, sizes, held) -> np.ndarray:
+def hover_positions(positions, sizes, held, hover_height=cell.HOVER_HEIGHT) -> np.ndarray:
     """EE targets (..., N, 3) of move(o) / pose1 of pick(o) and place(o), every o: xy of o,
-    z = top(o) + HOVER_HEIGHT + height(held) (0 when nothing is held), so a held object
-    clears o's top face by HOVER_HEIGHT.
+    z = top(o) + hover_height + height(held) (0 when nothing is held), so a held object
+    clears o's top face by hover_height (the model's is cell.HOVER_HEIGHT).
 
     positions (..., N, 3), sizes (N, 3), held (...,) int (-1: nothing).
     """
@@ -108,33 +109,62 @@ def hover_positions(positions, sizes, held) -> np.ndarray:
     held = np.asarray(held)
     held_h = np.where(held >= 0, sizes[np.maximum(held, 0), 2], 0.0)
     hover = np.array(positions, dtype=np.float64)
-    hover[..., 2] += 0.5 * sizes[:, 2] + cell.HOVER_HEIGHT + held_h[..., None]
+    hover[..., 2] += 0.5 * sizes[:, 2] + hover_height + held_h[..., None]
     return hover
 
 
-def hover_position(scene: Scene, obj: int) -> np.ndarray:
+def hover_position(scene: Scene, obj: int, hover_height=cell.HOVER_HEIGHT) -> np.ndarray:
     """EE target (3,) of move(obj): above the top face, clear of the held object."""
-    return hover_positions(scene.positions, scene.sizes, _held_index(scene))[obj]
+    return hover_positions(scene.positions, scene.sizes, _held_index(scene), hover_height)[obj]
 
 
-def place_position(scene: Scene, target: int, fits_into: bool) -> np.ndarray:
-    """Centre (3,) of the held object after place(target)."""
-    h = scene.height(scene.held)
-    z = scene.bottom(target) + 0.5 * h if fits_into else scene.top(target) + 0.5 * h
-    return np.array([scene.positions[target, 0], scene.positions[target, 1], z])
+def place_centres(positions, sizes, hole_sides, held, target) -> np.ndarray:
+    """Centre (B, 3) of the held object after place(target): xy of target; z: into the
+    hole (from the bottom of target) when it fits (:func:`fits_table`), else onto the top
+    face. positions (B, N, 3), sizes (N, 3), hole_sides (N,), held, target (B,) int."""
+    sizes = np.asarray(sizes, dtype=np.float64)
+    heights = sizes[:, 2]
+    rows = np.arange(len(target))
+    tz = positions[rows, target, 2]
+    base = np.where(fits_table(sizes, hole_sides)[held, target], tz - 0.5 * heights[target],
+                    tz + 0.5 * heights[target])
+    centres = np.empty((len(target), 3))
+    centres[:, :2] = positions[rows, target, :2]
+    centres[:, 2] = base + 0.5 * heights[held]
+    return centres
+
+
+def place_position(scene: Scene, target: int) -> np.ndarray:
+    """Centre (3,) of the held object after place(target) (:func:`place_centres`)."""
+    return place_centres(scene.positions[None], scene.sizes, scene.hole_sides,
+                         np.array([scene.held]), np.array([target]))[0]
+
+
+def fits_table(sizes, hole_sides) -> np.ndarray:
+    """Which object goes into which hole: the one fits-into rule. bool (N, N) [obj, target]:
+    target has a through-hole and obj's xy size plus HOLE_CLEARANCE on each side is no
+    wider than the hole side (a cylinder in a holed cube). sizes (N, 3), hole_sides (N,).
+    """
+    sizes = np.asarray(sizes, dtype=np.float64)
+    hole = np.asarray(hole_sides, dtype=np.float64)
+    wide_enough = sizes[:, None, :2] + 2 * HOLE_CLEARANCE <= hole[None, :, None]
+    return (hole[None, :] > 0.0) & np.all(wide_enough, axis=-1)
 
 
 def fits_into(scene: Scene, obj: int, target: int) -> bool:
-    """Whether object obj (a cylinder) goes into the hole of target (from the geometry:
-    its xy size plus clearance below the hole side)."""
-    hole = scene.hole_sides[target]
-    return bool(hole > 0.0 and np.all(scene.sizes[obj, :2] + 2 * HOLE_CLEARANCE <= hole))
+    """Whether object obj goes into the hole of target (:func:`fits_table`)."""
+    return bool(fits_table(scene.sizes, scene.hole_sides)[obj, target])
+
+
+def graspable_mask(hole_sides) -> np.ndarray:
+    """bool (..., N): the suction cup can seal on the top face of the object: not on a
+    holed cube, whose top face is a ring narrower than the cup around the through-hole."""
+    return np.asarray(hole_sides) <= 0.0
 
 
 def graspable(scene: Scene, obj: int) -> bool:
-    """Whether the suction cup can seal on the top face of obj: not on a holed cube,
-    whose top face is a ring narrower than the cup around the through-hole."""
-    return bool(scene.hole_sides[obj] <= 0.0)
+    """Whether the suction cup can seal on the top face of obj (:func:`graspable_mask`)."""
+    return bool(graspable_mask(scene.hole_sides)[obj])
 
 
 def precondition_table(positions, sizes, hole_sides, held, gripper_closed) -> np.ndarray:
@@ -160,13 +190,13 @@ def precondition_table(positions, sizes, hole_sides, held, gripper_closed) -> np
     held = np.asarray(held)
     n = np.shape(positions)[-2]
     relations = support_relations(positions, sizes, hole_sides, held)
-    blocked = (relations[0] | relations[1]).any(axis=-2)
+    blocked = blocked_objects(positions, sizes, hole_sides, held, relations)
     far = ~cell.reachable_mask(hover_positions(positions, sizes, held))
     is_held = np.arange(n) == held[..., None]
     occupied = blocked | is_held
     holding = closed & (held >= 0)[..., None]
-    top = np.asarray(positions, dtype=np.float64)[..., 2] + 0.5 * np.asarray(sizes)[:, 2]
-    stack = stack_tops(positions, sizes, hole_sides, held, relations) - top
+    stack = (stack_tops(positions, sizes, hole_sides, held, relations)
+             - top_faces(positions, sizes))
     in_the_way = is_held | (stack > cell.HOVER_HEIGHT - MOVE_CLEARANCE)
     table = np.zeros(blocked.shape[:-1] + (len(SKILLS), n), dtype=np.int64)  # SUCCESS
     for skill in (MOVE, PICK, PLACE):
@@ -184,7 +214,7 @@ def mask_from_table(table, hole_sides) -> np.ndarray:
     """bool (..., 4, N) action mask of a :func:`precondition_table`: SUCCESS, and for
     pick a graspable object (a doomed pick of a holed cube is masked too)."""
     mask = np.asarray(table) == Outcome.SUCCESS
-    mask[..., PICK, :] &= np.asarray(hole_sides) <= 0.0  # see graspable()
+    mask[..., PICK, :] &= graspable_mask(hole_sides)
     return mask
 
 
@@ -194,18 +224,153 @@ def scene_table(scene: Scene) -> np.ndarray:
                               _held_index(scene), scene.gripper_closed)
 
 
+def action_outcomes(table, skill, obj) -> np.ndarray:
+    """Outcome decided before any motion of the actions ``(skill, obj)``: the one rule.
+
+    table (..., 4, N) of :func:`precondition_table`; skill, obj (...) int (any value:
+    out of range is a request error) -> int64 (...) :class:`Outcome` codes. An unknown
+    skill -> UNKNOWN_SKILL; arm_init -> SUCCESS (it ignores obj); an unknown object ->
+    UNKNOWN_OBJECT; otherwise the table's entry.
+    """
+    table = np.asarray(table)
+    lead, n = table.shape[:-2], table.shape[-1]
+    skill = np.broadcast_to(np.asarray(skill, dtype=np.int64), lead)
+    obj = np.broadcast_to(np.asarray(obj, dtype=np.int64), lead)
+    rows = table.reshape(-1, len(SKILLS), n)
+    out = rows[np.arange(rows.shape[0]), np.clip(skill, 0, len(SKILLS) - 1).reshape(-1),
+               np.clip(obj, 0, n - 1).reshape(-1)].reshape(lead)
+    out = np.where((obj < 0) | (obj >= n), Outcome.UNKNOWN_OBJECT, out)
+    out = np.where(skill == ARM_INIT, Outcome.SUCCESS, out)
+    return np.where((skill < 0) | (skill >= len(SKILLS)), Outcome.UNKNOWN_SKILL,
+                    out).astype(np.int64)
+
+
+def transition_outcomes(table, hole_sides, skill, obj) -> np.ndarray:
+    """Outcome of the actions without the motion: :func:`action_outcomes`, and
+    NOTHING_GRASPED for an allowed pick of an ungraspable object (the suction cup has no
+    face to seal on; the physical pick fails the same way). Shapes as action_outcomes,
+    hole_sides (N,)."""
+    out = action_outcomes(table, skill, obj)
+    n = np.shape(table)[-1]
+    o = np.clip(np.broadcast_to(np.asarray(obj, dtype=np.int64), out.shape), 0, n - 1)
+    ungraspable = ~graspable_mask(hole_sides)[o]
+    return np.where((out == Outcome.SUCCESS) & (np.asarray(skill) == PICK) & ungraspable,
+                    Outcome.NOTHING_GRASPED, out).astype(np.int64)
+
+
+def apply_transitions(positions, ee_positions, ee_quaternions, gripper_closed, held,
+                      skill, obj, ok, sizes, hole_sides) -> None:
+    """Apply the actions ``(skill, obj)`` where ``ok`` (their outcome is SUCCESS), in place:
+    the one definition of what a skill does to the state (the table in the module
+    docstring). Rows that are not ok are left unchanged.
+
+    positions (B, N, 3), ee_positions (B, 3), ee_quaternions (B, 4), gripper_closed (B,)
+    bool, held (B,) int (-1: nothing): modified; skill, obj (B,) int; ok (B,) bool;
+    sizes (N, 3), hole_sides (N,).
+    """
+    sizes = np.asarray(sizes, dtype=np.float64)
+    heights = sizes[:, 2]
+    o = np.clip(obj, 0, positions.shape[1] - 1)
+    hover = hover_positions(positions, sizes, held)[np.arange(len(o)), o]
+    down = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
+    home = np.flatnonzero(ok & (skill == ARM_INIT))
+    ee_positions[home] = np.array(cell.HOME_EE_POSITION, dtype=np.float64)
+    ee_quaternions[home] = down
+    over = np.flatnonzero(ok & ((skill == MOVE) | (skill == PICK)))
+    ee_positions[over] = hover[over]
+    ee_quaternions[over] = down
+    picked = np.flatnonzero(ok & (skill == PICK))
+    gripper_closed[picked] = True
+    held[picked] = o[picked]
+    carried = np.concatenate([home, over])
+    carried = carried[held[carried] >= 0]
+    h = held[carried]
+    # The held object hangs below the EE: centre = ee - (0, 0, height / 2).
+    positions[carried, h] = ee_positions[carried] - np.stack(
+        [np.zeros(len(carried)), np.zeros(len(carried)), 0.5 * heights[h]], axis=1)
+    placed = np.flatnonzero(ok & (skill == PLACE))
+    if placed.size:
+        h = held[placed]
+        positions[placed, h] = place_centres(positions[placed], sizes, hole_sides, h,
+                                             o[placed])
+        ee_positions[placed, :2] = positions[placed, h, :2]
+        ee_positions[placed, 2] = (positions[placed, h, 2] + 0.5 * heights[h]) \
+            + cell.HOVER_HEIGHT
+        ee_quaternions[placed] = down
+        held[placed] = -1
+        gripper_closed[placed] = False
+
+
+def _as_index(value, size: int) -> int:
+    """A python/numpy int in [0, size), else -1 (a request error for action_outcomes)."""
+    ok = isinstance(value, (int, np.integer)) and 0 <= value < size
+    return int(value) if ok else -1
+
+
 def check_preconditions(scene: Scene, skill: int, obj: int, table=None) -> Outcome:
-    """The outcome decided before any motion: SUCCESS when the action may be executed,
-    a request error / precondition failure, or UNREACHABLE (pose out of reach); the
-    rules are :func:`precondition_table`'s. ``table``: that table of ``scene``, (4, N),
-    when the caller already has it (:func:`scene_table`)."""
-    if not isinstance(skill, (int, np.integer)) or not 0 <= skill < len(SKILLS):
-        return Outcome.UNKNOWN_SKILL
-    if skill == ARM_INIT:
-        return Outcome.SUCCESS
-    if not isinstance(obj, (int, np.integer)) or not 0 <= obj < scene.n_objects:
-        return Outcome.UNKNOWN_OBJECT
-    return Outcome(int((scene_table(scene) if table is None else table)[skill, obj]))
+    """The outcome decided before any motion (:func:`action_outcomes` of one scene):
+    SUCCESS when the action may be executed, a request error / precondition failure,
+    or UNREACHABLE (pose out of reach). ``table``: :func:`scene_table` of ``scene``,
+    (4, N), when the caller already has it."""
+    table = scene_table(scene) if table is None else table
+    return Outcome(int(action_outcomes(table, _as_index(skill, len(SKILLS)),
+                                       _as_index(obj, scene.n_objects))))
+
+
+def refusal_message(outcome, skill: str, object_id, scene: Scene) -> str:
+    """Why ``skill(object_id)`` was refused before any motion, naming the skill that was
+    asked: the one wording of request errors and precondition failures (the abstract
+    backend and the physics skills both answer with it). Request values are quoted only
+    through ``limits.clip_text``."""
+    outcome = Outcome(int(outcome))
+    if outcome == Outcome.UNKNOWN_SKILL:
+        return f'unknown skill {clip_text(skill)} (known: {list(SKILLS)})'
+    if outcome == Outcome.UNKNOWN_OBJECT:
+        return (f'{skill}: unknown object {clip_text(object_id)} '
+                f'(known: {list(scene.object_ids)})')
+    held = None if scene.held is None else scene.object_ids[scene.held]
+    what = f'{skill}({object_id})'
+    if outcome == Outcome.PICK_WHILE_HOLDING:
+        return f'{what}: the gripper already holds {held}'
+    if outcome == Outcome.PLACE_WHILE_EMPTY:
+        return f'{what}: the gripper holds nothing'
+    if outcome == Outcome.OBJECT_BLOCKED:
+        return f'{what}: something rests on or in it'
+    if outcome == Outcome.TARGET_OCCUPIED:
+        if object_id == held:
+            return f'{what}: {object_id} is the held object'
+        return f'{what}: something rests on or in the target'
+    if outcome == Outcome.UNREACHABLE:
+        return f'{what}: the hover pose is outside the reach'
+    return f'{what}: {outcome.name}'
+
+
+def check_action(scene: Scene, skill: str, object_id, table=None) -> tuple:
+    """A named request against a scene, before any motion: ``(outcome, message,
+    skill_index, object_index)``; SUCCESS with message '' when it may be executed.
+
+    The one check both the abstract backend and the physics skills make: an unknown
+    skill name, a scene with NaN or inf (INVALID_REQUEST), an unknown object id (arm_init
+    ignores it), then :func:`check_preconditions`; messages from :func:`refusal_message`.
+    Indices are -1 where not known. ``table``: :func:`scene_table` of ``scene``, if at hand.
+    """
+    if skill not in SKILLS:
+        return Outcome.UNKNOWN_SKILL, refusal_message(Outcome.UNKNOWN_SKILL, skill,
+                                                      object_id, scene), -1, -1
+    if not (np.all(np.isfinite(scene.positions)) and np.all(np.isfinite(scene.quaternions))
+            and np.all(np.isfinite(scene.ee_position))):
+        return Outcome.INVALID_REQUEST, 'scene contains NaN or inf', -1, -1
+    k = SKILLS.index(skill)
+    obj = 0
+    if k != ARM_INIT:
+        if object_id not in scene.object_ids:
+            return Outcome.UNKNOWN_OBJECT, refusal_message(Outcome.UNKNOWN_OBJECT, skill,
+                                                           object_id, scene), k, -1
+        obj = scene.object_ids.index(object_id)
+    outcome = check_preconditions(scene, k, obj, table)
+    if outcome != Outcome.SUCCESS:
+        return outcome, refusal_message(outcome, skill, object_id, scene), k, obj
+    return Outcome.SUCCESS, '', k, obj
 
 
 def action_mask(scene: Scene, table=None) -> np.ndarray:
@@ -214,60 +379,51 @@ def action_mask(scene: Scene, table=None) -> np.ndarray:
     return mask_from_table(scene_table(scene) if table is None else table, scene.hole_sides)
 
 
-def _carry(scene: Scene) -> None:
-    if scene.held is not None:
-        scene.positions[scene.held] = scene.ee_position - (0.0, 0.0, 0.5 * _held_height(scene))
-
-
 def transition(scene: Scene, skill: int, obj: int, table=None) -> tuple:
     """Apply an action without motion: ``(scene_after, outcome)``; scene is not modified.
 
-    On anything but SUCCESS the returned scene equals the input (a failed precondition
+    :func:`transition_outcomes` and :func:`apply_transitions` on a batch of one. On
+    anything but SUCCESS the returned scene equals the input (a failed precondition
     changes nothing; an execution failure ends the episode anyway). ``table``: the
     :func:`scene_table` of ``scene`` if the caller has it (saves recomputing it).
     """
-    outcome = check_preconditions(scene, skill, obj, table)
-    if outcome != Outcome.SUCCESS:
-        return scene.copy(), outcome
-    if skill == PICK and not graspable(scene, obj):
-        # The suction cup has no face to seal on (a holed cube's top is a thin ring
-        # around the hole): the physical pick fails the same way.
-        return scene.copy(), Outcome.NOTHING_GRASPED
+    table = scene_table(scene) if table is None else table
+    k = np.array([_as_index(skill, len(SKILLS))])
+    o = np.array([_as_index(obj, scene.n_objects)])
+    outcome = transition_outcomes(np.asarray(table)[None], scene.hole_sides, k, o)
     s = scene.copy()
-    if skill == ARM_INIT:
-        s.ee_position = np.array(cell.HOME_EE_POSITION, dtype=np.float64)
-        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
-        _carry(s)
-    elif skill == MOVE:
-        s.ee_position = hover_position(s, obj)
-        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
-        _carry(s)
-    elif skill == PICK:
-        s.ee_position = hover_position(s, obj)
-        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
-        s.gripper_closed = True
-        s.held = int(obj)
-        _carry(s)
-    else:
-        held = s.held
-        s.positions[held] = place_position(s, obj, fits_into(s, held, obj))
-        s.held = None
-        s.gripper_closed = False
-        s.ee_position = np.array([s.positions[held, 0], s.positions[held, 1],
-                                  s.top(held) + cell.HOVER_HEIGHT])
-        s.ee_quaternion = np.array(cell.EE_DOWN_QUATERNION, dtype=np.float64)
-    return s, Outcome.SUCCESS
+    if outcome[0] == Outcome.SUCCESS:
+        closed = np.array([s.gripper_closed])
+        held = np.array([_held_index(s)])
+        apply_transitions(s.positions[None], s.ee_position[None], s.ee_quaternion[None],
+                          closed, held, k, o, np.array([True]), s.sizes, s.hole_sides)
+        s.gripper_closed = bool(closed[0])
+        s.held = None if held[0] < 0 else int(held[0])
+    return s, Outcome(int(outcome[0]))
 
 
 # ---------------------------------------------------------------------------------------
 # Reward and termination
 # ---------------------------------------------------------------------------------------
 
+def objects_in_workspace_mask(positions) -> np.ndarray:
+    """Whether every object centre lies in cell.WORKSPACE_BOUNDS (bounds included): the
+    one workspace rule. positions (..., N, 3) -> bool (...)."""
+    b = np.asarray(cell.WORKSPACE_BOUNDS, dtype=np.float64)
+    p = np.asarray(positions, dtype=np.float64)
+    return np.all((p >= b[:, 0]) & (p <= b[:, 1]), axis=(-2, -1))
+
+
 def objects_in_workspace(scene: Scene) -> bool:
     """False when some object centre left cell.WORKSPACE_BOUNDS (episode ends)."""
-    b = np.asarray(cell.WORKSPACE_BOUNDS, dtype=np.float64)
-    p = scene.positions
-    return bool(np.all((p >= b[:, 0]) & (p <= b[:, 1])))
+    return bool(objects_in_workspace_mask(scene.positions))
+
+
+# Lookup tables over outcome codes: penalised (refused) and execution failures.
+_PENALISED = np.zeros(len(Outcome), dtype=bool)
+_PENALISED[[int(o) for o in REQUEST_ERRORS | PRECONDITION_FAILURES]] = True
+_EXECUTION_FAILED = np.zeros(len(Outcome), dtype=bool)
+_EXECUTION_FAILED[[int(o) for o in EXECUTION_FAILURES]] = True
 
 
 def absorbing_failure_cost(base_reward, step_index, max_steps):
@@ -295,6 +451,33 @@ def at_rest(held, gripper_closed) -> np.ndarray:
     """
     held = np.asarray(-1 if held is None else held)
     return (held < 0) & ~np.asarray(gripper_closed, dtype=bool)
+
+
+def step_terms(task, base_reward, matched, outcome, left_workspace, step_index) -> tuple:
+    """Penalty and termination of actions: the one rule (:func:`step_result`, and the
+    batched env with a batch axis).
+
+    base_reward (...) float, matched (...) bool (OTC = OCC and at rest), outcome (...)
+    int :class:`Outcome`, left_workspace (...) bool, step_index (...) int (1-based)
+    -> (penalty float (...), terminated bool (...), truncated bool (...)):
+    penalty = invalid_action_penalty (request error or precondition failure)
+    + execution_failure_penalty (execution failure) + absorbing_failure_cost (execution
+    failure or workspace exit, not matched); terminated: success (if
+    task.terminate_on_success), execution failure, an object out of the workspace;
+    truncated: step_index >= max_steps (or CANCELED) and not terminated.
+    """
+    outcome = np.asarray(outcome, dtype=np.int64)
+    matched = np.asarray(matched, dtype=bool)
+    left = np.asarray(left_workspace, dtype=bool)
+    failed = _EXECUTION_FAILED[outcome]
+    penalty = (np.where(_PENALISED[outcome], task.invalid_action_penalty, 0.0)
+               + np.where(failed, task.execution_failure_penalty, 0.0))
+    penalty = penalty + np.where((failed | left) & ~matched, absorbing_failure_cost(
+        base_reward, step_index, task.max_steps), 0.0)
+    terminated = (matched & task.terminate_on_success) | failed | left
+    truncated = ~terminated & ((np.asarray(step_index) >= task.max_steps)
+                               | (outcome == Outcome.CANCELED))
+    return penalty, terminated, truncated
 
 
 def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -> tuple:
@@ -330,18 +513,10 @@ def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -
                       at_rest(scene_after.held, scene_after.gripper_closed))
     base = float(terms.reward[0])
     success = bool(terms.matched[0])
-    penalty = 0.0
-    if is_penalised(outcome):
-        penalty += task.invalid_action_penalty
-    failed = is_execution_failure(outcome)
-    if failed:
-        penalty += task.execution_failure_penalty
     left = not objects_in_workspace(scene_after)
-    if (failed or left) and not success:
-        penalty += float(absorbing_failure_cost(base, step_index, task.max_steps))
-    terminated = bool((success and task.terminate_on_success) or failed or left)
-    truncated = bool(not terminated and (step_index >= task.max_steps
-                                         or outcome == Outcome.CANCELED))
+    penalty, terminated, truncated = step_terms(task, base, success, int(outcome), left,
+                                                step_index)
+    penalty, terminated, truncated = float(penalty), bool(terminated), bool(truncated)
     info = {
         'outcome': int(outcome),
         'outcome_name': outcome.name,

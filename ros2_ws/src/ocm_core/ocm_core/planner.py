@@ -20,13 +20,13 @@ def _depth(members, mid):
     return depth
 
 
-def optimal_plan(task, scene=None, max_steps=None) -> list:
-    """Actions ``[(skill_index, object_index), ...]`` that reach the OTC from an initial
-    scene (objects on the table, nothing held). ``scene`` is accepted for API symmetry
-    (plans of the shipped tasks do not depend on the placement). For a task with
-    ``terminate_on_success: false`` the plan is padded to ``max_steps`` (default the
-    task's) by repeating the last action. Raises ValueError for targets the skills
-    cannot express (absolute positions, relative offsets without a base)."""
+def optimal_plan(task, max_steps=None) -> list:
+    """Actions ``[(skill_index, object_index), ...]`` that reach the OTC from any initial
+    scene (objects on the table, nothing held): the plan is read off the target alone,
+    so it does not depend on the placement. For a task with ``terminate_on_success:
+    false`` the plan is padded to ``max_steps`` (default the task's) by repeating the
+    last action. Raises ValueError for targets the skills cannot express (absolute
+    positions, relative offsets without a base)."""
     task = load_task(task)
     members = {m.id: m for m in task.members}
     plan = []

@@ -19,6 +19,11 @@ DEFAULT_SIZE = (0.05, 0.05, 0.05)
 SUPPORT_Z_TOL = 0.01
 
 
+def top_faces(positions, sizes) -> np.ndarray:
+    """(..., N) z of the top faces of upright objects: positions (..., N, 3), sizes (N, 3)."""
+    return np.asarray(positions, dtype=np.float64)[..., 2] + 0.5 * np.asarray(sizes)[:, 2]
+
+
 def support_relations(positions, sizes, hole_sides, held) -> tuple:
     """Which objects rest on, or stand inside, which: the one definition of "support".
 
@@ -35,9 +40,8 @@ def support_relations(positions, sizes, hole_sides, held) -> tuple:
     half = 0.5 * np.asarray(sizes, dtype=np.float64)
     hole_sides = np.asarray(hole_sides, dtype=np.float64)
     n = positions.shape[-2]
-    z = positions[..., 2]
-    top = z + half[:, 2]
-    bottom = z - half[:, 2]
+    top = top_faces(positions, sizes)
+    bottom = positions[..., 2] - half[:, 2]
     dxy = np.abs(positions[..., :, None, :2] - positions[..., None, :, :2])   # [j, i]
     dx, dy = dxy[..., 0], dxy[..., 1]
     keep = ~np.eye(n, dtype=bool)
@@ -56,12 +60,13 @@ def support_relations(positions, sizes, hole_sides, held) -> tuple:
     return on_top, inside
 
 
-def blocked_objects(positions, sizes, hole_sides, held) -> np.ndarray:
+def blocked_objects(positions, sizes, hole_sides, held, relations=None) -> np.ndarray:
     """(..., N) bool: something rests on or stands inside object i, so its top face is
-    not free (no pick of i, no place onto i, no move over i). Same arguments as
-    :func:`support_relations`."""
-    on_top, inside = support_relations(positions, sizes, hole_sides, held)
-    return (on_top | inside).any(axis=-2)
+    not free (no pick of i, no place onto i). Same arguments as
+    :func:`support_relations`; ``relations``: its result, if at hand."""
+    if relations is None:
+        relations = support_relations(positions, sizes, hole_sides, held)
+    return (relations[0] | relations[1]).any(axis=-2)
 
 
 def stack_tops(positions, sizes, hole_sides, held, relations=None) -> np.ndarray:
@@ -71,7 +76,7 @@ def stack_tops(positions, sizes, hole_sides, held, relations=None) -> np.ndarray
     if relations is None:
         relations = support_relations(positions, sizes, hole_sides, held)
     rel = relations[0] | relations[1]                                      # [j, i]
-    top = np.asarray(positions, dtype=np.float64)[..., 2] + 0.5 * np.asarray(sizes)[:, 2]
+    top = top_faces(positions, sizes)
     column = top
     # A stack of k objects needs k passes; at most as many as objects resting on others.
     for _ in range(int(rel.any(axis=-1).sum(axis=-1).max(initial=0))):

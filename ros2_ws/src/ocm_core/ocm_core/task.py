@@ -2,50 +2,35 @@
 
 A task names its objects and distractor blocks, how they are placed at random on the
 table, the Objects Target Configuration (OTC, equation (2) of Liu et al. 2020), the
-reward constants, the success tolerances and the episode length. Schema (every field is
-checked on load; errors are :class:`TaskValidationError` naming file, field and problem)::
+reward constants, the success tolerances and the episode length. The schema is the
+pydantic model :class:`TaskFile` (fields, types, bounds and every default, once);
+:func:`task_json_schema` (``python -m ocm_core.task --schema``) exports it as JSON Schema.
+A file looks like this (task b)::
 
-    name: task_b                      # str, required
-    description: yellow cube on red   # str, optional
-    objects:                          # list, required: the task objects, in this order
-      - id: red_cube                  # str, unique, not 'ee'
-        shape: cube                   # cube | cylinder | holed_cube
-        color: red                    # name (see COLORS) ...
-        rgba: [0.9, 0.1, 0.1, 1.0]    # ... optional override, 4 numbers in [0, 1]
-        dimensions: {edge: 0.05}      # optional: cube {edge}; cylinder {radius, height};
-                                      #           holed_cube {edge, hole_side}
-        mass: 0.075                   # optional, kg
-    distractors: [...]                # optional list, same fields ("interference")
-    placement:                        # random initial placement (all objects resting
-      x: [0.35, 0.65]                 #   on the table, xy uniform in this rectangle,
-      y: [-0.25, 0.25]                #   reachable by the UR5)
-      min_separation: 0.09            # m between centres, >= every footprint diameter
-      yaw_range: 0.0                  # optional, rad: yaw uniform in [-r, r] (default 0)
-      max_attempts: 2000              # optional, rejection-sampling budget per object
-    target:                           # the OTC; members in this order, reference first
+    name: task_b
+    description: pick the yellow cube and place it on the red cube
+    objects:                          # scene order: objects, then distractors
+      - {id: red_cube, shape: cube, color: red}
+      - {id: yellow_cube, shape: cube, color: yellow}
+    distractors:
+      - {id: green_block, shape: cube, color: green}
+    placement: {x: [0.35, 0.65], y: [-0.25, 0.25], min_separation: 0.09}
+    target:
       reference: red_cube
       members:
-        red_cube: {anchor: initial}   # stays where it starts (pose of the initial scene)
-        yellow_cube:                  # relative member: pose of `relative_to` + offset
-          relative_to: red_cube
-          offset: [0.0, 0.0, 0.05]
-          quaternion: initial         # optional: 'initial' (own initial orientation,
-                                      # default) or [w, x, y, z] (unit)
-        # absolute member: {position: [x, y, z], quaternion: [w, x, y, z]}
-        # member id 'ee' = the end effector (default quaternion cell.EE_DOWN_QUATERNION)
+        red_cube: {anchor: initial}
+        yellow_cube: {relative_to: red_cube, offset: [0.0, 0.0, 0.05]}
     reward:
-      r_final: 10.0                   # OCM reward when OTC = OCC
-      invalid_action_penalty: -1.0    # added on a precondition failure (pick while
-                                      # closed, place while open, blocked, occupied)
-      execution_failure_penalty: -5.0 # added when a skill fails (episode ends)
-      linear: {step: -1.0, success: 1.0}   # the linear baseline of section V.C
-    success:
-      position_tolerance: 0.015       # m, on every configuration-vector position error
-      orientation_tolerance: 0.1      # on every configuration-vector quaternion error
-    max_steps: 20                     # truncation
-    terminate_on_success: true        # optional (task a: false, stay until max_steps)
+      r_final: 10.0
+      invalid_action_penalty: -1.0
+      execution_failure_penalty: -5.0
+      linear: {step: -1.0, success: 1.0}
+    success: {position_tolerance: 0.015, orientation_tolerance: 0.1}
+    max_steps: 20
 
-docs/tasks.md explains the fields at length and how to write a task of your own.
+Loading validates everything; a problem raises :class:`TaskValidationError` naming the
+file, the field (dotted path) and the reason, in one line. docs/tasks.md explains the
+fields at length and how to write a task of your own.
 """
 
 from dataclasses import dataclass
@@ -57,8 +42,22 @@ from pathlib import Path
 import re
 import reprlib
 import stat
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    field_validator,
+    model_validator,
+    Strict,
+    Tag,
+    ValidationError,
+)
 import yaml
 
 from . import cell
@@ -74,6 +73,9 @@ from .limits import (
 from .scene import Scene
 
 SHAPES = ('cube', 'cylinder', 'holed_cube')
+
+#: ``source`` of a task not read from a file.
+MEMORY_SOURCE = '<memory>'
 
 #: Colour names usable in task files, RGBA in [0, 1].
 COLORS = {
@@ -159,19 +161,22 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ObjectSpec:
-    """One object of a task. Dimensions in m; upright with the hole (if any) vertical."""
+    """One object of a task. Dimensions in m; upright with the hole (if any) vertical.
+
+    Built by :meth:`ObjectModel.spec` (the defaults live in the schema).
+    """
 
     id: str
     shape: str
     color: str
     rgba: tuple
-    edge: float = 0.05
-    radius: float = 0.015
-    cylinder_height: float = 0.05
-    hole_side: float = 0.0
-    mass: float = 0.075
+    edge: float
+    radius: float
+    cylinder_height: float
+    hole_side: float
+    mass: float
 
     @property
     def height(self) -> float:
@@ -193,24 +198,19 @@ class ObjectSpec:
         w = 2.0 * self.half_extent_xy
         return (w, w, self.height)
 
-    def fits_into(self, other: 'ObjectSpec') -> bool:
-        """A cylinder fits into a holed cube whose hole side exceeds its diameter."""
-        return (self.shape == 'cylinder' and other.shape == 'holed_cube'
-                and 2.0 * (self.radius + HOLE_CLEARANCE) <= other.hole_side)
 
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class PlacementSpec:
     """Initial placement randomisation: xy uniform in the rectangle ``x`` x ``y``."""
 
     x: tuple
     y: tuple
     min_separation: float
-    yaw_range: float = 0.0
-    max_attempts: int = 2000
+    yaw_range: float
+    max_attempts: int
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MemberSpec:
     """One member of the OTC. Exactly one of anchor / relative_to / position is set.
 
@@ -218,11 +218,11 @@ class MemberSpec:
     """
 
     id: str
-    anchor: str | None = None
-    relative_to: str | None = None
-    offset: tuple = (0.0, 0.0, 0.0)
-    position: tuple | None = None
-    quaternion: object = None
+    anchor: str | None
+    relative_to: str | None
+    offset: tuple
+    position: tuple | None
+    quaternion: object
 
 
 @dataclass(frozen=True)
@@ -245,9 +245,10 @@ class TargetConfiguration:
                 for m, p in zip(self.member_ids, self.poses)}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Task:
-    """A validated task. Build it with :func:`load_task`."""
+    """A validated task. Build it with :func:`load_task` (keywords only, no defaults:
+    the defaults of task files live in the schema, :class:`TaskFile`)."""
 
     name: str
     description: str
@@ -264,8 +265,8 @@ class Task:
     position_tolerance: float
     orientation_tolerance: float
     max_steps: int
-    terminate_on_success: bool = True
-    source: str = '<memory>'
+    terminate_on_success: bool
+    source: str
 
     # -- objects --------------------------------------------------------------------------
     @cached_property
@@ -501,7 +502,7 @@ class _TaskYamlLoader(yaml.SafeLoader):
             self._depth -= 1
 
 
-def parse_task_yaml(text: str, source='<memory>') -> Task:
+def parse_task_yaml(text: str, source=MEMORY_SOURCE) -> Task:
     """Validate the YAML text of a task file and build the Task (bounded work).
 
     Refused with TaskValidationError before any real work: more than MAX_TASK_YAML_BYTES,
@@ -640,276 +641,483 @@ def load_allowed_task(task: str, task_dirs=(), dirs_param: str = 'task_dirs') ->
     return parse_task_yaml(read_task_text(path), source=str(path))
 
 
-class _Checker:
-    """Typed field access that raises TaskValidationError with the dotted field path."""
+# ---------------------------------------------------------------------------------------
+# The schema (pydantic v2): every field, type, bound and default of a task file, once
+# ---------------------------------------------------------------------------------------
 
-    def __init__(self, source):
-        self.source = source
+class _ProblemError(ValueError):
+    """A validation problem here (or at the sub-path ``at`` below here), in our words."""
 
-    def fail(self, field, problem):
-        raise TaskValidationError(self.source, field, problem)
+    def __init__(self, message: str, at: tuple) -> None:
+        super().__init__(message)
+        self.message, self.at = message, at
 
-    def mapping(self, value, field):
-        if not isinstance(value, dict):
-            self.fail(field, f'expected a mapping, got {type(value).__name__}')
-        return value
 
-    def get(self, d, key, field, default=KeyError):
-        if key not in d:
-            if default is KeyError:
-                self.fail(f'{field}.{key}' if field else key, 'missing required field')
-            return default
-        return d[key]
+def _problem(message: str, *at) -> _ProblemError:
+    return _ProblemError(message, at)
 
-    def no_extra(self, d, allowed, field):
-        extra = sorted(set(d) - set(allowed))
-        if extra:
-            self.fail(f'{field}.{extra[0]}' if field else extra[0],
-                      f'unknown field (allowed: {sorted(allowed)})')
 
-    def string(self, value, field):
-        if not isinstance(value, str) or not value:
-            self.fail(field, f'expected a non-empty string, got {_show(value)}')
-        return value
+def _non_empty_string(value):
+    if not isinstance(value, str) or not value:
+        raise _problem(f'expected a non-empty string, got {_show(value)}')
+    return value
 
-    def number(self, value, field, *, positive=False, nonneg=False):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(field, f'expected a number, got {type(value).__name__} {_show(value)}')
-        value = float(value)
-        if not math.isfinite(value):
-            self.fail(field, f'expected a finite number, got {value}')
-        if positive and value <= 0:
-            self.fail(field, f'must be > 0, got {value}')
-        if nonneg and value < 0:
-            self.fail(field, f'must be >= 0, got {value}')
-        return value
 
-    def integer(self, value, field, *, positive=False):
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(field, f'expected an integer, got {type(value).__name__} {_show(value)}')
-        if positive and value <= 0:
-            self.fail(field, f'must be > 0, got {value}')
-        return value
-
-    def boolean(self, value, field):
-        if not isinstance(value, bool):
-            self.fail(field, f'expected true or false, got {_show(value)}')
-        return value
-
-    def vector(self, value, n, field):
+def _numbers(n: int):
+    """Before-validator: a list (or tuple) of exactly ``n`` items, as a tuple."""
+    def check(value):
         if not isinstance(value, (list, tuple)):
-            self.fail(field, f'expected a list of {n} numbers, got {type(value).__name__}')
+            raise _problem(f'expected a list of {n} numbers, got {type(value).__name__}')
         if len(value) != n:
-            self.fail(field, f'expected {n} numbers, got {len(value)}')
-        return tuple(self.number(v, f'{field}[{i}]') for i, v in enumerate(value))
-
-    def quaternion(self, value, field):
-        q = self.vector(value, 4, field)
-        norm = math.sqrt(sum(c * c for c in q))
-        if abs(norm - 1.0) > _QUAT_TOL:
-            self.fail(field, f'not a unit quaternion [w, x, y, z] (norm {norm:.6f}, '
-                             f'tolerance {_QUAT_TOL})')
-        return q
-
-    def interval(self, value, field):
-        lo, hi = self.vector(value, 2, field)
-        if lo >= hi:
-            self.fail(field, f'expected [min, max] with min < max, got {[lo, hi]}')
-        return (lo, hi)
+            raise _problem(f'expected {n} numbers, got {len(value)}')
+        return tuple(value)
+    return BeforeValidator(check)
 
 
-def _object(chk, raw, field) -> ObjectSpec:
-    chk.mapping(raw, field)
-    chk.no_extra(raw, ('id', 'shape', 'color', 'rgba', 'dimensions', 'mass'), field)
-    oid = chk.string(chk.get(raw, 'id', field), f'{field}.id')
-    if oid == EE_ID:
-        chk.fail(f'{field}.id', f'{EE_ID!r} is reserved for the end effector')
-    shape = chk.string(chk.get(raw, 'shape', field), f'{field}.shape')
-    if shape not in SHAPES:
-        chk.fail(f'{field}.shape', f'unknown shape {_show(shape)} (known: {list(SHAPES)})')
-    color = chk.string(chk.get(raw, 'color', field), f'{field}.color')
-    if 'rgba' in raw:
-        rgba = chk.vector(raw['rgba'], 4, f'{field}.rgba')
-        if not all(0.0 <= c <= 1.0 for c in rgba):
-            chk.fail(f'{field}.rgba', f'components must be in [0, 1], got {list(rgba)}')
-    elif color in COLORS:
-        rgba = COLORS[color]
-    else:
-        chk.fail(f'{field}.color', f'unknown colour {_show(color)} (known: {sorted(COLORS)}; '
-                                   'or give rgba)')
-    dims = dict(DEFAULT_DIMENSIONS[shape])
-    if 'dimensions' in raw:
-        given = chk.mapping(raw['dimensions'], f'{field}.dimensions')
-        chk.no_extra(given, dims, f'{field}.dimensions')
-        for k, v in given.items():
-            dims[k] = chk.number(v, f'{field}.dimensions.{k}', positive=True)
-    mass = chk.number(raw.get('mass', 0.075), f'{field}.mass', positive=True)
-    kwargs = {'edge': dims.get('edge', 0.05), 'radius': dims.get('radius', 0.015),
-              'cylinder_height': dims.get('height', 0.05),
-              'hole_side': dims.get('hole_side', 0.0)}
-    if shape == 'holed_cube' and not kwargs['hole_side'] < kwargs['edge']:
-        chk.fail(f'{field}.dimensions.hole_side',
-                 f'hole side {kwargs["hole_side"]} must be smaller than the edge '
-                 f'{kwargs["edge"]}')
-    return ObjectSpec(oid, shape, color, tuple(rgba), mass=mass, **kwargs)
+def _unit_quaternion(q):
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > _QUAT_TOL:
+        raise _problem(f'not a unit quaternion [w, x, y, z] (norm {norm:.6f}, tolerance '
+                       f'{_QUAT_TOL})')
+    return q
 
 
-def _placement(chk, raw, objects) -> PlacementSpec:
-    field = 'placement'
-    chk.mapping(raw, field)
-    chk.no_extra(raw, ('x', 'y', 'min_separation', 'yaw_range', 'max_attempts'), field)
-    x = chk.interval(chk.get(raw, 'x', field), 'placement.x')
-    y = chk.interval(chk.get(raw, 'y', field), 'placement.y')
-    sep = chk.number(chk.get(raw, 'min_separation', field), 'placement.min_separation',
-                     positive=True)
-    yaw = chk.number(raw.get('yaw_range', 0.0), 'placement.yaw_range', nonneg=True)
-    attempts = chk.integer(raw.get('max_attempts', 2000), 'placement.max_attempts',
-                           positive=True)
-    if attempts > MAX_PLACEMENT_ATTEMPTS:
-        # Sampling runs inside service callbacks (SetTask): keep it bounded.
-        chk.fail('placement.max_attempts',
-                 f'{attempts} is more than the limit {MAX_PLACEMENT_ATTEMPTS}')
-    widest = max(objects, key=lambda o: o.footprint_radius)
-    if sep < 2.0 * widest.footprint_radius:
-        chk.fail('placement.min_separation',
-                 f'{sep} m lets objects overlap: {widest.id!r} needs '
-                 f'{2.0 * widest.footprint_radius:.4f} m (twice its footprint radius)')
-    margin = widest.footprint_radius
-    if (x[0] - margin < cell.TABLE_X[0] or x[1] + margin > cell.TABLE_X[1]
-            or y[0] - margin < cell.TABLE_Y[0] or y[1] + margin > cell.TABLE_Y[1]):
-        chk.fail('placement', f'region x={list(x)} y={list(y)} (plus the footprint) is not '
-                              f'on the table x={list(cell.TABLE_X)} y={list(cell.TABLE_Y)}')
-    # The whole rectangle must lie in the reach annulus of the UR5.
-    farthest = max(math.hypot(cx, cy) for cx in x for cy in y)
-    nearest = math.hypot(min(max(0.0, x[0]), x[1]), min(max(0.0, y[0]), y[1]))
-    if farthest > cell.REACH_RADIUS_MAX:
-        chk.fail('placement', f'region x={list(x)} y={list(y)} leaves the UR5 reach: a corner '
-                              f'is {farthest:.3f} m from the base (max '
-                              f'{cell.REACH_RADIUS_MAX} m)')
-    if nearest < cell.REACH_RADIUS_MIN:
-        chk.fail('placement', f'region x={list(x)} y={list(y)} comes {nearest:.3f} m close to '
-                              f'the base (min reach {cell.REACH_RADIUS_MIN} m)')
-    return PlacementSpec(x, y, sep, yaw, attempts)
+def _increasing(interval):
+    if interval[0] >= interval[1]:
+        raise _problem(f'expected [min, max] with min < max, got {list(interval)}')
+    return interval
 
 
-def _member(chk, mid, raw, field, ids) -> MemberSpec:
-    chk.mapping(raw, field)
-    chk.no_extra(raw, ('anchor', 'relative_to', 'offset', 'position', 'quaternion'), field)
-    kinds = [k for k in ('anchor', 'relative_to', 'position') if k in raw]
-    if len(kinds) != 1:
-        chk.fail(field, f'give exactly one of anchor, relative_to, position (got {kinds})')
-    anchor = relative_to = position = None
-    offset = (0.0, 0.0, 0.0)
-    if 'anchor' in raw:
-        anchor = raw['anchor']
-        if anchor != 'initial':
-            chk.fail(f'{field}.anchor', f"only 'initial' is supported, got {_show(anchor)}")
-        if 'quaternion' in raw or 'offset' in raw:
-            chk.fail(field, 'an anchored member takes neither offset nor quaternion')
-    elif 'relative_to' in raw:
-        relative_to = chk.string(raw['relative_to'], f'{field}.relative_to')
-        if relative_to not in ids and relative_to != EE_ID:
-            chk.fail(f'{field}.relative_to', f'unknown object id {_show(relative_to)} '
-                                              f'(known: {sorted(ids)})')
-        if relative_to == mid:
-            chk.fail(f'{field}.relative_to', 'a member cannot be relative to itself')
-        offset = chk.vector(raw.get('offset', [0.0, 0.0, 0.0]), 3, f'{field}.offset')
-    else:
-        position = chk.vector(raw['position'], 3, f'{field}.position')
-        if 'offset' in raw:
-            chk.fail(f'{field}.offset', 'offset needs relative_to')
-    quat = raw.get('quaternion')
-    if quat is not None and quat != 'initial':
-        quat = chk.quaternion(quat, f'{field}.quaternion')
-    return MemberSpec(mid, anchor, relative_to, offset, position, quat)
+def _initial(value):
+    if value != 'initial':
+        raise _problem(f"expected 'initial' or a list of 4 numbers [w, x, y, z], got "
+                       f'{_show(value)}')
+    return value
 
 
-def _target(chk, raw, ids):
-    chk.mapping(raw, 'target')
-    chk.no_extra(raw, ('reference', 'members'), 'target')
-    ref = chk.string(chk.get(raw, 'reference', 'target'), 'target.reference')
-    members_raw = chk.mapping(chk.get(raw, 'members', 'target'), 'target.members')
-    members = {}
-    for mid, m in members_raw.items():
-        mid = str(mid)
-        if mid not in ids and mid != EE_ID:
-            chk.fail(f'target.members.{mid}', f'unknown object id {_show(mid)} '
-                                             f'(known: {sorted(ids)} and {EE_ID!r})')
-        members[mid] = _member(chk, mid, m, f'target.members.{mid}', ids)
-    if ref not in members:
-        chk.fail('target.reference',
-                 f'{_show(ref)} is not one of the members {_show(list(members))}')
-    if len(members) < 2:
-        chk.fail('target.members', 'need the reference and at least one more member')
-    # relative_to chains must end in an anchor, an absolute member or a non-member.
-    for mid in members:
-        seen, cur = [mid], members[mid]
-        while cur.relative_to is not None and cur.relative_to in members:
-            if cur.relative_to in seen:
-                chk.fail(f'target.members.{mid}.relative_to',
-                         f'cycle {" -> ".join(seen + [cur.relative_to])}')
-            seen.append(cur.relative_to)
-            cur = members[cur.relative_to]
-    order = [members[ref]] + [m for k, m in members.items() if k != ref]
-    return ref, tuple(order)
+def _known_shape(value):
+    _non_empty_string(value)
+    if value not in SHAPES:
+        raise _problem(f'unknown shape {_show(value)} (known: {list(SHAPES)})')
+    return value
 
 
-def task_from_dict(data, source='<memory>') -> Task:
-    """Validate a parsed task file (see the module docstring) and build the Task."""
-    chk = _Checker(source)
-    chk.mapping(data, '<file>')
-    chk.no_extra(data, ('name', 'description', 'objects', 'distractors', 'placement',
-                        'target', 'reward', 'success', 'max_steps', 'terminate_on_success'),
-                 '')
-    name = chk.string(chk.get(data, 'name', ''), 'name')
-    description = data.get('description', '')
-    if not isinstance(description, str):
-        chk.fail('description', 'expected a string')
-    objs_raw = chk.get(data, 'objects', '')
-    if not isinstance(objs_raw, list) or not objs_raw:
-        chk.fail('objects', 'expected a non-empty list of objects')
-    objects = tuple(_object(chk, o, f'objects[{i}]') for i, o in enumerate(objs_raw))
-    dist_raw = data.get('distractors', []) or []
-    if not isinstance(dist_raw, list):
-        chk.fail('distractors', 'expected a list of objects')
-    distractors = tuple(_object(chk, o, f'distractors[{i}]') for i, o in enumerate(dist_raw))
-    ids = [o.id for o in objects + distractors]
-    for i, oid in enumerate(ids):
-        if oid in ids[:i]:
-            where = f'objects[{i}]' if i < len(objects) else f'distractors[{i - len(objects)}]'
-            chk.fail(f'{where}.id', f'duplicate object id {_show(oid)}')
-    placement = _placement(chk, chk.get(data, 'placement', ''), objects + distractors)
-    ref, members = _target(chk, chk.get(data, 'target', ''), set(ids))
+def _string_keys(value):
+    # YAML keys may be numbers ('5: {...}'); field paths and ids are strings.
+    return {str(k): v for k, v in value.items()} if isinstance(value, dict) else value
 
-    rew = chk.mapping(chk.get(data, 'reward', ''), 'reward')
-    chk.no_extra(rew, ('r_final', 'invalid_action_penalty', 'execution_failure_penalty',
-                       'linear'), 'reward')
-    r_final = chk.number(chk.get(rew, 'r_final', 'reward'), 'reward.r_final')
-    inv = chk.number(chk.get(rew, 'invalid_action_penalty', 'reward'),
-                     'reward.invalid_action_penalty')
-    exe = chk.number(chk.get(rew, 'execution_failure_penalty', 'reward'),
-                     'reward.execution_failure_penalty')
-    lin = chk.mapping(chk.get(rew, 'linear', 'reward'), 'reward.linear')
-    chk.no_extra(lin, ('step', 'success'), 'reward.linear')
-    lin_step = chk.number(chk.get(lin, 'step', 'reward.linear'), 'reward.linear.step')
-    lin_succ = chk.number(chk.get(lin, 'success', 'reward.linear'), 'reward.linear.success')
 
-    suc = chk.mapping(chk.get(data, 'success', ''), 'success')
-    chk.no_extra(suc, ('position_tolerance', 'orientation_tolerance'), 'success')
-    pos_tol = chk.number(chk.get(suc, 'position_tolerance', 'success'),
-                         'success.position_tolerance', positive=True)
-    ori_tol = chk.number(chk.get(suc, 'orientation_tolerance', 'success'),
-                         'success.orientation_tolerance', positive=True)
-    max_steps = chk.integer(chk.get(data, 'max_steps', ''), 'max_steps', positive=True)
-    term = chk.boolean(data.get('terminate_on_success', True), 'terminate_on_success')
+def _object_list(empty_ok: bool):
+    def check(value):
+        if value is None and empty_ok:
+            return []
+        if not isinstance(value, list) or not (value or empty_ok):
+            raise _problem('expected a list of objects' if empty_ok
+                           else 'expected a non-empty list of objects')
+        return value
+    return BeforeValidator(check)
 
-    task = Task(name, description, objects, distractors, placement, ref, members, r_final,
-                inv, exe, lin_step, lin_succ, pos_tol, ori_tol, max_steps, term, str(source))
+
+# Numbers are strict (true/false and '1' are not numbers; an integer is a float) and
+# finite (the models refuse inf and NaN).
+Number = Annotated[float, Strict()]
+Positive = Annotated[float, Strict(), Field(gt=0)]
+NonNegative = Annotated[float, Strict(), Field(ge=0)]
+Integer = Annotated[int, Strict()]
+Flag = Annotated[bool, Strict()]
+Text = Annotated[str, Strict()]
+Name = Annotated[str, BeforeValidator(_non_empty_string), Field(min_length=1)]
+Vector3 = Annotated[tuple[Number, Number, Number], _numbers(3)]
+Interval = Annotated[tuple[Number, Number], _numbers(2), AfterValidator(_increasing),
+                     Field(description='[min, max], min < max')]
+Quaternion = Annotated[tuple[Number, Number, Number, Number], _numbers(4),
+                       AfterValidator(_unit_quaternion),
+                       Field(description=f'[w, x, y, z], unit (norm within {_QUAT_TOL})')]
+_Component = Annotated[float, Strict(), Field(ge=0.0, le=1.0)]
+RGBA = Annotated[tuple[_Component, _Component, _Component, _Component], _numbers(4)]
+Shape = Literal[SHAPES]
+# 'initial' or [w, x, y, z], told apart by the input's type so that an error speaks of
+# the one the file meant (the tags are dropped from field paths).
+_UNION_TAGS = ('initial', 'wxyz')
+Orientation = Annotated[
+    Annotated[Literal['initial'], BeforeValidator(_initial), Tag('initial')]
+    | Annotated[Quaternion, Tag('wxyz')],
+    Discriminator(lambda value: 'initial' if isinstance(value, str) else 'wxyz')]
+
+# Dimensions a shape does not have (a cube's radius): never read, but every ObjectSpec
+# carries all four.
+_UNUSED_DIMENSIONS = {'edge': DEFAULT_DIMENSIONS['cube']['edge'],
+                      'radius': DEFAULT_DIMENSIONS['cylinder']['radius'],
+                      'height': DEFAULT_DIMENSIONS['cylinder']['height'],
+                      'hole_side': 0.0}
+
+
+class _Schema(BaseModel):
+    """A mapping with known fields only; every field error names its dotted path.
+
+    An optional field typed without ``| None`` but defaulting to None (``rgba``,
+    ``anchor``, ...) may be left out but not given as null.
+    """
+
+    model_config = ConfigDict(extra='forbid', allow_inf_nan=False, frozen=True)
+
+    @model_validator(mode='before')
+    @classmethod
+    def _mapping_of_known_fields(cls, data):
+        # Our wording for the two commonest slips, with the allowed names.
+        if not isinstance(data, dict):
+            raise _problem(f'expected a mapping, got {type(data).__name__}')
+        extra = sorted((k for k in data if k not in cls.model_fields), key=str)
+        if extra:
+            raise _problem(f'unknown field (allowed: {sorted(cls.model_fields)})',
+                           str(extra[0]))
+        return data
+
+
+class ObjectModel(_Schema):
+    """A task object or distractor: upright on the table, any hole vertical."""
+
+    id: Name = Field(description="Unique among objects and distractors; 'ee' is reserved for "
+                                 'the end effector.')
+    shape: Annotated[Shape, BeforeValidator(_known_shape)]
+    color: Name = Field(description='A colour name (see COLORS) or any name when rgba is given.')
+    rgba: RGBA = Field(None, description="Overrides the colour's RGBA, 4 numbers in [0, 1].")
+    dimensions: Annotated[dict[str, Positive], BeforeValidator(_string_keys)] = Field(
+        {}, description='m; cube {edge}, cylinder {radius, height}, holed_cube {edge, '
+        f'hole_side}} (hole_side < edge); defaults {DEFAULT_DIMENSIONS}.')
+    mass: Positive = Field(0.075, description='kg (physics).')
+
+    @field_validator('id')
+    @classmethod
+    def _not_the_end_effector(cls, value):
+        if value == EE_ID:
+            raise _problem(f'{EE_ID!r} is reserved for the end effector')
+        return value
+
+    @model_validator(mode='after')
+    def _colour_and_dimensions(self):
+        if self.rgba is None and self.color not in COLORS:
+            raise _problem(f'unknown colour {_show(self.color)} (known: {sorted(COLORS)}; '
+                           'or give rgba)', 'color')
+        allowed = DEFAULT_DIMENSIONS[self.shape]
+        extra = sorted(set(self.dimensions) - set(allowed))
+        if extra:
+            raise _problem(f'unknown field (allowed: {sorted(allowed)})',
+                           'dimensions', extra[0])
+        dims = self.all_dimensions()
+        if self.shape == 'holed_cube' and not dims['hole_side'] < dims['edge']:
+            raise _problem(f'hole side {dims["hole_side"]} must be smaller than the edge '
+                           f'{dims["edge"]}', 'dimensions', 'hole_side')
+        return self
+
+    def all_dimensions(self) -> dict:
+        """edge, radius, height, hole_side (m): given, else the shape's defaults."""
+        return {**_UNUSED_DIMENSIONS, **DEFAULT_DIMENSIONS[self.shape], **self.dimensions}
+
+    def spec(self) -> 'ObjectSpec':
+        dims = self.all_dimensions()
+        rgba = self.rgba if self.rgba is not None else COLORS[self.color]
+        return ObjectSpec(id=self.id, shape=self.shape, color=self.color, rgba=tuple(rgba),
+                          edge=dims['edge'], radius=dims['radius'],
+                          cylinder_height=dims['height'], hole_side=dims['hole_side'],
+                          mass=self.mass)
+
+
+class PlacementModel(_Schema):
+    """Random initial placement: every object upright on the table, xy uniform in the
+    rectangle x times y, which must lie on the table and inside the UR5's reach."""
+
+    x: Interval
+    y: Interval
+    min_separation: Positive = Field(description='m between object centres; at least every '
+                                                 'footprint diameter.')
+    yaw_range: NonNegative = Field(0.0, description='rad: yaw uniform in [-yaw_range, yaw_range].')
+    # Sampling runs inside service callbacks (SetTask): bounded.
+    max_attempts: Annotated[Integer, Field(gt=0, le=MAX_PLACEMENT_ATTEMPTS)] = Field(
+        2000, description='Rejection-sampling budget per object.')
+
+    def spec(self) -> 'PlacementSpec':
+        return PlacementSpec(x=self.x, y=self.y, min_separation=self.min_separation,
+                             yaw_range=self.yaw_range, max_attempts=self.max_attempts)
+
+
+class MemberModel(_Schema):
+    """One member of the OTC: exactly one of anchor, relative_to, position."""
+
+    anchor: Literal['initial'] = Field(None, description="'initial': keeps its pose of the "
+                                                         'initial scene.')
+    relative_to: Name = Field(None, description="Pose of this object ('ee' too; chains "
+                                                'allowed) plus offset.')
+    offset: Vector3 = Field((0.0, 0.0, 0.0), description='m, with relative_to only.')
+    position: Vector3 = Field(None, description='Absolute position [x, y, z] (m).')
+    quaternion: Orientation | None = Field(
+        None, description="'initial' (own initial orientation, what a relative member gets "
+        "when none is given) or [w, x, y, z]; absolute members default to identity ('ee': "
+        'cell.EE_DOWN_QUATERNION).')
+
+    @model_validator(mode='after')
+    def _one_kind(self):
+        given = self.model_fields_set
+        kinds = [k for k in ('anchor', 'relative_to', 'position') if k in given]
+        if len(kinds) != 1:
+            raise _problem(f'give exactly one of anchor, relative_to, position (got {kinds})')
+        if self.anchor is not None and ({'quaternion', 'offset'} & given):
+            raise _problem('an anchored member takes neither offset nor quaternion')
+        if self.position is not None and 'offset' in given:
+            raise _problem('offset needs relative_to', 'offset')
+        return self
+
+    def spec(self, member_id: str) -> 'MemberSpec':
+        return MemberSpec(id=member_id, anchor=self.anchor, relative_to=self.relative_to,
+                          offset=self.offset, position=self.position,
+                          quaternion=self.quaternion)
+
+
+class TargetModel(_Schema):
+    """The Objects Target Configuration (OTC, equation (2)): K >= 2 members; their order
+    is the K order, with the reference moved first."""
+
+    reference: Name
+    members: Annotated[dict[str, MemberModel], BeforeValidator(_string_keys)] = Field(
+        description="Object ids (or 'ee') to their target poses.")
+
+    @model_validator(mode='after')
+    def _reference_and_chains(self):
+        members = self.members
+        for mid, m in members.items():
+            if m.relative_to == mid:
+                raise _problem('a member cannot be relative to itself',
+                               'members', mid, 'relative_to')
+        if self.reference not in members:
+            raise _problem(f'{_show(self.reference)} is not one of the members '
+                           f'{_show(list(members))}', 'reference')
+        if len(members) < 2:
+            raise _problem('need the reference and at least one more member', 'members')
+        # relative_to chains must end in an anchor, an absolute member or a non-member.
+        for mid in members:
+            seen, cur = [mid], members[mid]
+            while cur.relative_to is not None and cur.relative_to in members:
+                if cur.relative_to in seen:
+                    raise _problem(f'cycle {" -> ".join(seen + [cur.relative_to])}',
+                                   'members', mid, 'relative_to')
+                seen.append(cur.relative_to)
+                cur = members[cur.relative_to]
+        return self
+
+
+class LinearRewardModel(_Schema):
+    """The linear baseline of section V.C."""
+
+    step: Number
+    success: Number
+
+
+class RewardModel(_Schema):
+    r_final: Number = Field(description='OCM reward when the OTC matches the OCC.')
+    invalid_action_penalty: Number = Field(description='Added on a refused action (pick while '
+                                                       'closed, place while open, ...).')
+    execution_failure_penalty: Number = Field(description='Added when a skill fails (the '
+                                                          'episode ends).')
+    linear: LinearRewardModel
+
+
+class SuccessModel(_Schema):
+    position_tolerance: Positive = Field(description='m, on every position error of the '
+                                                     'configuration vector.')
+    orientation_tolerance: Positive = Field(description='On every quaternion error of the '
+                                                        'configuration vector.')
+
+
+class TaskFile(_Schema):
+    """An ocm task file (YAML): objects, their random placement, the OTC, rewards."""
+
+    model_config = ConfigDict(title='ocm task file')
+
+    name: Name
+    description: Text = ''
+    objects: Annotated[list[ObjectModel], _object_list(empty_ok=False), Field(min_length=1)] = \
+        Field(description='The task objects, in scene order.')
+    distractors: Annotated[list[ObjectModel], _object_list(empty_ok=True)] = Field(
+        [], description='Blocks in the way ("environmental interference"), after the objects.')
+    placement: PlacementModel
+    target: TargetModel
+    reward: RewardModel
+    success: SuccessModel
+    max_steps: Annotated[Integer, Field(gt=0)] = Field(description='Episode length (truncation).')
+    terminate_on_success: Flag = Field(True, description='false: keep earning r_final while '
+                                                         'matched, until max_steps.')
+
+    @model_validator(mode='after')
+    def _ids_placement_and_members(self):
+        n = len(self.objects)
+        ids = [o.id for o in self.objects + self.distractors]
+        for i, oid in enumerate(ids):
+            if oid in ids[:i]:
+                where = ('objects', i) if i < n else ('distractors', i - n)
+                raise _problem(f'duplicate object id {_show(oid)}', *where, 'id')
+        self._check_placement()
+        for mid, m in self.target.members.items():
+            if mid not in ids and mid != EE_ID:
+                raise _problem(f'unknown object id {_show(mid)} (known: {sorted(ids)} and '
+                               f'{EE_ID!r})', 'target', 'members', mid)
+            if m.relative_to is not None and m.relative_to not in ids + [EE_ID]:
+                raise _problem(f'unknown object id {_show(m.relative_to)} (known: '
+                               f'{sorted(ids)})', 'target', 'members', mid, 'relative_to')
+        return self
+
+    def _check_placement(self):
+        p = self.placement
+        x, y, sep = p.x, p.y, p.min_separation
+        widest = max((o.spec() for o in self.objects + self.distractors),
+                     key=lambda o: o.footprint_radius)
+        if sep < 2.0 * widest.footprint_radius:
+            raise _problem(f'{sep} m lets objects overlap: {widest.id!r} needs '
+                           f'{2.0 * widest.footprint_radius:.4f} m (twice its footprint '
+                           'radius)', 'placement', 'min_separation')
+        margin = widest.footprint_radius
+        if (x[0] - margin < cell.TABLE_X[0] or x[1] + margin > cell.TABLE_X[1]
+                or y[0] - margin < cell.TABLE_Y[0] or y[1] + margin > cell.TABLE_Y[1]):
+            raise _problem(f'region x={list(x)} y={list(y)} (plus the footprint) is not on '
+                           f'the table x={list(cell.TABLE_X)} y={list(cell.TABLE_Y)}',
+                           'placement')
+        # The whole rectangle must lie in the reach annulus of the UR5.
+        farthest = max(math.hypot(cx, cy) for cx in x for cy in y)
+        nearest = math.hypot(min(max(0.0, x[0]), x[1]), min(max(0.0, y[0]), y[1]))
+        if farthest > cell.REACH_RADIUS_MAX:
+            raise _problem(f'region x={list(x)} y={list(y)} leaves the UR5 reach: a corner '
+                           f'is {farthest:.3f} m from the base (max {cell.REACH_RADIUS_MAX} '
+                           'm)', 'placement')
+        if nearest < cell.REACH_RADIUS_MIN:
+            raise _problem(f'region x={list(x)} y={list(y)} comes {nearest:.3f} m close to '
+                           f'the base (min reach {cell.REACH_RADIUS_MIN} m)', 'placement')
+
+    def to_task(self, source: str) -> Task:
+        t = self.target
+        order = [t.reference] + [m for m in t.members if m != t.reference]
+        return Task(
+            name=self.name, description=self.description,
+            objects=tuple(o.spec() for o in self.objects),
+            distractors=tuple(o.spec() for o in self.distractors),
+            placement=self.placement.spec(), reference=t.reference,
+            members=tuple(t.members[m].spec(m) for m in order),
+            r_final=self.reward.r_final,
+            invalid_action_penalty=self.reward.invalid_action_penalty,
+            execution_failure_penalty=self.reward.execution_failure_penalty,
+            linear_step_reward=self.reward.linear.step,
+            linear_success_reward=self.reward.linear.success,
+            position_tolerance=self.success.position_tolerance,
+            orientation_tolerance=self.success.orientation_tolerance,
+            max_steps=self.max_steps, terminate_on_success=self.terminate_on_success,
+            source=str(source))
+
+
+def task_json_schema() -> dict:
+    """The JSON Schema (draft 2020-12) of task files, from :class:`TaskFile`.
+
+    It states the fields, types, bounds and defaults; the rules between fields (known
+    ids, no relative_to cycles, a placement on the table and within reach, ...) are
+    checked by :func:`task_from_dict` only.
+    """
+    schema = TaskFile.model_json_schema()
+    return {'$schema': 'https://json-schema.org/draft/2020-12/schema', **schema}
+
+
+# -- validation errors: pydantic's error list -> one TaskValidationError ---------------------
+
+def _field_path(loc) -> str:
+    """('objects', 0, 'rgba', 2) -> 'objects[0].rgba[2]'; () -> '<file>'."""
+    path, previous = '', None
+    for part in loc:
+        if previous == 'quaternion' and part in _UNION_TAGS:
+            continue
+        previous = part
+        path += f'[{part}]' if isinstance(part, int) else f'.{part}' if path else str(part)
+    return path or '<file>'
+
+
+def _bound(value) -> str:
+    return f'{value:g}' if isinstance(value, float) else str(value)
+
+
+def _reason(error: dict) -> str:
+    """One line for a pydantic error, in the words of the rest of ocm."""
+    kind, value, ctx = error['type'], error.get('input'), error.get('ctx') or {}
+    got = f'{type(value).__name__} {_show(value)}'
+    if isinstance(ctx.get('error'), _ProblemError):
+        return ctx['error'].message
+    simple = {
+        'missing': 'missing required field',
+        'int_type': f'expected an integer, got {got}',
+        'float_type': f'expected a number, got {got}',
+        'finite_number': f'expected a finite number, got {_show(value)}',
+        'bool_type': f'expected true or false, got {_show(value)}',
+        'string_type': f'expected a string, got {got}',
+        'dict_type': f'expected a mapping, got {type(value).__name__}',
+        'extra_forbidden': 'unknown field',
+    }
+    if kind in simple:
+        return simple[kind]
+    for bound, word in (('gt', '>'), ('ge', '>='), ('lt', '<'), ('le', '<=')):
+        if bound in ctx and kind.startswith(('greater', 'less')):
+            return f'must be {word} {_bound(ctx[bound])}, got {_show(value)}'
+    if kind == 'literal_error':
+        return f'expected {ctx.get("expected")}, got {_show(value)}'
+    return f'{error["msg"]} (got {got})'
+
+
+def _validation_error(err: ValidationError, source) -> TaskValidationError:
+    # The first problem, like a compiler's first error: the rest often follow from it.
+    first = err.errors(include_url=False)[0]
+    problem = (first.get('ctx') or {}).get('error')
+    at = problem.at if isinstance(problem, _ProblemError) else ()
+    return TaskValidationError(source, _field_path((*first['loc'], *at)), _reason(first))
+
+
+def task_from_dict(data, source=MEMORY_SOURCE) -> Task:
+    """Validate a parsed task file against :class:`TaskFile` and build the Task."""
+    try:
+        task = TaskFile.model_validate(data).to_task(source)
+    except ValidationError as err:
+        raise _validation_error(err, source) from None
     # Feasibility: the sampler must be able to place everything.
     try:
         task.sample_initial_scene(np.random.default_rng(0))
     except RuntimeError:
-        chk.fail('placement', f'cannot place {task.n_objects} objects {placement.min_separation}'
-                              f' m apart in x={list(placement.x)} y={list(placement.y)} '
-                              'within reach (region too small)')
+        p = task.placement
+        raise TaskValidationError(source, 'placement',
+                                  f'cannot place {task.n_objects} objects {p.min_separation}'
+                                  f' m apart in x={list(p.x)} y={list(p.y)} within reach '
+                                  '(region too small)') from None
     return task
+
+
+def main(argv=None) -> int:
+    """``python -m ocm_core.task --schema``: print the JSON Schema of task files;
+    ``python -m ocm_core.task FILE...``: validate task files (one line per problem)."""
+    import argparse
+    import json
+    import sys
+
+    parser = argparse.ArgumentParser(prog='python -m ocm_core.task', description=main.__doc__)
+    parser.add_argument('--schema', action='store_true', help='print the JSON Schema')
+    parser.add_argument('tasks', nargs='*', help="task names ('b') or .yaml files to check")
+    args = parser.parse_args(argv)
+    if args.schema:
+        print(json.dumps(task_json_schema(), indent=2))
+    failed = 0
+    for name in args.tasks:
+        try:
+            task = load_task(name)
+        except (TaskValidationError, TaskPathError) as err:
+            print(err, file=sys.stderr)
+            failed += 1
+        else:
+            print(f'{task.source}: ok ({task.name}, {task.n_objects} objects)')
+    if not args.schema and not args.tasks:
+        parser.print_usage(sys.stderr)
+        return 2
+    return 1 if failed else 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -30,9 +30,3 @@ def quat_angle_wxyz(a, b) -> float:
     d = abs(float(np.dot(np.asarray(a, float), np.asarray(b, float))))
     d /= float(np.linalg.norm(a) * np.linalg.norm(b))
     return 2.0 * float(np.arccos(min(1.0, d)))
-
-
-def yaw_of_wxyz(q) -> float:
-    """Yaw (rad, about world z) of a quaternion (w, x, y, z)."""
-    w, x, y, z = (float(v) for v in q)
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))

@@ -17,9 +17,6 @@ TASKS = ('a', 'b', 'c', 'd')
 REWARDS = ('ocm', 'linear')
 """Reward functions compared in section V.C."""
 
-OURS = ('mappo', 'ppo', 'a3c')
-"""Our learners (ocm_learner.train)."""
-
 PEERS = ('sb3_ppo', 'sb3_maskppo')
 """stable-baselines3 PPO and sb3-contrib MaskablePPO on the flat action (``--peers``)."""
 

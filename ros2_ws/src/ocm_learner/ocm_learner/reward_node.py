@@ -38,6 +38,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from ocm_core.backend import scene_in_task_order
+from ocm_core.fields import doc_field
 from ocm_core.limits import check_name, clip_text, MAX_ERROR_CHARS, MAX_TASK_YAML_BYTES
 from ocm_core.markov import at_rest
 from ocm_core.reward import make_reward_fn
@@ -51,7 +53,7 @@ from ocm_core.task import (
 from ocm_interfaces.msg import SceneState
 from ocm_interfaces.srv import ComputeReward, SetTask
 from ocm_ros.msg_conversions import msg_to_scene, SceneConversionError
-from ocm_ros.node_config import declare_config, doc_field, guarded, shutdown_context
+from ocm_ros.node_config import declare_config, guarded, shutdown_context
 from ocm_ros.qos import LATCHED_STATE_QOS
 
 #: Reward functions the node offers.
@@ -227,18 +229,10 @@ class RewardNode(Node):
     @staticmethod
     def _task_scene(task, scene):
         """Scene in the task's object order; every task object must be present."""
-        missing = [i for i in task.object_ids if i not in scene.object_ids]
-        extra = [i for i in scene.object_ids if i not in task.object_ids]
-        if missing or extra:
-            raise UnknownObjectError(
-                f'unknown object ids {clip_text(extra, 200)} / missing objects '
-                f'{clip_text(missing, 200)} for task {clip_text(task.name)} (objects '
-                f'{clip_text(list(task.object_ids), 400)})')
-        order = [scene.object_ids.index(i) for i in task.object_ids]
-        held = None if scene.held is None else order.index(scene.held)
-        return task.make_scene(scene.positions[order], scene.quaternions[order],
-                               scene.ee_position, scene.ee_quaternion,
-                               scene.gripper_closed, held)
+        try:
+            return scene_in_task_order(task, scene)
+        except ValueError as err:
+            raise UnknownObjectError(str(err)) from None
 
     def _fail(self, response, code: int, message: str):
         message = _clip(message)

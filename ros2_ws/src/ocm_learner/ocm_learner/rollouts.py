@@ -23,16 +23,16 @@ def run_plan(env, plan, seed=None, options=None) -> dict:
 
 def plan_return(task, reward='ocm', seeds=(0,)) -> float:
     """Mean return of the optimal plan in the abstract env over the given seeds."""
-    from ocm_learner.envs import AbstractManipulationEnv
-    env = AbstractManipulationEnv(task, reward=reward)
+    from ocm_learner.envs import ManipulationEnv
+    env = ManipulationEnv(task, reward=reward)
     return float(np.mean([run_plan(env, optimal_plan(env.task), seed=s)['return']
                           for s in seeds]))
 
 
 def random_policy_return(task, reward='ocm', episodes=10, seed=0) -> float:
     """Mean return of the uniform random policy (paper setting: no masks)."""
-    from ocm_learner.envs import AbstractManipulationEnv
-    env = AbstractManipulationEnv(task, reward=reward)
+    from ocm_learner.envs import ManipulationEnv
+    env = ManipulationEnv(task, reward=reward)
     env.action_space.seed(seed)
     returns = []
     for e in range(episodes):

@@ -257,14 +257,12 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
 
                 status = runner.run(stop, lambda r: _save(logger, latest, payload('running')))
             else:
-                from .algos.mappo import MAPPO
                 from .algos.onpolicy import OnPolicyRunner
-                from .algos.ppo import PPO
 
                 vec = _make_vec_env(task, config.num_envs, int(seed), reward, flat,
                                     config.backend)
                 obs_dim, n_objects = _space_sizes(vec)
-                learner = (PPO if flat else MAPPO)(obs_dim, n_objects, config)
+                learner = make_learner(algo, obs_dim, n_objects, config)
                 runner = OnPolicyRunner(learner, vec, config, logger, int(seed),
                                         config.total_episodes, config.total_timesteps,
                                         bar.on_episode)
@@ -360,17 +358,32 @@ def _resolve_checkpoint(path) -> Path:
     return path
 
 
+def make_learner(algo: str, obs_dim: int, n_objects: int, config):
+    """The on-policy learner of `algo`: 'mappo' = MAPPO (PPO with the factored actor),
+    'ppo' = PPO with the flat actor over all S * N (skill, object) pairs."""
+    from .algos.mappo import MAPPO
+    from .algos.networks import make_actor
+    from .algos.ppo import PPO
+
+    if algo == 'mappo':
+        return MAPPO(obs_dim, n_objects, config)
+    if algo == 'ppo':
+        return PPO(make_actor(False, obs_dim, n_objects, tuple(config.hidden_sizes),
+                              config.activation), config)
+    raise ConfigError(f'{algo!r} is not an on-policy PPO learner')
+
+
 def load_policy(checkpoint):
-    """(actor module, checkpoint dict) of a checkpoint file or run folder."""
-    from .algos.networks import FactoredActor, FlatActor, NUM_SKILLS
+    """(actor module, checkpoint dict) of a checkpoint file or run folder.
+
+    The actor is the one `algo` trains: factored for 'mappo', flat for 'ppo' and 'a3c'.
+    """
+    from .algos.networks import make_actor
 
     ckpt = load_checkpoint(_resolve_checkpoint(checkpoint))
     cfg = ckpt['config']
-    hidden, act = tuple(cfg['hidden_sizes']), cfg['activation']
-    if ckpt['algo'] == 'mappo':
-        actor = FactoredActor(ckpt['obs_dim'], ckpt['n_objects'], hidden, act)
-    else:
-        actor = FlatActor(ckpt['obs_dim'], NUM_SKILLS * ckpt['n_objects'], hidden, act)
+    actor = make_actor(ckpt['algo'] == 'mappo', ckpt['obs_dim'], ckpt['n_objects'],
+                       tuple(cfg['hidden_sizes']), cfg['activation'])
     actor.load_state_dict(ckpt['learner']['actor'])
     actor.eval()
     return actor, ckpt

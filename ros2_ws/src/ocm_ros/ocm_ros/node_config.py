@@ -13,25 +13,11 @@ import dataclasses
 import functools
 import math
 import traceback
-from typing import Any, Sequence, TypeVar
+from typing import Any, TypeVar
 
 from ocm_core.limits import clip_text
 
 T = TypeVar('T')
-
-
-def doc_field(default: Any, doc: str, *, low: float | None = None,
-              high: float | None = None, choices: Sequence[Any] | None = None,
-              read_only: bool = False) -> Any:
-    """A dataclass field with a default, a description and optional constraints.
-
-    ``low`` / ``high`` bound a number (inclusive; ROS ranges in the descriptor),
-    ``choices`` lists the accepted values, ``read_only`` refuses run-time changes (for
-    values the node only reads at start, such as the task or the backend).
-    """
-    return dataclasses.field(default=default, metadata={
-        'doc': doc, 'low': low, 'high': high,
-        'choices': None if choices is None else tuple(choices), 'read_only': read_only})
 
 
 def check_value(field: dataclasses.Field, value: Any) -> str | None:

@@ -12,6 +12,7 @@ import enum
 
 import numpy as np
 
+from ocm_core.backend import CancelFlag
 from ocm_skills.trajectory import JointTrajectory
 
 
@@ -36,30 +37,6 @@ class ExecutionResult:
     def ok(self) -> bool:
         """True when the trajectory was completed."""
         return self.status is ExecutionStatus.DONE
-
-
-class CancelFlag:
-    """Cooperative cancellation: the owner raises it, the skill checks it between phases.
-
-    Plain attribute, no lock: setting a bool is atomic in CPython, and the skill core only
-    reads it.
-    """
-
-    def __init__(self):
-        self._set = False
-
-    def cancel(self) -> None:
-        """Ask the running skill to stop at the next check."""
-        self._set = True
-
-    def clear(self) -> None:
-        """Re-arm the flag."""
-        self._set = False
-
-    @property
-    def is_set(self) -> bool:
-        """True once `cancel` was called."""
-        return self._set
 
 
 class ArmInterface(ABC):

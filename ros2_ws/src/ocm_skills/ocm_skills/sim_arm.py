@@ -2,8 +2,9 @@
 
 import numpy as np
 
+from ocm_core.backend import CancelFlag
 from ocm_sim.world import World
-from ocm_skills.arm_interface import ArmInterface, CancelFlag, ExecutionResult, ExecutionStatus
+from ocm_skills.arm_interface import ArmInterface, ExecutionResult, ExecutionStatus
 from ocm_skills.trajectory import JointTrajectory
 
 

@@ -11,6 +11,10 @@ Interfaces (names relative to the node's namespace):
   every reset and skill, latched for late subscribers. Every scene carries the
   ``world_id`` of this start of the node (a UUID) and the reset counter ``episode``.
 
+The skills run on a `ocm_core.backend.SkillBackend` named by the ``backend`` parameter
+(entry points ``ocm.skill_backends``: abstract, physics); a reset places the objects by
+the task's sampler from the ResetWorld seed and hands that scene to the backend.
+
 One goal at a time on one arm: a lock guards the backend. A request that finds the arm
 busy is accepted and answered at once with error code BUSY: an action goal ends ABORTED
 with a BUSY result (a result says why, a bare rejection would not). Bad requests (unknown
@@ -51,6 +55,7 @@ import time
 import traceback
 import uuid
 
+import numpy as np
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -60,6 +65,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from ocm_core.backend import CancelFlag, make_backend, SkillResult, validate_request
+from ocm_core.fields import doc_field
 from ocm_core.limits import (
     clip_text,
     MAX_ECHO_CHARS,
@@ -76,15 +83,14 @@ from ocm_interfaces.srv import ResetWorld, RunSkill
 from ocm_ros.msg_conversions import scene_to_msg
 from ocm_ros.node_config import (
     declare_config,
-    doc_field,
     error_response,
     guarded,
     serialisation_error,
     shutdown_context,
 )
-from ocm_skills.arm_interface import CancelFlag
-from ocm_skills.backends import BACKENDS, make_backend, validate_request
-from ocm_skills.skills import SkillResult
+
+#: Backends of the ``backend`` parameter (entry points of ``ocm.skill_backends``).
+BACKENDS = ('abstract', 'physics')
 
 #: Latched state: late subscribers get the last scene.
 LATCHED_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -132,6 +138,9 @@ class SkillServerConfig:
     pose_noise_std: float = doc_field(
         0.0, 'Std (m) of Gaussian noise on perceived poses (physics backend).', low=0.0,
         high=MAX_POSE_NOISE_STD_M, read_only=True)
+    real_time_factor: float = doc_field(
+        0.0, 'Pace the physics to the wall clock (physics backend): 1 = real time, '
+        '0 = as fast as the CPU allows.', low=0.0, high=100.0, read_only=True)
     frame_id: str = doc_field('base_link', 'Frame of the published poses (a ROS frame name).',
                               read_only=True)
     result_timeout_s: float = doc_field(
@@ -201,7 +210,7 @@ class GoalCancel(CancelFlag):
 
 
 class SkillServerNode(Node):
-    """Thin ROS wrapper around an ocm_skills backend.
+    """Thin ROS wrapper around a skill backend (`ocm_core.backend.SkillBackend`).
 
     ``node_kwargs`` go to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...).
     """
@@ -212,7 +221,8 @@ class SkillServerNode(Node):
         reason = check_frame_id(self.config.frame_id)
         if reason is not None:
             raise ValueError(reason)
-        kwargs = ({'pose_noise_std': self.config.pose_noise_std}
+        kwargs = ({'pose_noise_std': self.config.pose_noise_std,
+                   'real_time_factor': self.config.real_time_factor}
                   if self.config.backend == 'physics' else {})
         self.backend = make_backend(self.config.backend, self.config.task, **kwargs)
         task = self.backend.task
@@ -237,7 +247,7 @@ class SkillServerNode(Node):
         self._seed = int(self.config.seed)
         self._episode = 0  # world resets so far; SceneState.episode
         with self._arm_lock:
-            self.backend.reset(self._seed)
+            self._reset_backend(self._seed)
             self._publish_scene()
         self.get_logger().info(f'skill server ready: task {task.name}, '
                                f'{self.config.backend} backend, seed {self._seed}, '
@@ -255,6 +265,12 @@ class SkillServerNode(Node):
             with self._idle:
                 self._in_flight -= 1
                 self._idle.notify_all()
+
+    def _reset_backend(self, seed: int) -> None:
+        """Objects placed anew by the task's sampler from ``seed``, arm home; the seed
+        also seeds the backend's perception noise."""
+        task = self.backend.task
+        self.backend.reset(task.sample_initial_scene(np.random.default_rng(seed)), seed)
 
     def _scene_msg(self):
         return scene_to_msg(self.backend.scene, self._shapes, self._colors,
@@ -329,8 +345,10 @@ class SkillServerNode(Node):
 
     # -- action -------------------------------------------------------------------------
     def _on_goal(self, goal_request) -> GoalResponse:
-        # Accept every goal: a busy arm is answered with a BUSY result (with a code and a
-        # message) rather than a bare rejection.
+        # Accept every goal, busy arm or not: the execute callback answers a goal that
+        # finds the arm taken with a BUSY result (ABORTED, with a code and a message),
+        # which a bare rejection could not carry. Deciding here would not spare that
+        # path: the arm may be taken between acceptance and execution.
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, _goal_handle) -> CancelResponse:
@@ -441,7 +459,7 @@ class SkillServerNode(Node):
                 return error_response(response, ResetWorld.Response.FAILED,
                                       'the skill server is shutting down')
             new_seed = self._next_seed() if seed == -1 else seed
-            self.backend.reset(new_seed)
+            self._reset_backend(new_seed)
             self._seed = new_seed
             self._episode = (self._episode + 1) % EPISODE_MODULUS
             self._publish_scene()

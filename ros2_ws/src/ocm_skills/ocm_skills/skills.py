@@ -15,11 +15,11 @@ Motions (all with the tool pointing down, `cell.EE_DOWN_QUATERNION`):
 - transits between hover poses are joint-space moves at the hover height, lifted first /
   lowered last so a carried object never sweeps through a stack.
 
-Preconditions come from `ocm_core.markov.check_preconditions`, the same function the
-abstract environment uses, so both refuse the same actions.
+Requests and preconditions are checked by `ocm_core.markov.check_action`, the function
+the abstract backend uses, so both refuse the same actions with the same messages.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import math
 import time
 from typing import Callable
@@ -27,10 +27,10 @@ from typing import Callable
 import numpy as np
 
 from ocm_core import cell
-from ocm_core.limits import clip_text
-from ocm_core.markov import check_preconditions, fits_into, Outcome, SKILLS
+from ocm_core.backend import CancelFlag, SkillResult
+from ocm_core.markov import check_action, fits_into, hover_position, Outcome, place_position
 from ocm_sim import ur5_description as ur5
-from ocm_skills.arm_interface import ArmInterface, CancelFlag, ExecutionStatus
+from ocm_skills.arm_interface import ArmInterface, ExecutionStatus
 from ocm_skills.ik import IKSolver
 from ocm_skills.trajectory import time_path
 
@@ -45,28 +45,6 @@ PHASES = {
 }
 
 FeedbackFn = Callable[[str, float], None]
-
-
-def precondition_message(pre: Outcome, skill: str, object_id: str, scene) -> str:
-    """Why a precondition refused ``skill(object_id)``, naming the skill that was asked.
-
-    ``object_id`` is an id of ``scene`` (already checked), so it is short.
-    """
-    held = None if scene.held is None else scene.object_ids[scene.held]
-    what = f'{skill}({object_id})'
-    if pre == Outcome.PICK_WHILE_HOLDING:
-        return f'{what}: the gripper already holds {held}'
-    if pre == Outcome.PLACE_WHILE_EMPTY:
-        return f'{what}: the gripper holds nothing'
-    if pre == Outcome.OBJECT_BLOCKED:
-        return f'{what}: something rests on or in it'
-    if pre == Outcome.TARGET_OCCUPIED:
-        if object_id == held:
-            return f'{what}: {object_id} is the held object'
-        return f'{what}: something rests on or in the target'
-    if pre == Outcome.UNREACHABLE:
-        return f'{what}: the hover pose is outside the reach'
-    return f'{what}: {pre.name}'
 
 
 @dataclass
@@ -84,24 +62,6 @@ class SkillConfig:
     place_clearance: float = 0.003  # m above the rest pose where the object is let go
     time_budget: float = 30.0  # robot seconds per skill before TIMEOUT
     vertical_tolerance: float = 0.01  # m: smaller height changes need no lift/lower
-
-
-@dataclass
-class SkillResult:
-    """What a skill reports (the ExecuteSkill action's result)."""
-
-    skill: str
-    object_id: str | None
-    outcome: Outcome
-    message: str
-    duration: float  # robot (simulated) seconds
-    wall_time: float = 0.0  # seconds of computer time
-    phases: list = field(default_factory=list)
-
-    @property
-    def success(self) -> bool:
-        """True for Outcome.SUCCESS."""
-        return self.outcome == Outcome.SUCCESS
 
 
 class _AbortError(Exception):
@@ -154,22 +114,9 @@ class SkillExecutor:
                            time.perf_counter() - wall0, list(self._phases))
 
     def _dispatch(self, skill, object_id, scene):
-        if skill not in SKILLS:
-            return Outcome.UNKNOWN_SKILL, (f'unknown skill {clip_text(skill)} '
-                                           f'(known: {list(SKILLS)})')
-        if not (np.all(np.isfinite(scene.positions)) and np.all(np.isfinite(scene.quaternions))
-                and np.all(np.isfinite(scene.ee_position))):
-            return Outcome.INVALID_REQUEST, 'scene contains NaN or inf'
-        k = SKILLS.index(skill)
-        obj = 0
-        if skill != 'arm_init':
-            if object_id not in scene.object_ids:
-                return Outcome.UNKNOWN_OBJECT, (f'unknown object {clip_text(object_id)} '
-                                                f'(known: {list(scene.object_ids)})')
-            obj = scene.object_ids.index(object_id)
-        pre = check_preconditions(scene, k, obj)
-        if pre != Outcome.SUCCESS:
-            return pre, precondition_message(pre, skill, object_id, scene)
+        outcome, message, _k, obj = check_action(scene, skill, object_id)
+        if outcome != Outcome.SUCCESS:
+            return outcome, message
         return getattr(self, f'_{skill}')(scene, obj)
 
     def _phase(self, name: str) -> None:
@@ -223,10 +170,10 @@ class SkillExecutor:
         tid, hid = scene.object_ids[tgt], scene.object_ids[held]
         into = fits_into(scene, held, tgt)
         h = scene.height(held)
-        rest_z = (scene.bottom(tgt) if into else scene.top(tgt)) + 0.5 * h
+        rest = place_position(scene, tgt)
+        rest_z = rest[2]
         # Keep the grasp offset the cup actually has (ee - centre of the held object).
         offset = scene.ee_position - scene.positions[held]
-        rest = np.array([scene.positions[tgt, 0], scene.positions[tgt, 1], rest_z])
         pose1 = self._hover(scene, tgt)
         pose1[:2] = rest[:2] + offset[:2]
         release = rest + offset + np.array([0.0, 0.0, self.config.place_clearance])
@@ -247,9 +194,8 @@ class SkillExecutor:
 
     # --- helpers --------------------------------------------------------------------------
     def _hover(self, scene, obj) -> np.ndarray:
-        held_h = 0.0 if scene.held is None else scene.height(scene.held)
-        return np.array([scene.positions[obj, 0], scene.positions[obj, 1],
-                         scene.top(obj) + self.config.hover_height + held_h])
+        """The model's hover pose (markov.hover_position) at the configured height."""
+        return hover_position(scene, obj, self.config.hover_height)
 
     @staticmethod
     def _require_reachable(position, what) -> None:
@@ -302,8 +248,10 @@ class SkillExecutor:
             raise _AbortError(Outcome.CANCELED, f'canceled during {what}')
         if res.status is ExecutionStatus.TIMEOUT:
             raise _AbortError(Outcome.TIMEOUT, f'time budget exhausted during {what}')
-        raise _AbortError(Outcome.TIMEOUT, f'{what}: arm did not reach the goal '
-                                      f'(error {res.final_error:.4f} rad)')
+        # Stopped short of the goal without contact being allowed (arm blocked, a joint
+        # that cannot follow): the pose was not reached, whatever the time left.
+        raise _AbortError(Outcome.UNREACHABLE, f'{what}: arm did not reach the goal '
+                                               f'(error {res.final_error:.4f} rad)')
 
     def _line(self, goal, what, fail_on_abort: bool = True, guarded: bool = False) -> None:
         """Straight TCP segment from the current pose to `goal` (`guarded`: contact may

@@ -25,8 +25,8 @@ from torch import multiprocessing as mp
 from torch import nn
 
 from .buffer import compute_advantages
-from .mappo import explained_variance
 from .networks import Critic, FlatActor, NUM_SKILLS
+from .ppo import explained_variance
 
 
 class ActorCritic(nn.Module):

@@ -1,20 +1,22 @@
 """One dataclass config per learner (MAPPO, PPO, A3C).
 
-Every field carries a docstring (the string literal under it); `describe(cls)` returns
-them for `--set` help and docs. The defaults are the paper's algorithm (section IV,
-Algorithm 1): Monte-Carlo advantages (`advantage='paper_mc'`, eq. 11), the clipped
-objective (13)-(14), M actor epochs then B critic epochs, no action masking; plus the
-usual PPO hygiene (Adam, minibatches, advantage normalisation, gradient clipping, an
-entropy bonus) which the paper does not specify. The refinements
-(`advantage='gae'`, `mask_actions=True`, `clip_vloss=True`, `anneal_lr=True`) are
-opt-in so the paper's setting stays reproducible.
+Every field is an `ocm_core.fields.doc_field`: its description (and, where it applies,
+its accepted choices) is in the field's metadata, read the same way as the ROS node
+configs; `describe(cls)` returns the descriptions for `--set` help and docs.
+
+The defaults are the paper's algorithm (section IV, Algorithm 1): Monte-Carlo advantages
+(`advantage='paper_mc'`, eq. 11), the clipped objective (13)-(14), M actor epochs then B
+critic epochs, no action masking; plus the usual PPO hygiene (Adam, minibatches,
+advantage normalisation, gradient clipping, an entropy bonus) which the paper does not
+specify. The refinements (`advantage='gae'`, `mask_actions=True`, `clip_vloss=True`,
+`anneal_lr=True`) are opt-in so the paper's setting stays reproducible.
 """
 
-import ast
 import dataclasses
 from dataclasses import dataclass
-import inspect
 import typing
+
+from ocm_core.fields import doc_field, field_docs
 
 # Episode budgets of the paper (section V.C): task b 900, c 5000, d 10000; task a 300
 # MAPPO / 450 PPO / 650 A3C. Used when neither `episodes` nor `total_episodes` is given.
@@ -39,59 +41,56 @@ def paper_episodes(task: str, algo: str) -> int:
 class MAPPOConfig:
     """Manipulation-set PPO (the paper's MAPPO): factored (skill, object) actor."""
 
-    learning_rate: float = 1e-3
-    """Adam step size of the actor."""
-    critic_learning_rate: float | None = None
-    """Adam step size of the critic; None means the same as `learning_rate`."""
-    anneal_lr: bool = False
-    """Refinement: decay both step sizes linearly to 0 over the episode budget."""
-    gamma: float = 0.99
-    """Discount factor of the returns."""
-    advantage: str = 'paper_mc'
-    """'paper_mc': A_t = discounted return - V(s_t) (eq. 11); 'gae': GAE(gamma, lambda)."""
-    gae_lambda: float = 0.95
-    """GAE lambda (only with advantage='gae'; lambda=1 equals 'paper_mc')."""
-    num_envs: int = 4
-    """Parallel environments of the vector env used for rollouts."""
-    num_steps: int = 32
-    """Steps per environment per rollout (T of Algorithm 1 is num_envs * num_steps)."""
-    update_epochs: int = 4
-    """M of Algorithm 1: actor epochs over each rollout."""
-    critic_epochs: int = 4
-    """B of Algorithm 1: critic epochs over each rollout (a separate loop after the actor)."""
-    num_minibatches: int = 4
-    """Minibatches per epoch (1 = full-batch gradient as in the paper's sums)."""
-    clip_coef: float = 0.2
-    """epsilon of the clipped surrogate (eq. 13)."""
-    norm_adv: bool = True
-    """Normalise advantages per minibatch (zero mean, unit std)."""
-    ent_coef: float = 0.05
-    """Entropy bonus coefficient of the actor loss (0 = the literal eq. 13; 0.01 let task b
-    collapse onto `move` for 1 seed in 3)."""
-    vf_coef: float = 0.5
-    """Scale of the critic loss 0.5 * (G - V)^2."""
-    clip_vloss: bool = False
-    """Refinement: clip the value update around the rollout values (PPO2 style)."""
-    max_grad_norm: float = 0.5
-    """Global gradient-norm clip per network (<= 0 disables)."""
-    target_kl: float | None = None
-    """Stop the actor epochs early when approx_kl exceeds this (None = never)."""
-    mask_actions: bool = False
-    """Refinement: mask invalid (skill, object) pairs with the env's info['action_mask']."""
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    """Hidden layer widths of the actor torso and of the critic."""
-    activation: str = 'tanh'
-    """Hidden activation: 'tanh' or 'relu'."""
-    total_episodes: int | None = None
-    """Episode budget; None = the paper's budget for the task (see PAPER_EPISODES)."""
-    total_timesteps: int | None = None
-    """Optional extra budget in environment steps (stop at whichever comes first)."""
-    checkpoint_interval: int = 10
-    """Write checkpoints/latest.pt every this many updates (and at the end / on Ctrl-C)."""
-    torch_threads: int = 1
-    """torch.set_num_threads for the run (the machines are shared)."""
-    backend: str = 'abstract'
-    """Training environment: 'abstract' (virtual env) or 'physics'."""
+    learning_rate: float = doc_field(1e-3, 'Adam step size of the actor.')
+    critic_learning_rate: float | None = doc_field(
+        None, 'Adam step size of the critic; None means the same as `learning_rate`.')
+    anneal_lr: bool = doc_field(
+        False, 'Refinement: decay both step sizes linearly to 0 over the episode budget.')
+    gamma: float = doc_field(0.99, 'Discount factor of the returns.')
+    advantage: str = doc_field(
+        'paper_mc',
+        "'paper_mc': A_t = discounted return - V(s_t) (eq. 11); 'gae': GAE(gamma, lambda).",
+        choices=('paper_mc', 'gae'))
+    gae_lambda: float = doc_field(
+        0.95, "GAE lambda (only with advantage='gae'; lambda=1 equals 'paper_mc').")
+    num_envs: int = doc_field(4, 'Parallel environments of the vector env used for rollouts.')
+    num_steps: int = doc_field(
+        32, 'Steps per environment per rollout (T of Algorithm 1 is num_envs * num_steps).')
+    update_epochs: int = doc_field(4, 'M of Algorithm 1: actor epochs over each rollout.')
+    critic_epochs: int = doc_field(
+        4, 'B of Algorithm 1: critic epochs over each rollout (a separate loop after the actor).')
+    num_minibatches: int = doc_field(
+        4, "Minibatches per epoch (1 = full-batch gradient as in the paper's sums).")
+    clip_coef: float = doc_field(0.2, 'epsilon of the clipped surrogate (eq. 13).')
+    norm_adv: bool = doc_field(True, 'Normalise advantages per minibatch (zero mean, unit std).')
+    ent_coef: float = doc_field(
+        0.05,
+        'Entropy bonus coefficient of the actor loss (0 = the literal eq. 13; 0.01 let task b '
+        'collapse onto `move` for 1 seed in 3).')
+    vf_coef: float = doc_field(0.5, 'Scale of the critic loss 0.5 * (G - V)^2.')
+    clip_vloss: bool = doc_field(
+        False, 'Refinement: clip the value update around the rollout values (PPO2 style).')
+    max_grad_norm: float = doc_field(0.5, 'Global gradient-norm clip per network (<= 0 disables).')
+    target_kl: float | None = doc_field(
+        None, 'Stop the actor epochs early when approx_kl exceeds this (None = never).')
+    mask_actions: bool = doc_field(
+        False,
+        "Refinement: mask invalid (skill, object) pairs with the env's info['action_mask'].")
+    hidden_sizes: tuple[int, ...] = doc_field(
+        (64, 64), 'Hidden layer widths of the actor torso and of the critic.')
+    activation: str = doc_field(
+        'tanh', "Hidden activation: 'tanh' or 'relu'.", choices=('tanh', 'relu'))
+    total_episodes: int | None = doc_field(
+        None, "Episode budget; None = the paper's budget for the task (see PAPER_EPISODES).")
+    total_timesteps: int | None = doc_field(
+        None, 'Optional extra budget in environment steps (stop at whichever comes first).')
+    checkpoint_interval: int = doc_field(
+        10, 'Write checkpoints/latest.pt every this many updates (and at the end / on Ctrl-C).')
+    torch_threads: int = doc_field(
+        1, 'torch.set_num_threads for the run (the machines are shared).')
+    backend: str = doc_field(
+        'abstract', "Training environment: 'abstract' (virtual env) or 'physics'.",
+        choices=('abstract', 'physics'))
 
 
 @dataclass
@@ -103,58 +102,43 @@ class PPOConfig(MAPPOConfig):
 class A3CConfig:
     """A3C baseline: asynchronous Hogwild workers with n-step returns, flat action."""
 
-    learning_rate: float = 1e-3
-    """Step size of the shared Adam optimiser."""
-    gamma: float = 0.99
-    """Discount factor of the n-step returns."""
-    num_workers: int = 2
-    """Worker processes updating the shared parameters asynchronously."""
-    num_steps: int = 10
-    """n of the n-step returns: steps per worker update (bootstrap with V after n)."""
-    ent_coef: float = 0.01
-    """Entropy bonus coefficient."""
-    vf_coef: float = 0.5
-    """Scale of the critic loss."""
-    max_grad_norm: float = 5.0
-    """Gradient-norm clip of each worker's gradient (<= 0 disables)."""
-    mask_actions: bool = False
-    """Refinement: mask invalid actions with the env's action mask."""
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    """Hidden layer widths of actor and critic."""
-    activation: str = 'tanh'
-    """Hidden activation: 'tanh' or 'relu'."""
-    total_episodes: int | None = None
-    """Episode budget (all workers together); None = the paper's budget."""
-    total_timesteps: int | None = None
-    """Optional budget in environment steps (all workers together)."""
-    log_interval: int = 20
-    """Worker updates averaged into one row of updates.csv."""
-    checkpoint_interval: float = 30.0
-    """Seconds between checkpoints/latest.pt writes (and at the end / on Ctrl-C)."""
-    start_method: str = 'fork'
-    """torch.multiprocessing start method ('fork' is fast on Linux; 'spawn' is safer)."""
-    torch_threads: int = 1
-    """torch threads per process."""
-    backend: str = 'abstract'
-    """Training environment: 'abstract' or 'physics'."""
+    learning_rate: float = doc_field(1e-3, 'Step size of the shared Adam optimiser.')
+    gamma: float = doc_field(0.99, 'Discount factor of the n-step returns.')
+    num_workers: int = doc_field(
+        2, 'Worker processes updating the shared parameters asynchronously.')
+    num_steps: int = doc_field(
+        10, 'n of the n-step returns: steps per worker update (bootstrap with V after n).')
+    ent_coef: float = doc_field(0.01, 'Entropy bonus coefficient.')
+    vf_coef: float = doc_field(0.5, 'Scale of the critic loss.')
+    max_grad_norm: float = doc_field(
+        5.0, "Gradient-norm clip of each worker's gradient (<= 0 disables).")
+    mask_actions: bool = doc_field(
+        False, "Refinement: mask invalid actions with the env's action mask.")
+    hidden_sizes: tuple[int, ...] = doc_field((64, 64), 'Hidden layer widths of actor and critic.')
+    activation: str = doc_field(
+        'tanh', "Hidden activation: 'tanh' or 'relu'.", choices=('tanh', 'relu'))
+    total_episodes: int | None = doc_field(
+        None, "Episode budget (all workers together); None = the paper's budget.")
+    total_timesteps: int | None = doc_field(
+        None, 'Optional budget in environment steps (all workers together).')
+    log_interval: int = doc_field(20, 'Worker updates averaged into one row of updates.csv.')
+    checkpoint_interval: float = doc_field(
+        30.0, 'Seconds between checkpoints/latest.pt writes (and at the end / on Ctrl-C).')
+    start_method: str = doc_field(
+        'fork', "torch.multiprocessing start method ('fork' is fast on Linux; 'spawn' is safer).",
+        choices=('fork', 'spawn', 'forkserver'))
+    torch_threads: int = doc_field(1, 'torch threads per process.')
+    backend: str = doc_field(
+        'abstract', "Training environment: 'abstract' or 'physics'.",
+        choices=('abstract', 'physics'))
 
 
 CONFIGS = {'mappo': MAPPOConfig, 'ppo': PPOConfig, 'a3c': A3CConfig}
 
 
 def describe(cls) -> dict[str, str]:
-    """Field name -> docstring (read from the attribute docstrings in the source)."""
-    docs = {}
-    for klass in reversed(cls.__mro__):
-        if not dataclasses.is_dataclass(klass):
-            continue
-        tree = ast.parse(inspect.getsource(klass))
-        body = tree.body[0].body
-        for node, nxt in zip(body, body[1:]):
-            if (isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr)
-                    and isinstance(nxt.value, ast.Constant)):
-                docs[node.target.id] = inspect.cleandoc(nxt.value.value)
-    return docs
+    """Field name -> description (the `doc_field` metadata), in field order."""
+    return field_docs(cls)
 
 
 def _coerce(name: str, kind, value):
@@ -192,14 +176,6 @@ def _coerce(name: str, kind, value):
     return value
 
 
-_CHOICES = {
-    'advantage': ('paper_mc', 'gae'),
-    'activation': ('tanh', 'relu'),
-    'backend': ('abstract', 'physics'),
-    'start_method': ('fork', 'spawn', 'forkserver'),
-}
-
-
 def make_config(algo: str, overrides: dict | None = None):
     """Build the config of `algo` with `overrides` (name -> value or string) applied.
 
@@ -209,15 +185,16 @@ def make_config(algo: str, overrides: dict | None = None):
         raise ValueError(f'unknown algo {algo!r}; choose one of {sorted(CONFIGS)}')
     cls = CONFIGS[algo]
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
+    fields = {f.name: f for f in dataclasses.fields(cls)}
     values = {}
     for key, value in (overrides or {}).items():
-        if key not in names:
+        if key not in fields:
             raise ValueError(f'unknown config key {key!r} for {algo}; valid keys: '
-                             + ', '.join(names))
+                             + ', '.join(fields))
         values[key] = _coerce(key, hints[key], value)
-        if key in _CHOICES and values[key] not in _CHOICES[key]:
-            raise ValueError(f'{key!r} must be one of {_CHOICES[key]}, got {values[key]!r}')
+        choices = fields[key].metadata.get('choices')
+        if choices is not None and values[key] not in choices:
+            raise ValueError(f'{key!r} must be one of {choices}, got {values[key]!r}')
     return cls(**values)
 
 

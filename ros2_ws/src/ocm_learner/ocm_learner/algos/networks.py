@@ -1,12 +1,16 @@
 """Actor and critic networks and masked categorical helpers.
 
 Shapes: B = batch, D = observation size (7 N + 8), S = 4 skills, N = objects.
-The factored actor (MAPPO) has one torso and two softmax heads, skill (B, S) and object
-(B, N); the joint log-probability log p(skill) + log p(object | skill) forms the PPO
-ratio (eq. 14). The flat actor (PPO, A3C) has one head over S * N actions
-(index = skill * N + object).
+The factored actor (manipulation-set PPO) has one torso and two softmax heads, skill
+(B, S) and object (B, N); the joint log-probability log p(skill) + log p(object | skill)
+forms the PPO ratio (eq. 14). The flat actor (PPO, A3C) has one head over S * N actions
+(index = skill * N + object). Both follow the `Actor` protocol, which is all `ppo.PPO`
+needs of an actor.
 """
 
+from typing import Protocol
+
+import numpy as np
 import torch
 from torch import nn
 
@@ -51,12 +55,43 @@ def sample(logp: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
     return torch.multinomial(logp.exp(), 1).squeeze(-1)
 
 
+class Actor(Protocol):
+    """A masked categorical policy over an action space, as `ppo.PPO` uses it.
+
+    A stored action is a row of `action_dim` integers; a mask is a bool array of
+    `mask_shape` per observation (True = allowed).
+    """
+
+    obs_dim: int
+    action_dim: int
+    mask_shape: tuple
+
+    def act(self, obs, mask=None, deterministic=False):
+        """(B, D) -> actions (B, action_dim), their log-probs (B,)."""
+
+    def evaluate(self, obs, actions, mask=None):
+        """(B, D), (B, action_dim) -> log-probs (B,), entropies (B,)."""
+
+    def env_actions(self, actions: torch.Tensor) -> np.ndarray:
+        """Stored actions (E, action_dim) -> what the env's step takes."""
+
+    def parameters(self):
+        """The trainable parameters (nn.Module)."""
+
+
 class FactoredActor(nn.Module):
-    """pi({skill, obj} | s): shared torso, softmax head over skills and over objects."""
+    """pi({skill, obj} | s): shared torso, softmax head over skills and over objects.
+
+    Acts on the env's MultiDiscrete([S, N]) action: stored actions are (B, 2) rows
+    (skill, object), masks are (S, N).
+    """
+
+    action_dim = 2
 
     def __init__(self, obs_dim: int, n_objects: int, hidden=(64, 64), activation='tanh'):
         super().__init__()
-        self.n_objects = n_objects
+        self.obs_dim, self.n_objects = obs_dim, n_objects
+        self.mask_shape = (NUM_SKILLS, n_objects)
         self.torso = mlp((obs_dim, *hidden), activation)
         self.skill_head = layer_init(nn.Linear(hidden[-1], NUM_SKILLS), std=0.01)
         self.object_head = layer_init(nn.Linear(hidden[-1], n_objects), std=0.01)
@@ -103,12 +138,23 @@ class FactoredActor(nn.Module):
         logp = skill_logp.gather(-1, skill[:, None])[:, 0] + chosen
         return logp, ent
 
+    def env_actions(self, actions: torch.Tensor) -> np.ndarray:
+        """(E, 2) stored actions -> (E, 2) (skill, object) for the env."""
+        return actions.numpy()
+
 
 class FlatActor(nn.Module):
-    """pi(a | s) over the flat Discrete(S * N) action: one softmax head."""
+    """pi(a | s) over the flat Discrete(S * N) action: one softmax head.
+
+    Stored actions are (B, 1) indices a = skill * N + object, masks are (S * N,).
+    """
+
+    action_dim = 1
 
     def __init__(self, obs_dim: int, n_actions: int, hidden=(64, 64), activation='tanh'):
         super().__init__()
+        self.obs_dim, self.n_actions = obs_dim, n_actions
+        self.mask_shape = (n_actions,)
         self.torso = mlp((obs_dim, *hidden), activation)
         self.head = layer_init(nn.Linear(hidden[-1], n_actions), std=0.01)
 
@@ -123,9 +169,17 @@ class FlatActor(nn.Module):
         logp = masked_log_softmax(self.head(self.torso(obs)), mask)
         return logp.gather(-1, actions)[:, 0], entropy_from_logp(logp)
 
-    def log_probs(self, obs, mask=None):
-        """All log-probabilities (B, S * N)."""
-        return masked_log_softmax(self.head(self.torso(obs)), mask)
+    def env_actions(self, actions: torch.Tensor) -> np.ndarray:
+        """(E, 1) stored actions -> (E,) flat indices for the env."""
+        return actions.numpy()[:, 0]
+
+
+def make_actor(factored: bool, obs_dim: int, n_objects: int, hidden=(64, 64),
+               activation='tanh') -> FactoredActor | FlatActor:
+    """The factored (skill, object) actor, or the flat actor over all S * N pairs."""
+    if factored:
+        return FactoredActor(obs_dim, n_objects, hidden, activation)
+    return FlatActor(obs_dim, NUM_SKILLS * n_objects, hidden, activation)
 
 
 class Critic(nn.Module):

@@ -1,37 +1,45 @@
-"""Environments: the abstract env, the flat-action wrapper and the factories.
+"""Environments: the one manipulation env, the batched env, the flat-action wrapper and
+the factories.
 
-``make_env(task, reward='ocm', flat=False, backend='abstract'|'physics', **kwargs)``
-``make_vec_env(task, num_envs, seed, **kwargs)`` (same keywords plus ``seed``).
-The physics backend is imported lazily (``ocm_skills.physics_env``) so that this package
-stays free of pybullet and ROS.
+``make_env(task, reward='ocm', flat=False, backend='abstract'|'physics'|<SkillBackend>,
+**kwargs)`` and ``make_vec_env(task, num_envs, seed, **kwargs)`` (same keywords plus
+``seed``). Backends named by a string come from the entry-point group
+``ocm.skill_backends`` (`ocm_core.backend.make_backend`), so this package imports
+neither pybullet nor ROS.
+
+Gymnasium ids (``gym.make``; ``gym.make('ocm_learner.envs:ocm/PhysicsManipulation-v0')``
+imports this package first):
+- ``ocm/Manipulation-v0``: `ManipulationEnv`, any backend (``backend=`` keyword,
+  default abstract);
+- ``ocm/PhysicsManipulation-v0``: the same env over the physics backend.
 """
 
-from .abstract_env import AbstractManipulationEnv, observation_space
+import gymnasium as gym
+
 from .batched import BatchedAbstractEnv
+from .manipulation_env import ManipulationEnv, observation_space
 from .vector import SeededVectorEnv, sync_vec_env
 from .wrappers import FlatActionWrapper
 
-BACKENDS = ('abstract', 'physics')
+#: The gymnasium ids of the env (registered on import of this package).
+ENV_ID = 'ocm/Manipulation-v0'
+PHYSICS_ENV_ID = 'ocm/PhysicsManipulation-v0'
+
+_ENTRY_POINT = 'ocm_learner.envs.manipulation_env:ManipulationEnv'
+for _env_id, _kwargs in ((ENV_ID, {}), (PHYSICS_ENV_ID, {'backend': 'physics'})):
+    if _env_id not in gym.registry:
+        gym.register(_env_id, entry_point=_ENTRY_POINT, kwargs=_kwargs)
 
 
 def make_env(task='a', reward='ocm', flat=False, backend='abstract', **kwargs):
     """One environment.
 
     task: Task or load_task name/path; reward: 'ocm' | 'linear'; flat: wrap in
-    FlatActionWrapper (Discrete(4 N)); backend: 'abstract' (this package) or 'physics'
-    (``ocm_skills.physics_env.PhysicsManipulationEnv(task, reward=..., **kwargs)``).
+    FlatActionWrapper (Discrete(4 N)); backend: a name of the entry-point group
+    ``ocm.skill_backends`` ('abstract', 'physics') or a SkillBackend; kwargs go to
+    :class:`ManipulationEnv` (and from there the backend options to the backend).
     """
-    if backend == 'abstract':
-        env = AbstractManipulationEnv(task, reward=reward, **kwargs)
-    elif backend == 'physics':
-        try:
-            from ocm_skills.physics_env import PhysicsManipulationEnv
-        except ImportError as exc:
-            raise ImportError("backend='physics' needs ocm_skills (and pybullet) on the "
-                              f'python path: {exc}') from exc
-        env = PhysicsManipulationEnv(task, reward=reward, **kwargs)
-    else:
-        raise ValueError(f'unknown backend {backend!r}; choose from {list(BACKENDS)}')
+    env = ManipulationEnv(task, backend=backend, reward=reward, **kwargs)
     return FlatActionWrapper(env) if flat else env
 
 
@@ -56,5 +64,5 @@ def make_vec_env(task='a', num_envs=1, seed=None, vectorization='sync', **kwargs
     return sync_vec_env([lambda: make_env(task, **kwargs) for _ in range(num_envs)], seed)
 
 
-__all__ = ['AbstractManipulationEnv', 'BatchedAbstractEnv', 'FlatActionWrapper',
-           'SeededVectorEnv', 'make_env', 'make_vec_env', 'observation_space']
+__all__ = ['BatchedAbstractEnv', 'ENV_ID', 'FlatActionWrapper', 'make_env', 'make_vec_env',
+           'ManipulationEnv', 'observation_space', 'PHYSICS_ENV_ID', 'SeededVectorEnv']

@@ -1,7 +1,9 @@
 """A numpy-batched abstract environment: B episodes stepped by array operations.
 
-Same model as ``AbstractManipulationEnv`` (``markov.transition`` / ``markov.step_result``)
-re-expressed on arrays, for throughput. It is a gymnasium ``VectorEnv`` with SAME_STEP
+Same model as ``ManipulationEnv(task, backend='abstract')``: ``markov.transition`` and
+``markov.step_result`` are a batch of one of the functions this env calls on all B
+episodes at once (``transition_outcomes``, ``apply_transitions``, ``step_terms``), so
+the rules are written once. It is a gymnasium ``VectorEnv`` with SAME_STEP
 autoreset, and sub-env i owns its own generator seeded with ``seed + i``, so with the same
 seed and actions it reproduces ``make_vec_env(..., vectorization='sync')`` exactly
 (tests/learner/test_abstract_env.py checks it).
@@ -12,33 +14,21 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 import numpy as np
 
-from ocm_core import cell
 from ocm_core.markov import (
-    absorbing_failure_cost,
-    ARM_INIT,
+    apply_transitions,
     at_rest,
-    EXECUTION_FAILURES,
-    hover_positions,
     mask_from_table,
-    MOVE,
+    objects_in_workspace_mask,
     Outcome,
-    PICK,
-    PLACE,
-    PRECONDITION_FAILURES,
     precondition_table,
-    REQUEST_ERRORS,
     SKILLS,
+    step_terms,
+    transition_outcomes,
 )
 from ocm_core.reward import make_reward_fn
-from ocm_core.task import HOLE_CLEARANCE, load_task
+from ocm_core.task import load_task
 
-from .abstract_env import observation_space
-
-# Lookup tables over outcome codes, from the one definition in markov.
-_PENALISED = np.zeros(len(Outcome), dtype=bool)
-_PENALISED[[int(o) for o in REQUEST_ERRORS | PRECONDITION_FAILURES]] = True
-_EXEC_FAIL = np.zeros(len(Outcome), dtype=bool)
-_EXEC_FAIL[[int(o) for o in EXECUTION_FAILURES]] = True
+from .manipulation_env import observation_space
 
 
 class BatchedAbstractEnv(gym.vector.VectorEnv):
@@ -73,10 +63,8 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space,
                                                          self.num_envs)
         self.sizes = task.sizes
-        self.heights = self.sizes[:, 2]
         self.holes = task.hole_sides
         self.members = task.member_indices
-        self.bounds = np.asarray(cell.WORKSPACE_BOUNDS, dtype=np.float64)
         self._reward = make_reward_fn(reward, task, np.zeros((len(self.members), 7)))
         b = self.num_envs
         self.pos = np.zeros((b, n, 3))
@@ -88,9 +76,6 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         self.steps = np.zeros(b, dtype=np.int64)
         self.target = np.zeros((b, len(self.members), 7))
         self.rngs = [seeding.np_random(None)[0] for _ in range(b)]
-        self._fits = np.array([[bool(self.holes[t] > 0 and np.all(
-            self.sizes[o, :2] + 2 * HOLE_CLEARANCE <= self.holes[t]))
-            for t in range(n)] for o in range(n)])
 
     # -- episodes -------------------------------------------------------------------------
     def _reset_one(self, i):
@@ -146,59 +131,6 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
     def action_masks(self):
         return self._shape_mask(self._mask())
 
-    def _outcomes(self, skill, obj):
-        """(B,) outcome codes as markov.transition gives them (request errors, then
-        markov.precondition_table, then the pick of an ungraspable object)."""
-        b = self.num_envs
-        rows = np.arange(b)
-        o = np.clip(obj, 0, self.n_objects - 1)
-        k = np.clip(skill, 0, len(SKILLS) - 1)
-        out = self._table()[rows, k, o]
-        # markov.graspable(): the suction cup cannot seal on a holed cube's top ring.
-        out = np.where((out == Outcome.SUCCESS) & (skill == PICK) & (self.holes[o] > 0.0),
-                       Outcome.NOTHING_GRASPED, out)
-        out = np.where((obj < 0) | (obj >= self.n_objects), Outcome.UNKNOWN_OBJECT, out)
-        out = np.where(skill == ARM_INIT, Outcome.SUCCESS, out)
-        out = np.where((skill < 0) | (skill >= len(SKILLS)), Outcome.UNKNOWN_SKILL, out)
-        hover = hover_positions(self.pos, self.sizes, self.held)[rows, o]
-        return out, o, hover
-
-    def _carry(self, rows):
-        rows = rows[self.held[rows] >= 0]
-        h = self.held[rows]
-        self.pos[rows, h] = self.ee[rows] - np.stack(
-            [np.zeros(len(rows)), np.zeros(len(rows)), 0.5 * self.heights[h]], axis=1)
-
-    def _apply(self, skill, o, hover, ok):
-        down = np.array(cell.EE_DOWN_QUATERNION)
-        r = np.flatnonzero(ok & (skill == ARM_INIT))
-        self.ee[r] = cell.HOME_EE_POSITION
-        self.eeq[r] = down
-        r2 = np.flatnonzero(ok & (skill == MOVE))
-        self.ee[r2] = hover[r2]
-        self.eeq[r2] = down
-        r3 = np.flatnonzero(ok & (skill == PICK))
-        self.ee[r3] = hover[r3]
-        self.eeq[r3] = down
-        self.closed[r3] = True
-        self.held[r3] = o[r3]
-        self._carry(np.concatenate([r, r2, r3]))
-        r4 = np.flatnonzero(ok & (skill == PLACE))
-        if r4.size:
-            h = self.held[r4]
-            t = o[r4]
-            hh = self.heights[h]
-            tz = self.pos[r4, t, 2]
-            base = np.where(self._fits[h, t], tz - 0.5 * self.heights[t],
-                            tz + 0.5 * self.heights[t])
-            self.pos[r4, h, :2] = self.pos[r4, t, :2]
-            self.pos[r4, h, 2] = base + 0.5 * hh
-            self.ee[r4, :2] = self.pos[r4, t, :2]
-            self.ee[r4, 2] = (self.pos[r4, h, 2] + 0.5 * hh) + cell.HOVER_HEIGHT
-            self.eeq[r4] = down
-            self.held[r4] = -1
-            self.closed[r4] = False
-
     # -- stepping -------------------------------------------------------------------------
     def step(self, actions):
         a = np.asarray(actions, dtype=np.int64)
@@ -208,8 +140,9 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         else:
             a = a.reshape(self.num_envs, 2)
             skill, obj = a[:, 0], a[:, 1]
-        outcome, o, hover = self._outcomes(skill, obj)
-        self._apply(skill, o, hover, outcome == Outcome.SUCCESS)
+        outcome = transition_outcomes(self._table(), self.holes, skill, obj)
+        apply_transitions(self.pos, self.ee, self.eeq, self.closed, self.held, skill, obj,
+                          outcome == Outcome.SUCCESS, self.sizes, self.holes)
         self.steps += 1
 
         b, n = self.num_envs, self.n_objects
@@ -220,18 +153,11 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         poses[:, n, 3:] = self.eeq
         self._reward.target = self.target
         terms = self._reward(poses[:, self.members], at_rest(self.held, self.closed))
-        penalty = (np.where(_PENALISED[outcome], self.task.invalid_action_penalty, 0.0)
-                   + np.where(_EXEC_FAIL[outcome], self.task.execution_failure_penalty, 0.0))
         success = terms.matched.astype(bool)
-        left = ~np.all((self.pos >= self.bounds[:, 0]) & (self.pos <= self.bounds[:, 1]),
-                       axis=(1, 2))
-        failed = _EXEC_FAIL[outcome]
-        penalty = penalty + np.where((failed | left) & ~success, absorbing_failure_cost(
-            terms.reward, self.steps, self.task.max_steps), 0.0)
+        left = ~objects_in_workspace_mask(self.pos)
+        penalty, terminated, truncated = step_terms(self.task, terms.reward, success,
+                                                    outcome, left, self.steps)
         reward = terms.reward + penalty
-        terminated = (success & self.task.terminate_on_success) | failed | left
-        truncated = ~terminated & ((self.steps >= self.task.max_steps)
-                                   | (outcome == Outcome.CANCELED))
         obs = self._obs()
         step_info = {'outcome': outcome, 'success': success, 'is_success': success.copy(),
                      'left_workspace': left, 'base_reward': terms.reward, 'penalty': penalty,
