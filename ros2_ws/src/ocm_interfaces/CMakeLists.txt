@@ -9,11 +9,15 @@ find_package(geometry_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ObjectState.msg"
   "msg/SceneState.msg"
+  "msg/ObjectDetections.msg"
+  "msg/ArmState.msg"
   "srv/RunSkill.srv"
   "srv/ComputeReward.srv"
   "srv/SetTask.srv"
   "srv/ResetWorld.srv"
+  "srv/SetSuction.srv"
   "action/ExecuteSkill.action"
+  "action/FollowJointTrajectory.action"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

@@ -18,3 +18,12 @@ geometry_msgs/Pose ee_pose
 bool gripper_closed
 # Id of the object the gripper holds; empty when it holds nothing.
 string held_object_id
+# Counts up by one per scene of this publisher (0: not counted, e.g. in a service reply).
+# Consumers that need "the scene after my command" wait for a newer one, never "the
+# latest message, hopefully".
+uint64 seq
+# Perception's report on its inputs: task objects it has not seen (their poses above are
+# the last ones seen, or the pose in the reset scene), and whether its newest detection is
+# older than its staleness limit. Empty / false for the simulator's ground truth.
+string[] missing_object_ids
+bool stale
