@@ -2,7 +2,7 @@
 
 Usage::
 
-    PYTHONPATH=... python scripts/render_scenes.py [--tasks abcd] [--seed 0]
+    source scripts/env.sh && python scripts/render_scenes.py [--tasks abcd] [--seed 0]
         [--scale 0.5] [--out docs/images] [--kinect]
 
 Per task: `<task>_initial.png` and `<task>_final.png` from an oblique viewpoint showing the
@@ -60,7 +60,10 @@ def main(argv=None) -> int:
         res = run_plan(env, plan, seed=args.seed)
         if env.task.terminate_on_success:
             # Final picture with the arm at home, out of the way (objects stay put).
-            env.backend.executor.execute('arm_init', None, env.scene)
+            # Through the backend, so that its scene follows the world.
+            result = env.backend.execute('arm_init', None)
+            if not result.success:
+                print(f'task {letter}: arm_init failed: {result.message}', file=sys.stderr)
         _save_png(out / f'task_{letter}_final.png', view.render(env.backend.world.client).rgb)
         if args.kinect:
             _save_png(out / f'task_{letter}_kinect_final.png',

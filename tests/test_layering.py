@@ -2,10 +2,12 @@
 
 Static: every ``.py`` under ``ros2_ws/src/<pkg>/<pkg>/`` is parsed with ``ast`` and every
 import in it (also the lazy ones inside functions) is mapped to its top-level package; a
-package may import only the packages below it (`ALLOWED`), never one of its own rank or
-above. Run time: in a fresh interpreter, importing every module of ``ocm_core`` and of the
-learner core loads neither rclpy nor pybullet, and ``ocm_core`` needs nothing but the
-standard library, numpy, yaml and pydantic.
+package may import only the packages `ALLOWED` names for it, a ROS node module
+(``*_node.py``) also those of `NODE_ALLOWED`. The ROS-free modules of ocm_sim and
+ocm_perception (all but their nodes) import no ROS package, and each package.xml declares
+exactly the ocm packages its code imports. Run time: in a fresh interpreter, importing
+every module of ``ocm_core`` and of the learner core loads neither rclpy nor pybullet,
+and ``ocm_core`` needs nothing but the standard library, numpy, yaml and pydantic.
 """
 from __future__ import annotations
 
@@ -15,33 +17,55 @@ import os
 from pathlib import Path
 import subprocess
 import sys
+import xml.etree.ElementTree as ElementTree
 
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src'
 
-#: Bottom to top; packages of one rank may not import each other.
-RANKS = (
-    ('ocm_interfaces', 'ocm_core'),
-    ('ocm_ros', 'ocm_sim'),
-    ('ocm_perception',),
-    ('ocm_skills',),
-    ('ocm_learner',),
-    ('ocm_experiment',),
-    ('ocm_bringup',),
-)
-RANK = {pkg: rank for rank, pkgs in enumerate(RANKS) for pkg in pkgs}
-#: What each package may import: everything below it, except that the simulator sits
-#: on the model alone (it knows no ROS message).
-ALLOWED = {pkg: {other for other, r in RANK.items() if r < rank} for pkg, rank in RANK.items()}
-ALLOWED['ocm_sim'] = {'ocm_core'}
-#: Known exceptions (importer, imported): none.
-EXCEPTIONS: set[tuple[str, str]] = set()
+#: What each package may import, written out (not "every rank below": the learner must
+#: not reach into the skills, the simulator or perception, even lazily).
+ALLOWED: dict[str, set[str]] = {
+    'ocm_interfaces': set(),
+    'ocm_core': set(),
+    'ocm_ros': {'ocm_interfaces', 'ocm_core'},
+    'ocm_sim': {'ocm_core'},
+    'ocm_perception': {'ocm_core'},
+    'ocm_skills': {'ocm_interfaces', 'ocm_core', 'ocm_ros', 'ocm_sim', 'ocm_perception'},
+    'ocm_learner': {'ocm_interfaces', 'ocm_core', 'ocm_ros'},
+    'ocm_experiment': {'ocm_core', 'ocm_learner'},
+    'ocm_bringup': {'ocm_interfaces', 'ocm_core', 'ocm_ros', 'ocm_sim', 'ocm_perception',
+                    'ocm_skills', 'ocm_learner', 'ocm_experiment'},
+}
+#: What a ROS node module (``<pkg>/<name>_node.py``) of a ROS-free package may import
+#: besides `ALLOWED`: the ROS glue and the interfaces.
+NODE_ALLOWED: dict[str, set[str]] = {
+    'ocm_sim': {'ocm_ros', 'ocm_interfaces'},
+    'ocm_perception': {'ocm_ros', 'ocm_interfaces'},
+}
+#: Packages whose modules, all but the ``*_node.py`` ones, import no ROS package.
+ROS_FREE_BUT_NODES = ('ocm_sim', 'ocm_perception')
+#: Top-level names that are ROS (client library and message packages).
+ROS_TOPS = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'std_msgs', 'geometry_msgs',
+            'sensor_msgs', 'visualization_msgs', 'rosgraph_msgs', 'ocm_interfaces',
+            'ocm_ros'}
+#: Packages that depend on others without importing them: ocm_bringup starts every
+#: package's nodes as processes (``ocm run``, the graph runner).
+RUNS_OTHERS = {'ocm_bringup'}
 #: What ocm_core may import besides the standard library and itself (pydantic_core is
 #: pydantic's own compiled half, released with it: its errors are imported from there).
 CORE_THIRD_PARTY = {'numpy', 'yaml', 'pydantic', 'pydantic_core'}
-#: The learner core: every module of ocm_learner but its ROS node.
-LEARNER_NODES = {'ocm_learner.reward_node'}
+
+
+def is_node_module(path: Path) -> bool:
+    """A ROS node module: ``<name>_node.py``."""
+    return path.stem.endswith('_node')
+
+
+def allowed_for(pkg: str, path: Path) -> set[str]:
+    """The ocm packages the module at `path` of `pkg` may import."""
+    extra = NODE_ALLOWED.get(pkg, set()) if is_node_module(path) else set()
+    return ALLOWED[pkg] | extra
 
 
 def python_packages() -> list[str]:
@@ -76,9 +100,13 @@ def imported_tops(path: Path) -> dict[str, int]:
     return tops
 
 
-def test_every_python_package_has_a_rank():
-    assert set(python_packages()) <= set(RANK), set(python_packages()) - set(RANK)
+def test_every_python_package_has_an_allowed_set():
+    assert set(python_packages()) <= set(ALLOWED), set(python_packages()) - set(ALLOWED)
     assert {'ocm_core', 'ocm_ros', 'ocm_sim', 'ocm_learner'} <= set(python_packages())
+    # Nothing may import upward: every allowed set lies below its package.
+    order = list(ALLOWED)
+    for pkg, allowed in ALLOWED.items():
+        assert all(order.index(other) < order.index(pkg) for other in allowed), pkg
 
 
 def test_the_import_scan_sees_lazy_and_from_imports(tmp_path):
@@ -88,15 +116,79 @@ def test_the_import_scan_sees_lazy_and_from_imports(tmp_path):
     assert imported_tops(probe) == {'os': 1, 'ocm_bringup': 6, 'ocm_skills': 7}
 
 
-@pytest.mark.parametrize('pkg', python_packages())
-def test_a_package_imports_only_packages_below_it(pkg):
+def layering_violations(pkg: str) -> list[str]:
+    """``file:line: module imports pkg`` for every import `pkg` may not make."""
     bad = []
     for module, path in modules_of(pkg).items():
+        allowed = allowed_for(pkg, path)
         for top, line in imported_tops(path).items():
-            if top in RANK and top != pkg and top not in ALLOWED[pkg] \
-                    and (pkg, top) not in EXCEPTIONS:
-                bad.append(f'{path.relative_to(SRC)}:{line}: {module} imports {top}')
+            if top in ALLOWED and top != pkg and top not in allowed:
+                bad.append(f'{path.relative_to(SRC)}:{line}: {module} imports {top} '
+                           f'(allowed: {sorted(allowed)})')
+    return bad
+
+
+@pytest.mark.parametrize('pkg', python_packages())
+def test_a_package_imports_only_its_allowed_packages(pkg):
+    bad = layering_violations(pkg)
     assert not bad, f'{pkg} may import only {sorted(ALLOWED[pkg])}:\n' + '\n'.join(bad)
+
+
+def test_the_check_catches_the_lazy_learner_to_skills_import(tmp_path, monkeypatch):
+    """The hidden cycle of issue 9 (a lazy ``ocm_skills`` import in the learner's env)
+    and a ROS import in a non-node simulator module fail; the same ROS imports in a node
+    module pass."""
+    for pkg, name, text, expect in (
+            ('ocm_learner', 'envs.py', 'def make():\n    from ocm_skills import backends\n',
+             'imports ocm_skills'),
+            ('ocm_learner', 'envs.py', 'import ocm_sim.world\n', 'imports ocm_sim'),
+            ('ocm_sim', 'world.py', 'from ocm_ros.qos import LATCHED_STATE_QOS\n',
+             'imports ocm_ros'),
+            ('ocm_sim', 'sim_node.py', 'import ocm_ros.qos\nimport ocm_interfaces.msg\n',
+             None),
+            ('ocm_perception', 'perception_node.py', 'import ocm_skills\n',
+             'imports ocm_skills')):
+        src = tmp_path / f'{len(list(tmp_path.iterdir()))}'
+        root = src / pkg
+        (root / pkg).mkdir(parents=True)
+        (root / pkg / '__init__.py').write_text('')
+        (root / pkg / name).write_text(text)
+        monkeypatch.setitem(globals(), 'SRC', src)
+        bad = layering_violations(pkg)
+        if expect is None:
+            assert bad == []
+        else:
+            assert len(bad) == 1 and expect in bad[0], bad
+
+
+@pytest.mark.parametrize('pkg', ROS_FREE_BUT_NODES)
+def test_ros_free_packages_import_ros_only_in_their_nodes(pkg):
+    bad = [f'{path.relative_to(SRC)}:{line}: {top}'
+           for path in modules_of(pkg).values() if not is_node_module(path)
+           for top, line in imported_tops(path).items() if top in ROS_TOPS]
+    assert not bad, f'only the *_node.py modules of {pkg} may import ROS:\n' + '\n'.join(bad)
+
+
+def declared_ocm_dependencies(pkg: str) -> set[str]:
+    """The ocm packages `pkg`'s package.xml declares (any ``*depend`` tag)."""
+    root = ElementTree.parse(SRC / pkg / 'package.xml').getroot()
+    return {el.text.strip() for el in root if el.tag.endswith('depend') and el.text
+            and el.text.strip() in ALLOWED}
+
+
+@pytest.mark.parametrize('pkg', python_packages())
+def test_package_xml_declares_exactly_the_ocm_packages_imported(pkg):
+    imported = {top for path in modules_of(pkg).values() for top in imported_tops(path)
+                if top in ALLOWED and top != pkg}
+    declared = declared_ocm_dependencies(pkg)
+    assert imported <= declared, f'{pkg}/package.xml lacks {sorted(imported - declared)}'
+    # A package may declare its node's dependencies before the node module exists.
+    has_node = any(is_node_module(path) for path in modules_of(pkg).values())
+    unused = declared - imported - (set() if has_node else NODE_ALLOWED.get(pkg, set()))
+    if pkg in RUNS_OTHERS:
+        unused = set()
+    assert not unused, f'{pkg}/package.xml declares {sorted(unused)}, which it never imports'
+    assert declared <= ALLOWED[pkg] | NODE_ALLOWED.get(pkg, set()), declared
 
 
 def test_ocm_core_imports_only_the_stdlib_numpy_yaml_and_pydantic():
@@ -141,7 +233,8 @@ def _core_modules() -> list[str]:
 
 
 def _learner_core_modules() -> list[str]:
-    return [m for m in modules_of('ocm_learner') if m not in LEARNER_NODES]
+    """Every module of ocm_learner but its ROS nodes (``*_node.py``)."""
+    return [m for m, path in modules_of('ocm_learner').items() if not is_node_module(path)]
 
 
 def test_the_model_and_learner_cores_load_neither_rclpy_nor_pybullet():

@@ -6,14 +6,16 @@ jittered poses so the tolerances are crossed. A rule re-derived in one path and 
 there fails these tests."""
 
 from dataclasses import replace
+import math
 
 import numpy as np
 import pytest
+import yaml
 
 from ocm_core import cell, markov
 from ocm_core.reward import make_reward_fn
 from ocm_core.scene import blocked_objects, stack_tops, support_relations
-from ocm_core.task import load_task
+from ocm_core.task import HOLE_CLEARANCE, load_task, tasks_dir, TaskValidationError
 from ocm_learner.envs import BatchedAbstractEnv
 
 TASKS = ('a', 'b', 'c', 'd')
@@ -75,13 +77,56 @@ def task_scenes(request):
     return task, scenes
 
 
-def test_reach_one_point_and_many_agree(task_scenes):
+def _reachable_reference(p) -> bool:
+    """The reach rule of docs/architecture.md in plain python: horizontal radius in
+    [REACH_RADIUS_MIN, REACH_RADIUS_MAX], z from the table to a ceiling that is
+    REACH_Z_MAX out to REACH_FAR_RADIUS and falls linearly to REACH_Z_AT_MAX_RADIUS."""
+    x, y, z = (float(v) for v in p)
+    r = math.hypot(x, y)
+    slope = ((cell.REACH_Z_MAX - cell.REACH_Z_AT_MAX_RADIUS)
+             / (cell.REACH_RADIUS_MAX - cell.REACH_FAR_RADIUS))
+    ceiling = cell.REACH_Z_MAX - slope * max(r - cell.REACH_FAR_RADIUS, 0.0)
+    return (cell.REACH_RADIUS_MIN <= r <= cell.REACH_RADIUS_MAX
+            and cell.TABLE_Z <= z <= ceiling)
+
+
+def test_reach_of_many_points_follows_the_rule(task_scenes):
     _, scenes = task_scenes
     points = np.concatenate([np.stack([s.ee_position for s in scenes]),
                              np.concatenate([s.positions for s in scenes])])
-    single = np.array([cell.reachable(p) for p in points])
-    np.testing.assert_array_equal(cell.reachable_mask(points), single)
-    assert 0 < single.sum() < len(single)
+    expected = np.array([_reachable_reference(p) for p in points])
+    np.testing.assert_array_equal(cell.reachable_mask(points), expected)
+    assert 0 < expected.sum() < len(expected)
+
+
+def test_table_hover_reach_is_the_reach_of_the_hover_pose():
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-0.8, 0.8, (3000, 2))
+    heights = rng.uniform(0.02, 0.6, 3000)
+    expected = np.array([_reachable_reference((x, y, cell.TABLE_Z + h + cell.HOVER_HEIGHT))
+                         for (x, y), h in zip(xy, heights)])
+    np.testing.assert_array_equal(cell.table_hover_reachable(xy, heights), expected)
+    assert 0 < expected.sum() < len(expected)
+
+
+def test_a_region_whose_hover_pose_is_above_the_reach_is_refused(tmp_path):
+    """The placement check applies the whole reach rule, not the radius alone: task b
+    with a 40 cm pole (hover pose 0.50 m high, the ceiling at the far corner 0.697 m
+    from the base is 0.43 m) is refused; the same pole in a nearer region is accepted."""
+    raw = yaml.safe_load((tasks_dir() / 'task_b.yaml').read_text())
+    raw['distractors'].append({'id': 'pole', 'shape': 'cylinder', 'color': 'blue',
+                               'dimensions': {'height': 0.4}})
+    path = tmp_path / 'pole.yaml'
+    path.write_text(yaml.safe_dump(raw))
+    with pytest.raises(TaskValidationError,
+                       match=r'placement.*hover pose over .pole. .*0\.500 m high'):
+        load_task(path)
+    raw['placement']['x'] = [0.30, 0.45]
+    path.write_text(yaml.safe_dump(raw))
+    task = load_task(path)
+    scene = task.sample_initial_scene(np.random.default_rng(0))
+    hover = markov.hover_positions(scene.positions, scene.sizes, -1)
+    assert cell.reachable_mask(hover).all()
 
 
 def test_blocking_of_one_scene_and_of_the_batch_agree(task_scenes):
@@ -106,8 +151,14 @@ def test_fits_into_of_one_pair_and_the_table_agree(task_scenes):
     table = markov.fits_table(task.sizes, task.hole_sides)
     s = scenes[0]
     n = task.n_objects
+    # The fits-into rule in plain python: a through-hole at least as wide as the object's
+    # xy extent plus the clearance on each side.
+    expected = np.array([[bool(s.hole_sides[t] > 0.0 and all(
+        s.sizes[o, axis] + 2 * HOLE_CLEARANCE <= s.hole_sides[t] for axis in (0, 1)))
+        for t in range(n)] for o in range(n)])
+    np.testing.assert_array_equal(table, expected)
     single = np.array([[markov.fits_into(s, o, t) for t in range(n)] for o in range(n)])
-    np.testing.assert_array_equal(table, single)
+    np.testing.assert_array_equal(single, expected)
     if task.hole_sides.any():
         assert table.any()  # a cylinder fits the holed cube of task c / d
     assert not table[np.arange(n), np.arange(n)].any()
@@ -196,3 +247,58 @@ def test_refusals_have_one_wording():
     assert msg == markov.refusal_message(out, 'place', 'red_cube', scene)
     assert msg == 'place(red_cube): the gripper holds nothing'
     assert markov.check_action(scene, 'arm_init', None)[:2] == (markov.Outcome.SUCCESS, '')
+
+
+def _observation_reference(s) -> list:
+    """The state layout of ocm_core/scene.py's docstring in plain python."""
+    obs = []
+    for i in range(s.n_objects):
+        obs += list(s.positions[i]) + list(s.quaternions[i])
+    obs += list(s.ee_position) + list(s.ee_quaternion) + [1.0 if s.gripper_closed else 0.0]
+    return obs
+
+
+def test_observations_of_the_batched_env_and_of_a_scene_follow_the_layout(task_scenes):
+    task, scenes = task_scenes
+    env = _batched_env(task, scenes, np.zeros((len(task.member_indices), 7)))
+    batch = env._obs()
+    assert batch.dtype == np.float32 and batch.shape == (len(scenes), 7 * task.n_objects + 8)
+    for b, s in enumerate(scenes):
+        # Unit quaternions may round beyond 1 in float32: both clip them to [-1, 1].
+        expected = np.array(_observation_reference(s), dtype=np.float32)
+        quat = np.zeros(len(expected), dtype=bool)
+        for m in range(task.n_objects + 1):
+            quat[7 * m + 3:7 * m + 7] = True
+        expected[quat] = np.clip(expected[quat], -1.0, 1.0)
+        np.testing.assert_array_equal(batch[b], expected)
+        np.testing.assert_array_equal(s.observation(), expected)
+        members = np.array(_observation_reference(s)[:-1]).reshape(-1, 7)
+        np.testing.assert_array_equal(s.member_poses(), members)
+
+
+def test_the_reward_of_a_scene_is_the_reward_of_its_member_poses(task_scenes):
+    """markov.reward_terms (step_result, the batched env, the reward node) scores the
+    task's members, reference first, with the at-rest rule: checked against a
+    configuration assembled by hand from the member ids."""
+    task, scenes = task_scenes
+    target = task.instantiate_target(scenes[0])
+    reward_fn = make_reward_fn('ocm', task, target)
+    pos, held, closed = _arrays(scenes)
+    terms = markov.reward_terms(
+        task, reward_fn, pos, np.stack([s.quaternions for s in scenes]),
+        np.stack([s.ee_position for s in scenes]), np.stack([s.ee_quaternion for s in scenes]),
+        held, closed)
+    for b, s in enumerate(scenes[:200]):
+        rows = []
+        for mid in task.member_ids:
+            if mid == 'ee':
+                rows.append(list(s.ee_position) + list(s.ee_quaternion))
+            else:
+                i = s.object_ids.index(mid)
+                rows.append(list(s.positions[i]) + list(s.quaternions[i]))
+        resting = s.held is None and not s.gripper_closed
+        expected = reward_fn(np.array(rows), resting)
+        assert terms.reward[b] == expected.reward[0]
+        assert terms.matched[b] == expected.matched[0]
+        single = markov.scene_reward_terms(task, reward_fn, s)
+        assert single.reward[0] == expected.reward[0]

@@ -291,7 +291,8 @@ def test_scene_observation_support_and_validation():
     np.testing.assert_allclose(obs[:7 * (n + 1)].reshape(n + 1, 7), s.member_poses(),
                                rtol=1e-6)
     blue, red = s.index('blue_cube'), s.index('red_cube')
-    assert s.top(blue) == pytest.approx(0.05) and s.bottom(blue) == pytest.approx(0.0)
+    assert s.top(blue) == pytest.approx(0.05)
+    assert s.positions[blue, 2] - 0.5 * s.sizes[blue, 2] == pytest.approx(0.0)
     s2 = s.copy()
     s2.positions[red] = s.positions[blue] + [0.01, -0.02, 0.05]   # resting, off-centre
     assert s2.objects_on_top_of(blue) == [red] and s2.blockers(blue) == [red]

@@ -45,6 +45,27 @@ def test_demo_trains_and_solves_task_a_on_the_simulated_ur5_over_ros(ros_env, tm
     logs = tmp_path / 'runs' / 'task_a_mappo_ocm_s0' / 'node_logs'
     assert f'node logs in {logs}' in out
     assert (logs / 'skill_server.log').stat().st_size > 0
+    _check_recording(tmp_path / 'runs' / 'task_a_mappo_ocm_s0' / 'demo.mcap', out)
+
+
+def _check_recording(path, out) -> None:
+    """The demo's MCAP file holds every step of its episodes: goal, result, scene and
+    reward, in order, and decodes with Foxglove's ROS 2 library."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    assert f'recording (open in Foxglove) {path}' in out
+    messages = list(read_ros2_messages(str(path)))
+    topics = [m.channel.topic for m in messages]
+    goals = [m.ros_msg for m in messages if m.channel.topic == '/ocm/execute_skill/goal']
+    steps = re.findall(r'step\s+(\d+)', out)
+    assert goals and topics[0] == '/ocm/scene'
+    assert len(goals) >= len(steps)  # repeated steps are printed once
+    for i, topic in enumerate(topics):
+        if topic == '/ocm/execute_skill/goal':
+            assert topics[i + 1:i + 4] == ['/ocm/execute_skill/result', '/ocm/scene',
+                                           '/ocm/compute_reward/response']
+    assert any(m.ros_msg.skill == 'move' and m.ros_msg.object_id == 'blue_cube'
+               for m in messages if m.channel.topic == '/ocm/execute_skill/goal')
 
 
 def test_demo_keeps_the_node_logs_in_its_run_folder(ros_env, tmp_path):

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from ocm_core import cell
+from ocm_core.backend import CancelFlag
 from ocm_core.markov import Outcome
 from ocm_core.task import load_task
-from ocm_skills.arm_interface import CancelFlag
 
 
 def test_arm_init_and_move(cell_b):

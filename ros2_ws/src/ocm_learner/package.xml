@@ -3,7 +3,7 @@
 <package format="3">
   <name>ocm_learner</name>
   <version>0.1.0</version>
-  <description>Learner core of ocm (tasks, OCM and linear rewards, abstract environment, manipulation-set PPO, PPO, A3C, experiments) and its reward and learner nodes.</description>
+  <description>Learner of ocm: one gymnasium env (ManipulationEnv) over any skill backend, the batched vector env, PPO (MAPPO: PPO with the factored actor), A3C, training, evaluation and rollouts, and its reward and learner nodes.</description>
   <maintainer email="dev@example.com">ocm developers</maintainer>
   <license>Apache-2.0</license>
 

@@ -23,6 +23,7 @@ setup(
         'console_scripts': [
             'ocm_learn = ocm_learner.cli:main',
             'reward_node = ocm_learner.reward_node:main',
+            'learner_node = ocm_learner.learner_node:main',
         ],
     },
 )

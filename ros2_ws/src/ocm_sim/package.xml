@@ -8,10 +8,15 @@
   <license>Apache-2.0</license>
 
   <exec_depend>ocm_core</exec_depend>
+  <!-- sim_node only (the ROS node); the rest of the package is ROS-free -->
+  <exec_depend>ocm_interfaces</exec_depend>
+  <exec_depend>ocm_ros</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-pybullet</exec_depend>
 

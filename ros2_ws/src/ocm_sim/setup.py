@@ -20,6 +20,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'sim_node = ocm_sim.sim_node:main',
         ],
     },
 )

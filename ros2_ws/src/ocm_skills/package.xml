@@ -3,7 +3,7 @@
 <package format="3">
   <name>ocm_skills</name>
   <version>0.1.0</version>
-  <description>The arm_init, move, pick and place skills over a robot-agnostic arm interface, the physics environment, and the skill action server.</description>
+  <description>The arm_init, move, pick and place skills over a robot-agnostic arm interface, the physics skill backend, and the skill action server.</description>
   <maintainer email="dev@example.com">ocm developers</maintainer>
   <license>Apache-2.0</license>
 

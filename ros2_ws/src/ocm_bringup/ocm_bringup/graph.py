@@ -127,26 +127,26 @@ class Graph:
         self.stop()
 
 
-def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict:
+def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print,
+                        recorder=None) -> dict:
     """One episode of a trained policy through the graph's services and action.
 
     The episode is `ocm_learner.envs.ManipulationEnv` over a `RosBackend`: the same step
-    loop, action decoding (`FlatActionWrapper` for flat policies) and reward
+    loop, action decoding (`ocm_learner.policy.Policy`) and reward
     (`ocm_core.markov.step_result`) as in the abstract and physics envs, on the scenes the
     skill server reports. The reward node's OCM value for the same scene is printed
-    beside it and must agree.
+    beside it and must agree. ``recorder``: an `ocm_ros.recorder.McapRecorder` that gets
+    the episode's scenes, goals, results and rewards (Foxglove opens the file).
     """
-    import numpy as np
-    import torch
-
-    from ocm_bringup.ros_backend import RosBackend
     from ocm_core.markov import Outcome
-    from ocm_learner.envs import FlatActionWrapper, ManipulationEnv
+    from ocm_interfaces.action import ExecuteSkill
+    from ocm_learner.envs import ManipulationEnv
+    from ocm_learner.policy import Policy
+    from ocm_ros.ros_backend import RosBackend
 
     backend = RosBackend(task, skills)
-    flat = ckpt['algo'] != 'mappo'
+    policy = Policy.from_checkpoint(actor, ckpt)
     env = ManipulationEnv(task, backend=backend, reward=ckpt['reward'])
-    env = FlatActionWrapper(env) if flat else env
     obs, info = env.reset(seed=seed)
     # The reward node anchors the target configuration to this episode's initial scene,
     # the one the env sampled and anchored its own target to.
@@ -154,19 +154,13 @@ def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict
                                initial_scene=backend.initial_scene_msg())
     if not set_task.success:
         raise RuntimeError(f'set_task failed: {set_task.error_msg}')
-    mask_actions = bool(ckpt['config'].get('mask_actions', False))
+    if recorder is not None:
+        recorder.write('/ocm/scene', backend.scene_msg)
     total, steps, done = 0.0, 0, False
     last_line, repeats = '', 0
     while not done:
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)[None]
-        mask = None
-        if mask_actions:
-            m = np.asarray(info['action_mask'], bool)
-            mask = torch.as_tensor(m.reshape(1, -1) if flat else m[None])
-        with torch.no_grad():
-            action, _ = actor.act(o, mask, True)
-        obs, reward, terminated, truncated, info = env.step(
-            int(action[0, 0]) if flat else action[0].numpy())
+        action = policy.act(obs, info, True)
+        obs, reward, terminated, truncated, info = env.step(action)
         scored = skills.compute_reward(backend.scene_msg)
         if not scored.success:
             raise RuntimeError(f'compute_reward failed: {scored.error_msg}')
@@ -178,6 +172,12 @@ def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict
         skill = info['skill'] or '?'
         object_id = '' if skill == 'arm_init' else task.object_ids[info['object']]
         outcome = info['outcome']
+        if recorder is not None:
+            recorder.write('/ocm/execute_skill/goal',
+                           ExecuteSkill.Goal(skill=skill, object_id=object_id))
+            recorder.write('/ocm/execute_skill/result', backend.result_msg)
+            recorder.write('/ocm/scene', backend.scene_msg)
+            recorder.write('/ocm/compute_reward/response', scored)
         line = (f'{skill:8s} {object_id:16s} '
                 f'{"ok" if outcome == Outcome.SUCCESS else Outcome(outcome).name:18s} '
                 f'{info["sim_time"]:5.2f} s sim  reward {scored.reward:+8.3f}'
@@ -195,10 +195,17 @@ def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print) -> dict
     return {'seed': seed, 'success': bool(info['success']), 'reward': total, 'steps': steps}
 
 
+def backend_names() -> list[str]:
+    """The skill server's backends: the installed ``ocm.skill_backends`` entry points."""
+    from ocm_core.backend import backend_factories
+
+    return sorted(backend_factories())
+
+
 def _graph_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog='ocm graph', description=__doc__.split('\n\n')[0])
     parser.add_argument('--task', default='b')
-    parser.add_argument('--backend', default='physics', choices=('physics', 'abstract'))
+    parser.add_argument('--backend', default='physics', choices=backend_names())
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
     parser.add_argument('--log-dir', default='',
@@ -232,7 +239,7 @@ def _demo_main(argv: list[str]) -> int:
                         help="training budget in episodes (default: the task's paper budget)")
     parser.add_argument('--run-dir', default='runs/demo',
                         help='run folder; an existing finished run is reused')
-    parser.add_argument('--backend', default='physics', choices=('physics', 'abstract'))
+    parser.add_argument('--backend', default='physics', choices=backend_names())
     parser.add_argument('--test-episodes', type=int, default=3,
                         help='episodes run over ROS after training')
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
@@ -242,6 +249,7 @@ def _demo_main(argv: list[str]) -> int:
     from ocm_core.task import load_task
     from ocm_learner.train import evaluate_checkpoint, load_policy, run_training
     from ocm_ros.client import RosSession, SkillClient
+    from ocm_ros.recorder import McapRecorder
 
     overrides = {}
     for item in args.set:
@@ -262,7 +270,8 @@ def _demo_main(argv: list[str]) -> int:
           'reward node)', flush=True)
     results = []
     log_dir = run_dir / 'node_logs'  # the latest ROS run's logs, replaced by the next
-    with RosSession('ocm_demo') as session, \
+    recording = run_dir / 'demo.mcap'  # the deployed episodes, for Foxglove
+    with RosSession('ocm_demo') as session, McapRecorder(recording) as recorder, \
             Graph(GraphConfig(task.name, args.backend, 0, args.reward,
                               str(log_dir))) as graph:
         graph.start(session)
@@ -274,10 +283,12 @@ def _demo_main(argv: list[str]) -> int:
             print(f' episode {k + 1} (world seed {seed})', flush=True)
             graph.check_alive()
             results.append(run_policy_over_ros(skills, actor, ckpt, task, seed,
-                                               out=lambda s: print(s, flush=True)))
+                                               out=lambda s: print(s, flush=True),
+                                               recorder=recorder))
     wins = sum(r['success'] for r in results)
     print(f'done: {wins}/{len(results)} episodes solved in {args.backend} over ROS; '
-          f'node logs in {graph.log_dir}', flush=True)
+          f'node logs in {graph.log_dir}; recording (open in Foxglove) {recording}',
+          flush=True)
     return 0 if results else 1
 
 

@@ -8,7 +8,7 @@ a backend through this one protocol:
 - ``abstract`` (`AbstractBackend`, here): the paper's virtual environment, outcomes
   without motion (`ocm_core.markov.transition`), instantaneous;
 - ``physics`` (``ocm_skills.backends:PhysicsBackend``): the simulated UR5 in PyBullet;
-- a ROS-backed one (``ocm_bringup.ros_backend``): skills as ExecuteSkill goals.
+- a ROS-backed one (``ocm_ros.ros_backend``): skills as ExecuteSkill goals.
 
 Backends are found by name through the entry-point group `ENTRY_POINT_GROUP`
 (``ocm.skill_backends``); each entry point is a factory ``factory(task, **options)``.
@@ -49,10 +49,6 @@ class CancelFlag:
     def cancel(self) -> None:
         """Ask the running skill to stop at the next check."""
         self._set = True
-
-    def clear(self) -> None:
-        """Re-arm the flag."""
-        self._set = False
 
     @property
     def is_set(self) -> bool:

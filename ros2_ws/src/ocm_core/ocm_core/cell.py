@@ -76,3 +76,14 @@ def reachable_mask(positions) -> np.ndarray:
 def reachable(position) -> bool:
     """Whether one EE position ``(3,)`` is reachable top-down (:func:`reachable_mask`)."""
     return bool(reachable_mask(position))
+
+
+def table_hover_reachable(xy, heights) -> np.ndarray:
+    """Whether objects of ``heights`` (...,) standing on the table at ``xy`` (..., 2) can
+    be worked on: their hover pose ``(xy, TABLE_Z + height + HOVER_HEIGHT)`` (what move
+    and pick go to, nothing held) is reachable (:func:`reachable_mask`) -> bool (...).
+    The reach rule of the task's placement region and of its initial scenes."""
+    xy = np.asarray(xy, dtype=np.float64)
+    z = TABLE_Z + np.asarray(heights, dtype=np.float64) + HOVER_HEIGHT
+    return reachable_mask(np.concatenate([xy, np.broadcast_to(z, xy.shape[:-1])[..., None]],
+                                         axis=-1))

@@ -72,3 +72,12 @@ QUATERNION_NORM_RANGE = (0.5, 2.0)
 MAX_POSE_NOISE_STD_M = 0.1
 #: Smallest default skill time budget (s) a skill server accepts (the range is (0, max]).
 MIN_TIMEOUT_S = 0.001
+
+
+def clip_message(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """A message of at most ``limit`` characters (error responses and log lines): cut,
+    with the original length said at the end."""
+    if len(text) <= limit:
+        return text
+    tail = f'... ({len(text)} chars)'
+    return text[:limit - len(tail)] + tail

@@ -13,9 +13,10 @@ reaches the hover pose, and placing onto / picking an object with a cylinder ins
 hole are refused (TARGET_OCCUPIED / OBJECT_BLOCKED). Every rule is one function over a
 leading batch axis (:func:`precondition_table`, :func:`action_outcomes`,
 :func:`transition_outcomes`, :func:`apply_transitions`, :func:`fits_table`,
-:func:`step_terms`); the single-scene functions call them on a batch of one, and the
-batched env on all its episodes. :func:`check_action` / :func:`refusal_message` word
-every refusal, for the abstract backend and the physics skills alike.
+:func:`reward_terms`, :func:`step_terms`); the single-scene functions call them on a
+batch of one, and the batched env on all its episodes. :func:`check_action` /
+:func:`refusal_message` word every refusal, for the abstract backend and the physics
+skills alike.
 
 ==========  ========================================================================
 arm_init    EE -> HOME_EE_POSITION, EE_DOWN_QUATERNION; holding unchanged.
@@ -41,7 +42,14 @@ import numpy as np
 
 from . import cell
 from .limits import clip_text
-from .scene import blocked_objects, Scene, stack_tops, support_relations, top_faces
+from .scene import (
+    blocked_objects,
+    member_poses,
+    Scene,
+    stack_tops,
+    support_relations,
+    top_faces,
+)
 from .task import HOLE_CLEARANCE
 
 SKILLS = ('arm_init', 'move', 'pick', 'place')
@@ -81,13 +89,19 @@ EXECUTION_FAILURES = frozenset({Outcome.UNREACHABLE, Outcome.NOTHING_GRASPED,
                                 Outcome.INTERNAL_ERROR})
 
 
-def is_penalised(outcome) -> bool:
-    """Refused actions (request errors and precondition failures): penalised, go on."""
-    return Outcome(outcome) in REQUEST_ERRORS or Outcome(outcome) in PRECONDITION_FAILURES
+def flatten_actions(skill, obj, n_objects: int):
+    """Flat action index ``skill * N + obj`` of (skill, object) pairs: the one flat
+    encoding (the flat actors, ``FlatActionWrapper``, the batched env, ``Policy``).
+    skill, obj int or arrays (...) -> the same shape."""
+    return np.asarray(skill, dtype=np.int64) * int(n_objects) + np.asarray(obj, dtype=np.int64)
 
 
-def is_execution_failure(outcome) -> bool:
-    return Outcome(outcome) in EXECUTION_FAILURES
+def unflatten_actions(index, n_objects: int) -> tuple:
+    """``(skill, obj)`` of flat action indices (the inverse of :func:`flatten_actions`):
+    index int or array (...) -> two int64 arrays (...). An index outside [0, 4 N) gives
+    a skill outside SKILLS, which the rules answer with UNKNOWN_SKILL."""
+    index = np.asarray(index, dtype=np.int64)
+    return index // int(n_objects), index % int(n_objects)
 
 
 # ---------------------------------------------------------------------------------------
@@ -140,6 +154,13 @@ def place_position(scene: Scene, target: int) -> np.ndarray:
                          np.array([scene.held]), np.array([target]))[0]
 
 
+def retreat_heights(centres_z, heights, hover_height=cell.HOVER_HEIGHT) -> np.ndarray:
+    """EE z after place: ``top(placed) + hover_height``, i.e. ``(z + h / 2) + hover``, of
+    placed objects with centre z ``centres_z`` and heights ``heights`` (arrays broadcast;
+    the physics place skill retreats to the same height)."""
+    return (np.asarray(centres_z, dtype=np.float64) + 0.5 * np.asarray(heights)) + hover_height
+
+
 def fits_table(sizes, hole_sides) -> np.ndarray:
     """Which object goes into which hole: the one fits-into rule. bool (N, N) [obj, target]:
     target has a through-hole and obj's xy size plus HOLE_CLEARANCE on each side is no
@@ -160,11 +181,6 @@ def graspable_mask(hole_sides) -> np.ndarray:
     """bool (..., N): the suction cup can seal on the top face of the object: not on a
     holed cube, whose top face is a ring narrower than the cup around the through-hole."""
     return np.asarray(hole_sides) <= 0.0
-
-
-def graspable(scene: Scene, obj: int) -> bool:
-    """Whether the suction cup can seal on the top face of obj (:func:`graspable_mask`)."""
-    return bool(graspable_mask(scene.hole_sides)[obj])
 
 
 def precondition_table(positions, sizes, hole_sides, held, gripper_closed) -> np.ndarray:
@@ -294,8 +310,7 @@ def apply_transitions(positions, ee_positions, ee_quaternions, gripper_closed, h
         positions[placed, h] = place_centres(positions[placed], sizes, hole_sides, h,
                                              o[placed])
         ee_positions[placed, :2] = positions[placed, h, :2]
-        ee_positions[placed, 2] = (positions[placed, h, 2] + 0.5 * heights[h]) \
-            + cell.HOVER_HEIGHT
+        ee_positions[placed, 2] = retreat_heights(positions[placed, h, 2], heights[h])
         ee_quaternions[placed] = down
         held[placed] = -1
         gripper_closed[placed] = False
@@ -480,6 +495,23 @@ def step_terms(task, base_reward, matched, outcome, left_workspace, step_index) 
     return penalty, terminated, truncated
 
 
+def reward_terms(task, reward_fn, positions, quaternions, ee_positions, ee_quaternions,
+                 held, gripper_closed):
+    """The base reward of B scenes: ``reward_fn`` of their OCC (the task's member poses)
+    with the :func:`at_rest` rule; the one composition (:func:`step_result`, the batched
+    env, the reward node). Arguments as ``scene.member_poses`` plus held (B,) int (-1:
+    nothing) and gripper_closed (B,) bool -> ``reward.RewardTerms`` of (B,) / (B, K-1)."""
+    poses = member_poses(positions, quaternions, ee_positions, ee_quaternions)
+    return reward_fn(poses[:, task.member_indices], at_rest(held, gripper_closed))
+
+
+def scene_reward_terms(task, reward_fn, scene: Scene):
+    """:func:`reward_terms` of one scene (a batch of one): RewardTerms of (1,) / (1, K-1)."""
+    return reward_terms(task, reward_fn, scene.positions[None], scene.quaternions[None],
+                        scene.ee_position[None], scene.ee_quaternion[None],
+                        np.array([_held_index(scene)]), np.array([scene.gripper_closed]))
+
+
 def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -> tuple:
     """Reward, termination and info after the action number ``step_index`` (1-based).
 
@@ -509,8 +541,7 @@ def step_result(task, reward_fn, scene_after: Scene, outcome, step_index: int) -
 
     """
     outcome = Outcome(int(outcome))
-    terms = reward_fn(task.current_configuration(scene_after),
-                      at_rest(scene_after.held, scene_after.gripper_closed))
+    terms = scene_reward_terms(task, reward_fn, scene_after)
     base = float(terms.reward[0])
     success = bool(terms.matched[0])
     left = not objects_in_workspace(scene_after)

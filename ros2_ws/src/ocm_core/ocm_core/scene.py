@@ -1,7 +1,8 @@
 """The scene: poses of all objects, the end effector and the gripper (the paper's state s).
 
-Both environments build their observations only through :meth:`Scene.observation`, so
-the state encoding is defined in exactly one place::
+Every environment builds its observations through :func:`observations` (the batched
+env on all its episodes, :meth:`Scene.observation` on a batch of one), so the state
+encoding is defined in exactly one place::
 
     [pos_0, quat_0, ..., pos_{N-1}, quat_{N-1}, ee_pos, ee_quat, gripper_closed]  (7 N + 8,)
 
@@ -85,6 +86,37 @@ def stack_tops(positions, sizes, hole_sides, held, relations=None) -> np.ndarray
     return column
 
 
+def member_poses(positions, quaternions, ee_positions, ee_quaternions) -> np.ndarray:
+    """Poses ``(B, N + 1, 7)`` ``[x, y, z, qw, qx, qy, qz]`` of B scenes: the N objects,
+    then the EE (row N). positions (B, N, 3), quaternions (B, N, 4), ee_positions (B, 3),
+    ee_quaternions (B, 4). The one layout of the member poses (``Scene.member_poses``,
+    the batched env, the OCC of ``Task.current_configuration``)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    b, n = positions.shape[:2]
+    poses = np.empty((b, n + 1, 7))
+    poses[:, :n, :3] = positions
+    poses[:, :n, 3:] = quaternions
+    poses[:, n, :3] = ee_positions
+    poses[:, n, 3:] = ee_quaternions
+    return poses
+
+
+def observations(positions, quaternions, ee_positions, ee_quaternions,
+                 gripper_closed) -> np.ndarray:
+    """The state vectors of B scenes, float32 ``(B, 7 N + 8)`` (layout in the module
+    docstring): the one observation encoding (``Scene.observation``, the batched env).
+    Arguments as :func:`member_poses`, plus gripper_closed (B,) bool."""
+    poses = member_poses(positions, quaternions, ee_positions, ee_quaternions)
+    b, members = poses.shape[:2]
+    obs = np.empty((b, 7 * members + 1), dtype=np.float32)
+    obs[:, :-1] = poses.reshape(b, -1)
+    obs[:, -1] = np.asarray(gripper_closed, dtype=bool)
+    # Keep unit quaternions inside the [-1, 1] observation box despite rounding.
+    quat_cols = (np.arange(members)[:, None] * 7 + np.arange(3, 7)[None]).reshape(-1)
+    obs[:, quat_cols] = np.clip(obs[:, quat_cols], -1.0, 1.0)
+    return obs
+
+
 @dataclass
 class Scene:
     """Poses of N objects (task objects in task-file order, then distractors) and the robot.
@@ -147,28 +179,18 @@ class Scene:
         return len(self.object_ids)
 
     def observation(self) -> np.ndarray:
-        """The state vector, float32 ``(7 N + 8,)`` (layout in the module docstring)."""
-        poses = np.concatenate([self.positions, self.quaternions], axis=1).reshape(-1)
-        obs = np.concatenate([
-            poses, self.ee_position, self.ee_quaternion, [1.0 if self.gripper_closed else 0.0]
-        ]).astype(np.float32)
-        # Keep unit quaternions inside the [-1, 1] observation box despite rounding.
-        n = self.n_objects
-        quat_idx = np.concatenate([np.arange(7 * i + 3, 7 * i + 7) for i in range(n + 1)])
-        obs[quat_idx] = np.clip(obs[quat_idx], -1.0, 1.0)
-        return obs
+        """The state vector, float32 ``(7 N + 8,)`` (:func:`observations`, a batch of one)."""
+        return observations(self.positions[None], self.quaternions[None],
+                            self.ee_position[None], self.ee_quaternion[None],
+                            np.array([self.gripper_closed]))[0]
 
     def member_poses(self) -> np.ndarray:
-        """Poses ``(N + 1, 7)`` ``[x, y, z, qw, qx, qy, qz]``: the objects, then the EE.
-
-        Row N is the end effector (member id ``ee``); it is also ``obs[:7 (N + 1)]``.
+        """Poses ``(N + 1, 7)`` ``[x, y, z, qw, qx, qy, qz]``: the objects, then the EE
+        (:func:`member_poses`, a batch of one). Row N is the end effector (member id
+        ``ee``); it is also ``obs[:7 (N + 1)]``.
         """
-        poses = np.empty((self.n_objects + 1, 7))
-        poses[:-1, :3] = self.positions
-        poses[:-1, 3:] = self.quaternions
-        poses[-1, :3] = self.ee_position
-        poses[-1, 3:] = self.ee_quaternion
-        return poses
+        return member_poses(self.positions[None], self.quaternions[None],
+                            self.ee_position[None], self.ee_quaternion[None])[0]
 
     # -- geometry -------------------------------------------------------------------------
     def index(self, object_id: str) -> int:
@@ -185,10 +207,6 @@ class Scene:
     def top(self, i: int) -> float:
         """z of the top face of upright object i (m)."""
         return float(self.positions[i, 2] + 0.5 * self.sizes[i, 2])
-
-    def bottom(self, i: int) -> float:
-        """z of the bottom face of upright object i (m)."""
-        return float(self.positions[i, 2] - 0.5 * self.sizes[i, 2])
 
     def _relations(self) -> tuple:
         held = -1 if self.held is None else self.held

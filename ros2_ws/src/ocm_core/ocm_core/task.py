@@ -369,6 +369,7 @@ class Task:
         lo = np.array([p.x[0], p.y[0]])
         hi = np.array([p.x[1], p.y[1]])
         min_sep2 = p.min_separation ** 2
+        heights = self.heights
         budget = MAX_PLACEMENT_CANDIDATES
         for _restart in range(20):
             xy = np.empty((n, 2))
@@ -377,8 +378,7 @@ class Task:
                 for _attempt in range(min(p.max_attempts, budget)):
                     budget -= 1
                     cand = np_random.uniform(lo, hi)
-                    r = math.hypot(cand[0], cand[1])
-                    if not cell.REACH_RADIUS_MIN <= r <= cell.REACH_RADIUS_MAX:
+                    if not cell.table_hover_reachable(cand, heights[i]):
                         continue
                     gap = xy[:i] - cand
                     if i and np.min(np.einsum('ij,ij->i', gap, gap)) < min_sep2:
@@ -393,7 +393,6 @@ class Task:
         if not ok:
             raise RuntimeError(f'{self.source}: could not place {n} objects with '
                                f'min_separation {p.min_separation}')
-        heights = self.heights
         positions = np.column_stack([xy, cell.TABLE_Z + 0.5 * heights])
         quats = np.tile(np.array(cell.IDENTITY_QUATERNION), (n, 1))
         if p.yaw_range > 0.0:
@@ -980,14 +979,25 @@ class TaskFile(_Schema):
             raise _problem(f'region x={list(x)} y={list(y)} (plus the footprint) is not on '
                            f'the table x={list(cell.TABLE_X)} y={list(cell.TABLE_Y)}',
                            'placement')
-        # The whole rectangle must lie in the reach annulus of the UR5.
-        farthest = max(math.hypot(cx, cy) for cx in x for cy in y)
-        nearest = math.hypot(min(max(0.0, x[0]), x[1]), min(max(0.0, y[0]), y[1]))
+        # The hover pose of the tallest object must be reachable over the whole
+        # rectangle (cell.table_hover_reachable): the reach ceiling falls with the
+        # radius, so the farthest corner and the nearest point decide.
+        tallest = max((o.spec() for o in self.objects + self.distractors),
+                      key=lambda o: o.height)
+        far_xy = max(((cx, cy) for cx in x for cy in y), key=lambda c: math.hypot(*c))
+        near_xy = (min(max(0.0, x[0]), x[1]), min(max(0.0, y[0]), y[1]))
+        farthest, nearest = math.hypot(*far_xy), math.hypot(*near_xy)
         if farthest > cell.REACH_RADIUS_MAX:
             raise _problem(f'region x={list(x)} y={list(y)} leaves the UR5 reach: a corner '
                            f'is {farthest:.3f} m from the base (max {cell.REACH_RADIUS_MAX} '
                            'm)', 'placement')
-        if nearest < cell.REACH_RADIUS_MIN:
+        if not cell.table_hover_reachable(far_xy, tallest.height):
+            hover_z = cell.TABLE_Z + tallest.height + cell.HOVER_HEIGHT
+            raise _problem(f'region x={list(x)} y={list(y)} leaves the UR5 reach: the hover '
+                           f'pose over {tallest.id!r} at the corner {farthest:.3f} m from the '
+                           f'base is {hover_z:.3f} m high (max '
+                           f'{float(cell.reach_ceiling(farthest)):.3f} m there)', 'placement')
+        if not cell.table_hover_reachable(near_xy, tallest.height):
             raise _problem(f'region x={list(x)} y={list(y)} comes {nearest:.3f} m close to '
                            f'the base (min reach {cell.REACH_RADIUS_MIN} m)', 'placement')
 

@@ -1,4 +1,4 @@
-"""Command line of the learner core (console script `ocm-learn`).
+"""Command line of the learner core: ``ocm train|evaluate|config`` (console script `ocm_learn`).
 
     python -m ocm_learner.cli train --task a --algo mappo --reward ocm --seed 0 \\
         [--episodes N] [--run-dir DIR] [--set key=value ...] [--no-resume] [--quiet]
@@ -27,7 +27,7 @@ def _parse_sets(items) -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='ocm-learn', description='Train and evaluate the ocm learners (MAPPO = '
+        prog='ocm', description='Train and evaluate the ocm learners (MAPPO = '
         'manipulation-set PPO, PPO, A3C) on the abstract env.')
     sub = parser.add_subparsers(dest='command', required=True)
     tr = sub.add_parser('train', help='train one task / algo / reward / seed into a run dir')
@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument('--run-dir', type=Path, default=None,
                     help='default runs/<task>_<algo>_<reward>_s<seed>')
     tr.add_argument('--set', dest='sets', action='append', metavar='KEY=VALUE',
-                    help='override a config field (repeatable); see `ocm-learn config`')
+                    help='override a config field (repeatable); see `ocm config`')
     tr.add_argument('--no-resume', action='store_true',
                     help='start over (delete the run dir artefacts) instead of resuming')
     tr.add_argument('--quiet', action='store_true', help='no progress bar')
@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _fail(message: str) -> int:
-    print(f'ocm-learn: error: {message}', file=sys.stderr)
+    print(f'ocm: error: {message}', file=sys.stderr)
     return 2
 
 
@@ -101,7 +101,7 @@ def _evaluate(args) -> int:
     except (ConfigError, FileNotFoundError) as err:
         return _fail(str(err))
     except ImportError as err:  # e.g. --env physics without ocm_skills / pybullet
-        print(f'ocm-learn: error: {err}', file=sys.stderr)
+        print(f'ocm: error: {err}', file=sys.stderr)
         return 1
     print(f'checkpoint: {args.checkpoint}')
     print(f'episodes: {res.episodes} (seeds {args.seed}..{args.seed + args.episodes - 1}, '

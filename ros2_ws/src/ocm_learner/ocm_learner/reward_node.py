@@ -30,18 +30,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 import math
 import os
-import sys
 import threading
 
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from ocm_core.backend import scene_in_task_order
 from ocm_core.fields import doc_field
-from ocm_core.limits import check_name, clip_text, MAX_ERROR_CHARS, MAX_TASK_YAML_BYTES
-from ocm_core.markov import at_rest
+from ocm_core.limits import (
+    check_name,
+    clip_message,
+    clip_text,
+    MAX_TASK_YAML_BYTES,
+)
+from ocm_core.markov import scene_reward_terms
 from ocm_core.reward import make_reward_fn
 from ocm_core.task import (
     load_allowed_task,
@@ -53,7 +54,8 @@ from ocm_core.task import (
 from ocm_interfaces.msg import SceneState
 from ocm_interfaces.srv import ComputeReward, SetTask
 from ocm_ros.msg_conversions import msg_to_scene, SceneConversionError
-from ocm_ros.node_config import declare_config, guarded, shutdown_context
+from ocm_ros.node_config import declare_config, guarded
+from ocm_ros.node_runtime import run_spinning_node
 from ocm_ros.qos import LATCHED_STATE_QOS
 
 #: Reward functions the node offers.
@@ -80,14 +82,6 @@ class RewardNodeConfig:
     task_dirs: str = doc_field(
         '', "Folders, ':'-separated, whose .yaml task files SetTask may load besides the "
         'built-in tasks (default: none, built-in tasks only).', read_only=True)
-
-
-def _clip(text: str, limit: int = MAX_ERROR_CHARS) -> str:
-    """A message of at most ``limit`` characters (error responses and log lines)."""
-    if len(text) <= limit:
-        return text
-    tail = f'... ({len(text)} chars)'
-    return text[:limit - len(tail)] + tail
 
 
 def parse_task_dirs(value: str) -> list[str]:
@@ -134,7 +128,7 @@ class RewardNode(Node):
                 raise SceneConversionError(reason)
             scene = msg_to_scene(msg)
         except SceneConversionError as err:
-            self.get_logger().warning(f'ignored a scene on ocm/scene: {_clip(str(err))}',
+            self.get_logger().warning(f'ignored a scene on ocm/scene: {clip_message(str(err))}',
                                       throttle_duration_sec=5.0)
             return
         with self._lock:
@@ -204,8 +198,8 @@ class RewardNode(Node):
             return self._fail(response, ComputeReward.Response.UNKNOWN_OBJECT, str(err))
         except SceneConversionError as err:
             return self._fail(response, ComputeReward.Response.INVALID_SCENE, str(err))
-        terms = make_reward_fn(self.config.reward, task, target)(
-            task.current_configuration(scene), at_rest(scene.held, scene.gripper_closed))
+        terms = scene_reward_terms(task, make_reward_fn(self.config.reward, task, target),
+                                   scene)
         reward = float(terms.reward[0])
         if not math.isfinite(reward):
             return self._fail(response, ComputeReward.Response.INVALID_SCENE,
@@ -235,7 +229,7 @@ class RewardNode(Node):
             raise UnknownObjectError(str(err)) from None
 
     def _fail(self, response, code: int, message: str):
-        message = _clip(message)
+        message = clip_message(message)
         response.success = False
         response.error_code = code
         response.error_msg = message
@@ -244,48 +238,9 @@ class RewardNode(Node):
 
 
 def main(args=None) -> None:
-    """Run the node until Ctrl-C (SIGINT) or SIGTERM: exit code 0; 2 for bad parameters.
-
-    rclpy.init installs the handlers of both signals: they shut the context down, which
-    ends spin(). Every callback is short (bounded inputs), so that happens at once. A
-    signal during start-up makes rclpy refuse to create what comes next on the shut-down
-    context: that is a stop too, not a failure.
-    """
-    try:
-        _run(args)
-    except KeyboardInterrupt:
-        # Ctrl-C raises in whatever Python runs next: also inside the except or finally
-        # block of _run when the context went down first. The node is stopping anyway.
-        pass
-
-
-def _run(args) -> None:
-    node = None
-    initialised = False
-    try:
-        rclpy.init(args=args)
-        initialised = True
-        # Before the node: rclpy.spin would create its executor only after the start-up,
-        # and fail with a traceback if a SIGTERM had shut the context down meanwhile.
-        executor = SingleThreadedExecutor()
-        node = RewardNode()
-        rclpy.spin(node, executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as err:  # noqa: BLE001 - sorted below; anything else is re-raised
-        if initialised and not rclpy.ok():
-            pass
-        elif not initialised or isinstance(err, (ValueError, FileNotFoundError,
-                                                 ParameterException)):
-            # Bad parameters or ROS arguments (rclpy.init refused them): say why, no trace.
-            print(f'reward_node: {_clip(str(err))}', file=sys.stderr)
-            sys.exit(2)
-        else:
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        shutdown_context()
+    """Run the node until Ctrl-C (SIGINT) or SIGTERM: exit code 0; 2 for bad parameters
+    (`ocm_ros.node_runtime.run_spinning_node`)."""
+    run_spinning_node(RewardNode, 'reward_node', args)
 
 
 if __name__ == '__main__':

@@ -33,11 +33,11 @@ import torch
 from .algos.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint, to_plain
 from .algos.config import config_from_dict, config_to_dict, make_config, paper_episodes
 from .algos.logger import plot_learning_curve, RunLogger
+from .policy import Policy
 from .seeding import get_rng_state, seed_everything, set_rng_state
 
 ALGOS = ('mappo', 'ppo', 'a3c')
 REWARDS = ('ocm', 'linear')
-BACKENDS = ('abstract', 'physics')
 _BUDGET_KEYS = ('total_episodes', 'total_timesteps')
 _ARTEFACTS = ('config.yaml', 'metrics.csv', 'updates.csv', 'checkpoints', 'tb',
               'learning_curve.png', 'DONE')
@@ -177,7 +177,7 @@ def _space_sizes(vec) -> tuple[int, int]:
 
 def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes=None,
                  overrides=None, resume: bool = True, progress: bool = True, *,
-                 should_stop=None) -> Path:
+                 should_stop=None, make_vec_env=None) -> Path:
     """Train `algo` on `task` with `reward` and `seed`, writing the run folder `run_dir`.
 
     Args:
@@ -188,6 +188,9 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
             False deletes the folder's previous artefacts.
         progress: tqdm progress bar on stderr.
         should_stop: optional predicate polled at update boundaries; True acts like Ctrl-C.
+        make_vec_env: optional ``factory(task, num_envs, seed, reward, flat, backend)`` of
+            the MAPPO / PPO vector env (e.g. the learner node's envs over ROS); default
+            `envs.make_vec_env`.
 
     Returns the run folder. Raises ConfigError for bad arguments and TrainingInterrupted
     after a requested stop (checkpoint written).
@@ -237,14 +240,15 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
     try:
         with _StopFlag(should_stop) as stop:
             if algo == 'a3c':
-                probe = _make_env(task, reward, True, config.backend)
+                # The workers' Policy decodes the flat actions: the env takes (skill, obj).
+                probe = _make_env(task, reward, False, config.backend)
                 obs_dim = int(np.prod(probe.observation_space.shape))
-                n_objects = int(probe.action_space.n) // 4
+                n_objects = int(probe.action_space.nvec[1])
                 probe.close()
                 from .algos.a3c import A3CRunner
 
                 runner = A3CRunner(
-                    functools.partial(_make_env, task, reward, True, config.backend),
+                    functools.partial(_make_env, task, reward, False, config.backend),
                     obs_dim, n_objects, config, logger, int(seed), config.total_episodes,
                     config.total_timesteps, bar.on_episode)
                 if state is not None:
@@ -259,8 +263,8 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
             else:
                 from .algos.onpolicy import OnPolicyRunner
 
-                vec = _make_vec_env(task, config.num_envs, int(seed), reward, flat,
-                                    config.backend)
+                vec = (make_vec_env or _make_vec_env)(task, config.num_envs, int(seed),
+                                                      reward, flat, config.backend)
                 obs_dim, n_objects = _space_sizes(vec)
                 learner = make_learner(algo, obs_dim, n_objects, config)
                 runner = OnPolicyRunner(learner, vec, config, logger, int(seed),
@@ -377,6 +381,7 @@ def load_policy(checkpoint):
     """(actor module, checkpoint dict) of a checkpoint file or run folder.
 
     The actor is the one `algo` trains: factored for 'mappo', flat for 'ppo' and 'a3c'.
+    ``Policy.from_checkpoint(*load_policy(path))`` is the policy that acts on the env.
     """
     from .algos.networks import make_actor
 
@@ -396,12 +401,14 @@ def evaluate_checkpoint(checkpoint, episodes: int = 100, seed: int = 10_000,
     `checkpoint` is a .pt file or a run folder (final.pt, else latest.pt). The policy acts
     greedily (argmax) when `deterministic`, else samples (seeded by `seed`).
     """
-    if backend not in BACKENDS:
-        raise ConfigError(f'unknown env backend {backend!r}; choose one of {BACKENDS}')
+    from ocm_core.backend import backend_factories
+
+    backends = sorted(backend_factories())
+    if backend not in backends:
+        raise ConfigError(f'unknown env backend {backend!r}; choose one of {backends}')
     actor, ckpt = load_policy(checkpoint)
-    mask_actions = bool(ckpt['config'].get('mask_actions', False))
-    flat = ckpt['algo'] != 'mappo'
-    env = _make_env(ckpt['task'], ckpt['reward'], flat, backend)
+    policy = Policy.from_checkpoint(actor, ckpt)
+    env = _make_env(ckpt['task'], ckpt['reward'], False, backend)
     gen_state = torch.get_rng_state()
     torch.manual_seed(seed)
     rewards, steps, successes = [], [], []
@@ -410,15 +417,7 @@ def evaluate_checkpoint(checkpoint, episodes: int = 100, seed: int = 10_000,
             obs, info = env.reset(seed=seed + k)
             total, n, done = 0.0, 0, False
             while not done:
-                o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)[None]
-                mask = None
-                if mask_actions and 'action_mask' in info:
-                    m = np.asarray(info['action_mask'], bool)
-                    mask = torch.as_tensor(m.reshape(1, -1) if flat else m[None])
-                with torch.no_grad():
-                    a, _ = actor.act(o, mask, deterministic)
-                action = int(a[0, 0]) if flat else a[0].numpy()
-                obs, r, term, trunc, info = env.step(action)
+                obs, r, term, trunc, info = env.step(policy.act(obs, info, deterministic))
                 total += float(r)
                 n += 1
                 done = bool(term or trunc)

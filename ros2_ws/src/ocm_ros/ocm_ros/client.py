@@ -312,6 +312,30 @@ class RosSession:
         self.close()
 
 
+class NodeSession(RosSession):
+    """`RosSession`'s calls, made by an existing node spun by its caller's executor.
+
+    Uses RosSession's client bookkeeping (``_clients``); ``close`` destroys the clients
+    only, the node and the context belong to the caller.
+    """
+
+    def __init__(self, node: Node) -> None:  # noqa: D107 - no context, no spin thread
+        self.node = node
+        self.context = node.context
+        self.callback_group = ReentrantCallbackGroup()
+        self._clients = {}
+        self._clients_lock = threading.Lock()
+
+    def close(self) -> None:
+        with self._clients_lock:
+            for (kind, _type, _name), client in self._clients.items():
+                if kind == 'action':
+                    client.destroy()
+                else:
+                    self.node.destroy_client(client)
+            self._clients.clear()
+
+
 class SkillClient:
     """The ocm graph's services and the ExecuteSkill action behind plain method calls.
 

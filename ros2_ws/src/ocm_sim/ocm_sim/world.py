@@ -15,6 +15,7 @@ import numpy as np
 import pybullet as pb
 
 from ocm_core import cell
+from ocm_core.frames import KINECT_POSITION_IN_BASE
 from ocm_core.transforms import wxyz_to_xyzw, xyzw_to_wxyz
 from ocm_sim import ur5_description as ur5
 from ocm_sim.gripper import SuctionGripper, SuctionParams
@@ -26,7 +27,8 @@ TABLE_SIZE = (1.6, 1.4)  # x, y extent of the table top (m)
 TABLE_CENTRE_XY = (0.35, 0.0)  # the robot stands near the back edge, objects in front
 TABLE_THICKNESS = 0.04
 TABLE_HEIGHT = 0.75  # floor is at z = -TABLE_HEIGHT
-KINECT_MOUNT_POSITION = (0.6, 0.0, 1.0)  # camera optical centre (m)
+# Camera optical centre (m): one definition, in the frames of the model.
+KINECT_MOUNT_POSITION = KINECT_POSITION_IN_BASE
 PARK_XY = (20.0, 20.0)  # hidden shelf for objects a task does not place
 PARK_Z = -10.0
 

@@ -12,7 +12,7 @@ import enum
 
 import numpy as np
 
-from ocm_core.backend import CancelFlag
+from ocm_core import backend
 from ocm_skills.trajectory import JointTrajectory
 
 
@@ -56,7 +56,7 @@ class ArmInterface(ABC):
 
     @abstractmethod
     def execute_trajectory(self, trajectory: JointTrajectory, *, deadline: float | None = None,
-                           cancel: CancelFlag | None = None) -> ExecutionResult:
+                           cancel: backend.CancelFlag | None = None) -> ExecutionResult:
         """Run a joint trajectory under position control and wait until settled.
 
         Stops early at robot time `deadline` (TIMEOUT) or when `cancel` is set (CANCELED).

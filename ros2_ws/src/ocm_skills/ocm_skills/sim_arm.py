@@ -3,9 +3,17 @@
 import numpy as np
 
 from ocm_core.backend import CancelFlag
+from ocm_sim import motion
 from ocm_sim.world import World
 from ocm_skills.arm_interface import ArmInterface, ExecutionResult, ExecutionStatus
 from ocm_skills.trajectory import JointTrajectory
+
+#: How a motion of the sim's controller ended, as the arm interface reports it.
+_STATUS = {motion.MotionEnd.DONE: ExecutionStatus.DONE,
+           motion.MotionEnd.TIMEOUT: ExecutionStatus.TIMEOUT,
+           motion.MotionEnd.CANCELED: ExecutionStatus.CANCELED,
+           motion.MotionEnd.TRACKING_ERROR: ExecutionStatus.TRACKING_ERROR,
+           motion.MotionEnd.STOPPED: ExecutionStatus.TRACKING_ERROR}
 
 
 class SimArm(ArmInterface):
@@ -15,9 +23,8 @@ class SimArm(ArmInterface):
                  settle_velocity: float = 0.02, settle_timeout: float = 0.5,
                  position_gain: float = 0.3):
         self.world = world
-        self.settle_tolerance = float(settle_tolerance)
-        self.settle_velocity = float(settle_velocity)
-        self.settle_timeout = float(settle_timeout)
+        self.settle = motion.SettleRule(float(settle_tolerance), float(settle_velocity),
+                                        float(settle_timeout))
         self.position_gain = float(position_gain)
         self.step_hooks = []  # callables(world) run after every physics step (tests, faults)
 
@@ -40,38 +47,18 @@ class SimArm(ArmInterface):
 
     def execute_trajectory(self, trajectory: JointTrajectory, *, deadline=None,
                            cancel: CancelFlag | None = None) -> ExecutionResult:
-        """Stream the trajectory to the motors one physics step at a time, then settle."""
-        w = self.world
-        t0 = w.sim_time
-        dt = w.time_step
-        n = int(np.ceil(trajectory.duration / dt))
-        q_final = trajectory.final
-        for i in range(1, n + 1):
-            if cancel is not None and cancel.is_set:
-                self._hold()
-                return ExecutionResult(ExecutionStatus.CANCELED, w.sim_time - t0)
-            if deadline is not None and w.sim_time >= deadline:
-                self._hold()
-                return ExecutionResult(ExecutionStatus.TIMEOUT, w.sim_time - t0)
-            q, qd = trajectory.sample(i * dt)
-            w.set_joint_targets(q, qd, self.position_gain)
-            self._step()
-        w.set_joint_targets(q_final, None, self.position_gain)
-        t_settle = w.sim_time
-        while True:
-            err = float(np.max(np.abs(w.joint_positions() - q_final)))
-            vel = float(np.max(np.abs(w.joint_velocities())))
-            if err <= self.settle_tolerance and vel <= self.settle_velocity:
-                return ExecutionResult(ExecutionStatus.DONE, w.sim_time - t0, err)
-            if deadline is not None and w.sim_time >= deadline:
-                return ExecutionResult(ExecutionStatus.TIMEOUT, w.sim_time - t0, err)
-            if w.sim_time - t_settle > self.settle_timeout:
-                return ExecutionResult(ExecutionStatus.TRACKING_ERROR, w.sim_time - t0, err)
-            self._step()
+        """Stream the trajectory to the motors one physics step at a time, then settle
+        (`ocm_sim.motion.follow`, the sim's one joint controller)."""
+        def after_step(_elapsed) -> bool:
+            for hook in self.step_hooks:
+                hook(self.world)
+            return False
 
-    def _hold(self) -> None:
-        # Stop where we are (a real controller would decelerate; one step is enough here).
-        self.world.set_joint_targets(self.world.joint_positions(), None, self.position_gain)
+        result = motion.follow(
+            self.world, trajectory.sample, trajectory.duration, trajectory.final,
+            gain=self.position_gain, settle=self.settle, cancel=cancel, deadline=deadline,
+            after_step=after_step)
+        return ExecutionResult(_STATUS[result.end], result.duration, result.error)
 
     def set_gripper(self, on: bool) -> None:
         """Vacuum valve."""

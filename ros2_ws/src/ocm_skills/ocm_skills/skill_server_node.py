@@ -12,7 +12,8 @@ Interfaces (names relative to the node's namespace):
   ``world_id`` of this start of the node (a UUID) and the reset counter ``episode``.
 
 The skills run on a `ocm_core.backend.SkillBackend` named by the ``backend`` parameter
-(entry points ``ocm.skill_backends``: abstract, physics); a reset places the objects by
+(any installed entry point of ``ocm.skill_backends``, `ocm_core.backend.backend_factories`:
+abstract, physics); a reset places the objects by
 the task's sampler from the ResetWorld seed and hands that scene to the backend.
 
 One goal at a time on one arm: a lock guards the backend. A request that finds the arm
@@ -31,7 +32,8 @@ whose cancel arrived before its skill started ends CANCELED without moving the a
 Feedback: the physics backend reports each phase of a skill as it starts
 (``ocm_skills.skills.PHASES``: lift, approach or transit, lower, descend, grasp or
 release, retreat) with a progress in [0, 1] that never decreases; the abstract backend
-reports its one phase, ``transition``. Every goal ends with ``('done', 1.0)``.
+reports its one phase, ``transition``. Every goal, a BUSY, canceled or failed one too,
+ends with the feedback ``('done', 1.0)`` before its result.
 
 A finished goal's result is kept for ``result_timeout_s`` (2 s; rclpy's default is
 900 s): every kept goal is sent in each goal-status message and walked on each action
@@ -48,24 +50,23 @@ from __future__ import annotations
 import contextlib
 from dataclasses import dataclass
 import re
-import signal
 import sys
 import threading
-import time
 import traceback
 import uuid
 
 import numpy as np
-import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
-from ocm_core.backend import CancelFlag, make_backend, SkillResult, validate_request
+from ocm_core.backend import (
+    backend_factories,
+    CancelFlag,
+    make_backend,
+    SkillResult,
+    validate_request,
+)
 from ocm_core.fields import doc_field
 from ocm_core.limits import (
     clip_text,
@@ -86,15 +87,13 @@ from ocm_ros.node_config import (
     error_response,
     guarded,
     serialisation_error,
-    shutdown_context,
 )
+from ocm_ros.node_runtime import GoalCancel, loggable, reset_seed, run_node, STOP_TIMEOUT_S
+from ocm_ros.qos import LATCHED_STATE_QOS
 
-#: Backends of the ``backend`` parameter (entry points of ``ocm.skill_backends``).
-BACKENDS = ('abstract', 'physics')
-
-#: Latched state: late subscribers get the last scene.
-LATCHED_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Backends of the ``backend`` parameter: the installed entry points of
+#: ``ocm.skill_backends`` (abstract, physics).
+BACKENDS = tuple(sorted(backend_factories()))
 
 #: Seconds a finished goal's result stays available. Clients ask for the result as soon
 #: as the goal is accepted (rclpy's ActionClient, SkillClient, ``ocm action``): the
@@ -111,16 +110,6 @@ EPISODE_MODULUS = 2**32
 #: A ROS frame name: words of letters, digits and underscores, joined by '/'.
 FRAME_ID_PATTERN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
 
-#: Seconds a stopping node waits for the running skill to see its cancel.
-STOP_TIMEOUT_S = 1.0
-
-#: Longest time (s) between a SIGINT / SIGTERM and the end of the spin.
-SIGNAL_POLL_S = 0.1
-
-#: Seconds a stopping node spins on after its last callback returned, for rclpy to send
-#: that callback's answer.
-SEND_FLUSH_S = 0.1
-
 
 @dataclass
 class SkillServerConfig:
@@ -128,7 +117,8 @@ class SkillServerConfig:
 
     task: str = doc_field('b', 'Task whose objects populate the world (a..d or a file).',
                           read_only=True)
-    backend: str = doc_field('physics', "'physics' (PyBullet UR5) or 'abstract' (no motion).",
+    backend: str = doc_field('physics', "Skill backend: 'physics' (PyBullet UR5), 'abstract' "
+                             '(no motion) or another installed ocm.skill_backends entry point.',
                              choices=BACKENDS, read_only=True)
     seed: int = doc_field(0, 'Seed of the initial object placement.', low=0, high=MAX_SEED,
                           read_only=True)
@@ -163,12 +153,6 @@ def short(value: str) -> str:
     return clip_text(value)
 
 
-def loggable(text: str) -> str:
-    """``text`` as the logger takes it: a traceback quotes an exception as is, and text
-    that is not UTF-8 (a lone surrogate) would make the logger itself raise."""
-    return text.encode('utf-8', 'backslashreplace').decode('utf-8')
-
-
 def sendable_result(result_msg, error_code: int = int(Outcome.INTERNAL_ERROR)):
     """``(result_msg, None)`` when it serialises, else ``(error result, reason)``.
 
@@ -185,28 +169,6 @@ def sendable_result(result_msg, error_code: int = int(Outcome.INTERNAL_ERROR)):
     if serialisation_error(fallback) is not None:
         fallback = error_response(result_msg, error_code, 'internal error: result not sendable')
     return fallback, reason
-
-
-class GoalCancel(CancelFlag):
-    """The cancel flag of one request: set by a cancel of *this* goal or by a shutdown.
-
-    The goal handle is the record of a cancel request (its status is CANCELING), so a
-    cancel that arrives before the skill starts is seen when it starts, and a cancel of
-    another goal is never seen here.
-    """
-
-    def __init__(self, stopping: threading.Event, goal_handle=None) -> None:
-        super().__init__()
-        self._stopping = stopping
-        self._goal_handle = goal_handle
-
-    @property
-    def is_set(self) -> bool:
-        if not self._set:
-            if self._stopping.is_set() or (self._goal_handle is not None
-                                           and self._goal_handle.is_cancel_requested):
-                self._set = True
-        return self._set
 
 
 class SkillServerNode(Node):
@@ -388,8 +350,6 @@ class SkillServerNode(Node):
     def _execute_goal(self, goal_handle):
         goal = goal_handle.request
         result_msg = ExecuteSkill.Result()
-        if not self._arm_lock.acquire(blocking=False):
-            return self._busy(result_msg)
         last_progress = [0.0]
 
         def feedback(phase: str, progress: float) -> None:
@@ -405,20 +365,24 @@ class SkillServerNode(Node):
                 pass
 
         try:
-            cancel = GoalCancel(self._stopping, goal_handle)
-            if self._stopping.is_set():
-                result = self._stopped_result(goal.skill)
-            elif cancel.is_set:
-                result = SkillResult(goal.skill, None, Outcome.CANCELED,
-                                     'canceled before it started', 0.0)
-            else:
-                result = self._run(goal.skill, goal.object_id, goal.timeout_s, cancel,
-                                   feedback)
-            self._fill(result_msg, result)
+            if not self._arm_lock.acquire(blocking=False):
+                return self._busy(result_msg)
+            try:
+                cancel = GoalCancel(self._stopping, goal_handle)
+                if self._stopping.is_set():
+                    result = self._stopped_result(goal.skill)
+                elif cancel.is_set:
+                    result = SkillResult(goal.skill, None, Outcome.CANCELED,
+                                         'canceled before it started', 0.0)
+                else:
+                    result = self._run(goal.skill, goal.object_id, goal.timeout_s, cancel,
+                                       feedback)
+                self._fill(result_msg, result)
+            finally:
+                self._arm_lock.release()
+            return result_msg
         finally:
-            self._arm_lock.release()
-        feedback('done', 1.0)
-        return result_msg
+            feedback('done', 1.0)  # whatever the path: the docstring's promise
 
     # -- services -----------------------------------------------------------------------
     def _on_run_skill(self, request, response):
@@ -437,28 +401,21 @@ class SkillServerNode(Node):
             self._arm_lock.release()
         return response
 
-    def _next_seed(self) -> int:
-        # Wrap instead of overflowing the int64 seed field.
-        return 0 if self._seed >= MAX_SEED else self._seed + 1
-
     def _on_reset_world(self, request, response):
         with self._tracked():
             return self._reset_world(request, response)
 
     @guarded(ResetWorld.Response.FAILED)
     def _reset_world(self, request, response):
-        seed = int(request.seed)
-        if not -1 <= seed <= MAX_SEED:
-            return error_response(response, ResetWorld.Response.FAILED,
-                                  f'seed must lie in [-1, {MAX_SEED}] (-1: the previous seed '
-                                  f'+ 1), got {seed}')
+        new_seed, reason = reset_seed(int(request.seed), self._seed)
+        if new_seed is None:
+            return error_response(response, ResetWorld.Response.FAILED, reason)
         if not self._arm_lock.acquire(blocking=False):
             return self._busy(response)
         try:
             if self._stopping.is_set():
                 return error_response(response, ResetWorld.Response.FAILED,
                                       'the skill server is shutting down')
-            new_seed = self._next_seed() if seed == -1 else seed
             self._reset_backend(new_seed)
             self._seed = new_seed
             self._episode = (self._episode + 1) % EPISODE_MODULUS
@@ -524,84 +481,8 @@ class SkillServerNode(Node):
         super().destroy_node()
 
 
-def wait_for_dispatched_callbacks(executor, timeout_s: float = STOP_TIMEOUT_S) -> bool:
-    """Wait until every callback the executor has handed to its threads has returned.
-
-    rclpy 7.1's ``Executor.shutdown(timeout_sec)`` does not wait for them (it tests its
-    shutdown flag right after setting it), and destroying the node under rclpy's own
-    handling of a goal request makes that handling fail on a destroyed handle. The
-    MultiThreadedExecutor keeps the tasks it gave its thread pool in ``_futures``.
-    """
-    pending = list(getattr(executor, '_futures', ()))
-    deadline = time.monotonic() + timeout_s
-    tick = threading.Event()
-    while not all(task.done() for task in pending):
-        if time.monotonic() > deadline:
-            return False
-        tick.wait(0.005)
-    return True
-
-
-def spin_until_answered(executor, node: SkillServerNode,
-                        timeout_s: float = STOP_TIMEOUT_S) -> None:
-    """Spin on until the node's callbacks have returned and their answers are sent.
-
-    rclpy sends an action result from a task it creates once the execute callback has
-    returned, so the executor must run a little longer than the callback itself.
-    """
-    deadline = time.monotonic() + timeout_s
-    while not node.idle and time.monotonic() < deadline and executor.context.ok():
-        executor.spin_once(timeout_sec=SEND_FLUSH_S)
-    flush_until = time.monotonic() + SEND_FLUSH_S
-    while time.monotonic() < flush_until and executor.context.ok():
-        executor.spin_once(timeout_sec=SEND_FLUSH_S / 4)
-
-
 def main(args=None) -> None:
-    # SIGINT and SIGTERM end the spin; the context goes down last. (rclpy's own handlers
-    # shut the context down inside the signal, under callbacks still running: the result
-    # of the goal in flight is then never sent, and rclpy's handling of other requests
-    # fails on invalid handles.)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signals = []  # list.append takes no lock: safe in a signal handler
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda number, _frame: signals.append(number))
-    node = None
-    executor = MultiThreadedExecutor(num_threads=3)
-    exit_code = 0
-    try:
-        node = SkillServerNode()
-        executor.add_node(node)
-        while not signals and executor.context.ok():
-            try:
-                executor.spin_once(timeout_sec=SIGNAL_POLL_S)
-            except ExternalShutdownException:
-                break
-            except Exception as err:  # noqa: BLE001 - one failed callback ends no node
-                node.get_logger().error(loggable(
-                    f'a callback raised {type(err).__name__}: {clip_text(err, 200)}\n'
-                    f'{traceback.format_exc(limit=8)[-4000:]}'))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileNotFoundError, ParameterException) as err:
-        print(f'skill_server: {err}', file=sys.stderr)
-        exit_code = 2
-    finally:
-        if node is not None:
-            # Cancel the skill in flight and spin on until its goal is answered (the
-            # client hears CANCELED), close the world once no skill can touch it, and let
-            # every callback return before the executor and the node go away.
-            node.request_stop()
-            spin_until_answered(executor, node)
-            node.stop()
-            node.wait_idle()
-        wait_for_dispatched_callbacks(executor)
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        shutdown_context()
-    if exit_code:
-        sys.exit(exit_code)
+    run_node(SkillServerNode, 'skill_server', args, num_threads=3)
 
 
 if __name__ == '__main__':

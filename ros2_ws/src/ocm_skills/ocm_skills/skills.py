@@ -22,13 +22,19 @@ the abstract backend uses, so both refuse the same actions with the same message
 from dataclasses import dataclass
 import math
 import time
-from typing import Callable
 
 import numpy as np
 
 from ocm_core import cell
-from ocm_core.backend import CancelFlag, SkillResult
-from ocm_core.markov import check_action, fits_into, hover_position, Outcome, place_position
+from ocm_core.backend import CancelFlag, FeedbackFn, SkillResult
+from ocm_core.markov import (
+    check_action,
+    fits_into,
+    hover_position,
+    Outcome,
+    place_position,
+    retreat_heights,
+)
 from ocm_sim import ur5_description as ur5
 from ocm_skills.arm_interface import ArmInterface, ExecutionStatus
 from ocm_skills.ik import IKSolver
@@ -43,8 +49,6 @@ PHASES = {
     'pick': ('lift', 'approach', 'lower', 'descend', 'grasp', 'retreat'),
     'place': ('lift', 'approach', 'lower', 'descend', 'release', 'retreat'),
 }
-
-FeedbackFn = Callable[[str, float], None]
 
 
 @dataclass
@@ -177,7 +181,8 @@ class SkillExecutor:
         pose1 = self._hover(scene, tgt)
         pose1[:2] = rest[:2] + offset[:2]
         release = rest + offset + np.array([0.0, 0.0, self.config.place_clearance])
-        retreat = np.array([rest[0], rest[1], rest_z + 0.5 * h + self.config.hover_height])
+        retreat = np.array([rest[0], rest[1],
+                            retreat_heights(rest_z, h, self.config.hover_height)])
         retreat[:2] += offset[:2]
         self._require_reachable(release, f'place({tid}) release pose')
         self._transit(pose1, f'pose1 over {tid}', phase='approach')

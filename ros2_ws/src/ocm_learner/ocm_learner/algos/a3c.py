@@ -24,6 +24,7 @@ import torch
 from torch import multiprocessing as mp
 from torch import nn
 
+from ..policy import Policy
 from .buffer import compute_advantages
 from .networks import Critic, FlatActor, NUM_SKILLS
 from .ppo import explained_variance
@@ -75,6 +76,7 @@ def _worker(rank, env_fn, model, optimizer, config, seed, counters, stop, messag
         env = env_fn()
         local = ActorCritic(model.obs_dim, model.n_objects, tuple(config.hidden_sizes),
                             config.activation)
+        policy = Policy(local.actor, 'a3c', config.mask_actions)
         obs, info = env.reset(seed=seed)
         ep_reward, ep_length = 0.0, 0
         n = config.num_steps
@@ -84,12 +86,10 @@ def _worker(rank, env_fn, model, optimizer, config, seed, counters, stop, messag
             obs_buf, act_buf, rew, term, trunc, final_v, mask_buf = [], [], [], [], [], [], []
             for _ in range(n):
                 o = torch.as_tensor(np.asarray(obs), dtype=torch.float32)[None]
-                mask = None
-                if config.mask_actions and 'action_mask' in info:
-                    mask = torch.as_tensor(np.asarray(info['action_mask'], bool).reshape(1, -1))
+                mask = policy.mask(info)  # (1, 4 N) or None, as in training
                 with torch.no_grad():
                     a, _ = local.actor.act(o, mask)
-                obs, r, te, tr, info = env.step(int(a[0, 0]))
+                obs, r, te, tr, info = env.step(policy.env_action(a))
                 obs_buf.append(o[0])
                 act_buf.append(a[0])
                 mask_buf.append(None if mask is None else mask[0])
@@ -162,7 +162,11 @@ def _budget_hit(config, episodes: int, steps: int, counters) -> bool:
 
 
 class A3CRunner:
-    """Owns the shared model / optimiser, spawns and supervises the workers."""
+    """Owns the shared model / optimiser, spawns and supervises the workers.
+
+    ``env_fn()`` makes a worker's env with the (skill, object) action of ManipulationEnv;
+    the worker's `Policy` turns the flat actor's indices into it.
+    """
 
     def __init__(self, env_fn, obs_dim, n_objects, config, logger, seed, budget_episodes,
                  budget_steps=None, on_episode=None):

@@ -16,16 +16,18 @@ import numpy as np
 
 from ocm_core.markov import (
     apply_transitions,
-    at_rest,
     mask_from_table,
     objects_in_workspace_mask,
     Outcome,
     precondition_table,
+    reward_terms,
     SKILLS,
     step_terms,
     transition_outcomes,
+    unflatten_actions,
 )
 from ocm_core.reward import make_reward_fn
+from ocm_core.scene import observations
 from ocm_core.task import load_task
 
 from .manipulation_env import observation_space
@@ -106,16 +108,8 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
 
     # -- model ----------------------------------------------------------------------------
     def _obs(self):
-        b, n = self.num_envs, self.n_objects
-        obs = np.empty((b, 7 * n + 8), dtype=np.float32)
-        obs[:, :7 * n] = np.concatenate([self.pos, self.quat], axis=2).reshape(b, 7 * n)
-        obs[:, 7 * n:7 * n + 3] = self.ee
-        obs[:, 7 * n + 3:7 * n + 7] = self.eeq
-        obs[:, -1] = self.closed
-        # Same rounding guard as Scene.observation: quaternions inside [-1, 1].
-        quat_cols = (np.arange(n + 1)[:, None] * 7 + np.arange(3, 7)[None]).reshape(-1)
-        obs[:, quat_cols] = np.clip(obs[:, quat_cols], -1.0, 1.0)
-        return obs
+        """(B, 7 N + 8) float32: scene.observations, the one encoding."""
+        return observations(self.pos, self.quat, self.ee, self.eeq, self.closed)
 
     def _table(self):
         """(B, 4, N) precondition outcomes: markov.precondition_table, the one rule."""
@@ -135,8 +129,7 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
     def step(self, actions):
         a = np.asarray(actions, dtype=np.int64)
         if self.flat:
-            a = a.reshape(self.num_envs)
-            skill, obj = a // self.n_objects, a % self.n_objects
+            skill, obj = unflatten_actions(a.reshape(self.num_envs), self.n_objects)
         else:
             a = a.reshape(self.num_envs, 2)
             skill, obj = a[:, 0], a[:, 1]
@@ -145,14 +138,10 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
                           outcome == Outcome.SUCCESS, self.sizes, self.holes)
         self.steps += 1
 
-        b, n = self.num_envs, self.n_objects
-        poses = np.empty((b, n + 1, 7))
-        poses[:, :n, :3] = self.pos
-        poses[:, :n, 3:] = self.quat
-        poses[:, n, :3] = self.ee
-        poses[:, n, 3:] = self.eeq
+        b = self.num_envs
         self._reward.target = self.target
-        terms = self._reward(poses[:, self.members], at_rest(self.held, self.closed))
+        terms = reward_terms(self.task, self._reward, self.pos, self.quat, self.ee, self.eeq,
+                             self.held, self.closed)
         success = terms.matched.astype(bool)
         left = ~objects_in_workspace_mask(self.pos)
         penalty, terminated, truncated = step_terms(self.task, terms.reward, success,

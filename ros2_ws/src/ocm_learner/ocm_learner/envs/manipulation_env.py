@@ -29,6 +29,7 @@ from ocm_core.task import load_task, TargetConfiguration
 #: Observation box bounds: positions (m) and quaternion components.
 POSITION_LIMIT = 2.0
 
+
 def observation_space(n_objects: int) -> spaces.Box:
     """Box (7 N + 8,) float32 of ``Scene.observation``."""
     low, high = [], []

@@ -4,6 +4,8 @@ import gymnasium as gym
 from gymnasium import spaces
 import numpy as np
 
+from ocm_core.markov import flatten_actions, unflatten_actions
+
 
 class FlatActionWrapper(gym.Wrapper):
     """Discrete(4 N) action, ``index = skill * N + object``.
@@ -20,11 +22,12 @@ class FlatActionWrapper(gym.Wrapper):
         self.action_space = spaces.Discrete(self.n_skills * self.n_objects)
 
     def unflatten(self, action) -> np.ndarray:
-        a = int(action)
-        return np.array([a // self.n_objects, a % self.n_objects], dtype=np.int64)
+        """(skill, object) int64 (2,) of a flat index (``markov.unflatten_actions``)."""
+        return np.array(unflatten_actions(int(action), self.n_objects), dtype=np.int64)
 
     def flatten(self, skill: int, obj: int) -> int:
-        return int(skill) * self.n_objects + int(obj)
+        """The flat index of (skill, object) (``markov.flatten_actions``)."""
+        return int(flatten_actions(int(skill), int(obj), self.n_objects))
 
     def _flat_info(self, info):
         if 'action_mask' in info:

@@ -1,0 +1,513 @@
+"""Learner node: trains or deploys a policy over the node graph (skill server + reward node).
+
+The node runs the in-process algorithms unchanged (`ocm_learner.train.run_training`, the
+on-policy runner of MAPPO / PPO) on `ManipulationEnv` over an `ocm_ros.ros_backend.RosBackend`.
+Each step it reads the scene, chooses {skill, object}, sends the ExecuteSkill goal and waits
+for its result, takes the scene that result carries (lockstep: the answer to this goal,
+checked to be of the episode's world and reset, never "the latest message"), scores it on
+the reward node (``ocm/compute_reward``, checked against the core's value) and hands the
+transition to the learner.
+
+Modes (parameter ``mode``):
+- ``train``: writes the run folder of ``./ocm train`` (config.yaml, metrics.csv,
+  updates.csv, checkpoints/, tb/, learning_curve.png, DONE) in ``run_dir``. SIGINT /
+  SIGTERM stop at the next update boundary with checkpoints/latest.pt written; a restart
+  with the same parameters continues the same curve (the episode in progress is rebuilt
+  on the skill server by replaying its actions from its reset seed).
+- ``deploy``: runs ``checkpoint`` greedily for ``episodes`` episodes, episode k reset with
+  seed + k (as `train.evaluate_checkpoint`), and reports each one.
+
+Episode reports: ``ocm/learner/episodes`` (std_msgs/String, one JSON object per finished
+episode: mode, episode, seed, reward, success, steps; deploy ends with a summary object),
+and the log.
+
+Episode seeds: the skill server places a scene only from a ResetWorld seed, so every
+episode is reset with one: the first with the sub-env's seed, each next one with the
+previous + 1 (the skill server's own ``-1`` convention). `episode_seeded_vec_env` builds the
+same env for any backend; with ``backend='abstract'`` in-process it gives the transitions
+this node gives over an abstract skill server (tests/ros/test_learner_node.py). Plain
+``./ocm train`` differs from the second episode on: its env draws later scenes from the
+generator of the first seed, which ResetWorld cannot place.
+
+Peers that are missing at start are waited for and reported every ``peer_report_s``.
+Bad parameters stop the node at start with exit code 2.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import json
+import math
+from pathlib import Path
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import String
+
+from ocm_core.fields import doc_field
+from ocm_core.limits import clip_text, MAX_SEED, MAX_TIMEOUT_S
+from ocm_core.scene import Scene
+from ocm_core.task import load_task
+from ocm_learner.envs import FlatActionWrapper, ManipulationEnv
+from ocm_learner.envs.manipulation_env import _json_state, decode_action
+from ocm_learner.envs.vector import sync_vec_env
+from ocm_ros.client import NodeSession, SkillClient
+from ocm_ros.node_config import declare_config, shutdown_context
+from ocm_ros.qos import EPISODE_REPORT_QOS
+
+#: Largest difference between the reward node's OCM value and the core's for one scene.
+REWARD_TOLERANCE = 1e-6
+
+#: Largest difference (m) between a checkpointed scene and the one its replay rebuilds.
+REPLAY_TOLERANCE_M = 1e-3
+
+#: Algorithms that run over one skill server (A3C forks workers that would share the arm).
+GRAPH_ALGOS = ('mappo', 'ppo')
+
+
+class WorldChangedError(RuntimeError):
+    """A result's scene is of another world or reset than the episode's (a restart)."""
+
+
+def next_episode_seed(seed: int) -> int:
+    """The seed of the episode after one reset with ``seed`` (wraps like the server)."""
+    return 0 if seed >= MAX_SEED else seed + 1
+
+
+class EpisodeSeededEnv(ManipulationEnv):
+    """`ManipulationEnv` whose every episode is reset with a seed: a reset without one
+    uses the previous episode's seed + 1.
+
+    Its state (`get_state`) is the episode's seed and actions on top of the env's, so a
+    backend whose world is elsewhere (a skill server) can be rebuilt by replaying them.
+
+    Args:
+        on_episode: optional ``callback(report dict)`` at the end of every episode.
+        Other arguments as `ManipulationEnv`.
+    """
+
+    def __init__(self, task, backend='abstract', reward='ocm', on_episode=None, **kwargs):
+        super().__init__(task, backend=backend, reward=reward, **kwargs)
+        self.on_episode = on_episode
+        self.episode_seed: int | None = None
+        self.episode_actions: list[list[int]] = []
+        self.episode_reward = 0.0
+        self.episodes_done = 0
+
+    def reset(self, *, seed=None, options=None):
+        if seed is None:
+            seed = 0 if self.episode_seed is None else next_episode_seed(self.episode_seed)
+        obs, info = super().reset(seed=int(seed), options=options)
+        self.episode_seed = int(seed)
+        self.episode_actions = []
+        self.episode_reward = 0.0
+        return obs, info
+
+    def step(self, action):
+        k, o, _skill, _object_id = decode_action(action, self.task.object_ids)
+        obs, reward, terminated, truncated, info = super().step(action)
+        self.episode_actions.append([k, o])
+        reward = self.score(reward, info)
+        self.episode_reward += reward
+        if (terminated or truncated) and self.on_episode is not None:
+            self.episodes_done += 1
+            self.on_episode({'episode': self.episodes_done, 'seed': self.episode_seed,
+                             'reward': self.episode_reward, 'success': bool(info['success']),
+                             'steps': int(info['step'])})
+        return obs, reward, terminated, truncated, info
+
+    def score(self, reward: float, info: dict) -> float:
+        """The step's reward (here the core's; the ROS env asks the reward node)."""
+        return reward
+
+    # -- exact resume ---------------------------------------------------------------------
+    def get_state(self) -> dict:
+        extra = {'episode_seed': self.episode_seed,
+                 'episode_actions': [list(a) for a in self.episode_actions],
+                 'episode_reward': float(self.episode_reward),
+                 'episodes_done': int(self.episodes_done)}
+        if self.backend.name == 'abstract':
+            return {**super().get_state(), **extra}
+        return {
+            'task': self.task.name, 'reward': self.reward_kind, 'steps': int(self.steps),
+            'scene': None if self.scene is None else self.scene.to_dict(),
+            'np_random': _json_state(self.np_random.bit_generator.state), **extra,
+        }
+
+    def set_state(self, state: dict) -> None:
+        if state['task'] != self.task.name or state['reward'] != self.reward_kind:
+            raise ValueError(f'state of {state["task"]}/{state["reward"]} does not fit this '
+                             f'env ({self.task.name}/{self.reward_kind})')
+        if self.backend.name == 'abstract':
+            super().set_state({k: v for k, v in state.items() if not k.startswith('episode')})
+        elif state['episode_seed'] is not None:
+            self._replay(state)
+        self.episode_seed = state['episode_seed']
+        self.episode_actions = [list(a) for a in state['episode_actions']]
+        self.episode_reward = float(state['episode_reward'])
+        self.episodes_done = int(state['episodes_done'])
+
+    def _replay(self, state: dict) -> None:
+        """Rebuild the episode on the backend: reset with its seed, redo its actions."""
+        self.reset(seed=state['episode_seed'])
+        for k, o in state['episode_actions']:
+            _k, _o, skill, object_id = decode_action((k, o), self.task.object_ids)
+            self.backend.execute(skill, object_id, time_budget=self.time_budget)
+        if state['scene'] is not None:
+            saved = Scene.from_dict(state['scene'])
+            offset = float(np.max(np.abs(saved.positions - self.scene.positions)))
+            if offset > REPLAY_TOLERANCE_M or saved.held != self.scene.held:
+                raise RuntimeError(f'replaying episode seed {state["episode_seed"]} gave '
+                                   f'another scene (objects up to {offset:.3g} m away)')
+        rng_state = state['np_random']
+        bitgen = getattr(np.random, rng_state['bit_generator'])()
+        bitgen.state = rng_state
+        self._np_random = np.random.Generator(bitgen)
+        self.steps = int(state['steps'])
+
+
+class RosManipulationEnv(EpisodeSeededEnv):
+    """`EpisodeSeededEnv` over a `RosBackend`, rewards from the reward node.
+
+    Every reset anchors the reward node's target to the episode's initial scene
+    (SetTask); every step scores the scene of the goal's result on ComputeReward, checks
+    it against the core's OCM value (`REWARD_TOLERANCE`) and that the scene is of the
+    episode's world and reset (`WorldChangedError` otherwise).
+    """
+
+    def __init__(self, task, backend, skills: SkillClient, reward='ocm', on_episode=None,
+                 **kwargs):
+        super().__init__(task, backend=backend, reward=reward, on_episode=on_episode,
+                         **kwargs)
+        self.skills = skills
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        reply = self.skills.set_task(task=str(self.task.source),
+                                     initial_scene=self.backend.initial_scene_msg())
+        if not reply.success:
+            raise RuntimeError(f'set_task on the reward node failed: {reply.error_msg}')
+        return obs, info
+
+    def score(self, reward: float, info: dict) -> float:
+        scene, first = self.backend.scene_msg, self.backend.reset_msg
+        if (scene.world_id, scene.episode) != (first.world_id, first.episode):
+            raise WorldChangedError(
+                f'the skill result is of world {clip_text(scene.world_id)} reset '
+                f'{scene.episode}, the episode of world {clip_text(first.world_id)} reset '
+                f'{first.episode}: the skill server restarted or another client reset it')
+        scored = self.skills.compute_reward(scene)
+        if not scored.success:
+            raise RuntimeError(f'compute_reward failed: {scored.error_msg}')
+        if not abs(scored.reward - info['base_reward']) <= REWARD_TOLERANCE:
+            raise RuntimeError(f'the reward node says {scored.reward}, the core '
+                               f"{info['base_reward']}: their targets or rewards differ")
+        info['reward_node'] = float(scored.reward)
+        return float(scored.reward) + float(info['penalty'])
+
+
+def episode_seeded_vec_env(make_backend=None, on_episode=None, env_class=EpisodeSeededEnv,
+                           **env_kwargs):
+    """A ``make_vec_env`` factory for `train.run_training` over `EpisodeSeededEnv`s.
+
+    ``make_backend(task)`` gives the backend of the one sub-env (default: the name
+    run_training passes, e.g. 'abstract'); ``env_kwargs`` go to ``env_class``. One
+    sub-env only: a skill server has one world.
+    """
+    def factory(task, num_envs, seed, reward, flat, backend):
+        if num_envs != 1:
+            raise ValueError(f'training over one skill server needs num_envs = 1, got '
+                             f'{num_envs}')
+
+        def make():
+            chosen = backend if make_backend is None else make_backend(task)
+            env = env_class(task, backend=chosen, reward=reward, on_episode=on_episode,
+                            **env_kwargs)
+            return FlatActionWrapper(env) if flat else env
+        return sync_vec_env([make], seed)
+    return factory
+
+
+@dataclass
+class LearnerNodeConfig:
+    """Parameters of the learner node (all read at start)."""
+
+    mode: str = doc_field('train', "'train' (run_training over the graph) or 'deploy' (run a "
+                          'checkpoint and report each episode).', choices=('train', 'deploy'),
+                          read_only=True)
+    task: str = doc_field('b', 'Task (a..d or a task file); the skill server must run it.',
+                          read_only=True)
+    algo: str = doc_field('mappo', 'Learner of train mode (A3C needs one arm per worker).',
+                          choices=GRAPH_ALGOS, read_only=True)
+    reward: str = doc_field('ocm', "Reward: 'ocm' or 'linear'; the reward node's must match.",
+                            choices=('ocm', 'linear'), read_only=True)
+    seed: int = doc_field(0, 'Seed of the learner and of the first episode.', low=0,
+                          high=MAX_SEED, read_only=True)
+    episodes: int = doc_field(0, "Episode budget (train) or episodes to run (deploy); 0: the "
+                              "paper's budget (train), 10 (deploy).", low=0, high=10**7,
+                              read_only=True)
+    run_dir: str = doc_field('runs/learner_node', 'Run folder of train mode (as ./ocm train); '
+                             'an unfinished run in it is resumed.', read_only=True)
+    checkpoint: str = doc_field('', 'Checkpoint file or run folder (deploy mode).',
+                                read_only=True)
+    overrides: str = doc_field('', 'Algorithm config overrides as in ./ocm train --set, '
+                               "separated by ';', e.g. 'num_steps=16;ent_coef=0.01' "
+                               '(num_envs is 1 over the graph).', read_only=True)
+    namespace: str = doc_field('/ocm', 'Namespace of the skill server and reward node '
+                               'interfaces.', read_only=True)
+    call_timeout_s: float = doc_field(120.0, 'Bound (s) on every skill, reset and reward '
+                                      'call.', low=1.0, high=MAX_TIMEOUT_S, read_only=True)
+    peer_report_s: float = doc_field(3.0, 'Seconds between reports while waiting for a '
+                                     'missing peer.', low=0.5, high=60.0, read_only=True)
+
+
+def parse_overrides(text: str) -> dict:
+    """The ``overrides`` parameter, ``key=value`` pairs separated by ``;`` (the values of
+    ``./ocm train --set``), as a dict with num_envs = 1; ValueError when malformed."""
+    out = {}
+    for item in filter(None, (part.strip() for part in text.split(';'))):
+        key, sep, value = item.partition('=')
+        if not sep or not key.strip():
+            raise ValueError(f'parameter overrides expects key=value pairs separated by ";", '
+                             f'got {clip_text(item)}')
+        out[key.strip()] = value.strip()
+    if str(out.get('num_envs', '1')).strip() != '1':
+        raise ValueError('parameter overrides: num_envs must be 1 over one skill server')
+    return {**out, 'num_envs': 1}
+
+
+class LearnerNode(Node):
+    """Trains (``mode:=train``) or deploys (``mode:=deploy``) over the graph; see module doc.
+
+    The work runs in the caller's thread (:meth:`run`); the node must be spun meanwhile by
+    an executor with a free thread (the calls wait on their futures).
+    """
+
+    def __init__(self) -> None:
+        super().__init__('learner_node')
+        self.config = declare_config(self, LearnerNodeConfig)
+        self.task = load_task(self.config.task)  # ValueError / FileNotFoundError: exit 2
+        self.overrides = parse_overrides(self.config.overrides)
+        if self.config.mode == 'train':
+            from ocm_learner.train import resolve_config
+            resolve_config(self.config.task, self.config.algo, self.config.reward,
+                           self.config.episodes or None, self.overrides)  # ConfigError
+            if not self.config.run_dir.strip():
+                raise ValueError('parameter run_dir must name a folder in train mode')
+        elif not self.config.checkpoint or not Path(self.config.checkpoint).exists():
+            raise ValueError(f'deploy mode needs parameter checkpoint: a checkpoint file or '
+                             f'run folder; got {clip_text(self.config.checkpoint)}')
+        self.stop_requested = threading.Event()
+        self.session = NodeSession(self)
+        self.skills = SkillClient(self.session, namespace=self.config.namespace,
+                                  timeout_s=self.config.call_timeout_s)
+        self.reports = self.create_publisher(String, 'ocm/learner/episodes',
+                                             EPISODE_REPORT_QOS)
+        self.get_logger().info(f'learner node: {self.config.mode} {self.config.algo} '
+                               f'{self.config.reward} on task {self.task.name}, seed '
+                               f'{self.config.seed}')
+
+    # -- peers ----------------------------------------------------------------------------
+    def wait_for_peers(self) -> bool:
+        """Wait until the skill server and the reward node offer their interfaces,
+        reporting the missing ones every ``peer_report_s``; False on a stop request."""
+        from rclpy.action import get_action_names_and_types
+
+        ns = self.config.namespace.rstrip('/')
+        wanted = {'skill_server': [f'{ns}/execute_skill', f'{ns}/reset_world'],
+                  'reward_node': [f'{ns}/compute_reward', f'{ns}/set_task']}
+        last_report = time.monotonic()
+        while not self.stop_requested.is_set():
+            offered = set(dict(self.get_service_names_and_types()))
+            offered |= set(dict(get_action_names_and_types(self)))
+            missing = {peer: [n for n in names if n not in offered]
+                       for peer, names in wanted.items()}
+            missing = {peer: names for peer, names in missing.items() if names}
+            if not missing:
+                self.get_logger().info('skill server and reward node are up')
+                return True
+            if time.monotonic() - last_report >= self.config.peer_report_s:
+                last_report = time.monotonic()
+                self.get_logger().warning('waiting for ' + '; '.join(
+                    f'{peer} ({", ".join(names)})' for peer, names in missing.items()))
+            time.sleep(0.1)
+        return False
+
+    def check_reward_kind(self) -> None:
+        """ValueError when the reward node computes another reward than ours."""
+        from rcl_interfaces.srv import GetParameters
+
+        reply = self.session.call_service(
+            GetParameters, '/reward_node/get_parameters', GetParameters.Request(
+                names=['reward']), timeout_s=self.config.call_timeout_s)
+        if len(reply.values) == 1 and reply.values[0].string_value not in ('',
+                                                                            self.config.reward):
+            raise ValueError(f'the reward node computes the '
+                             f'{clip_text(reply.values[0].string_value)} reward, this node '
+                             f'the {self.config.reward} reward')
+
+    # -- work -----------------------------------------------------------------------------
+    def make_env(self, task, reward, on_episode) -> RosManipulationEnv:
+        from ocm_ros.ros_backend import RosBackend
+
+        return RosManipulationEnv(task, RosBackend(task, self.skills), self.skills,
+                                  reward=reward, on_episode=on_episode)
+
+    def report(self, report: dict) -> None:
+        """Log one episode and publish it as JSON on ocm/learner/episodes."""
+        report = {'mode': self.config.mode, **report}
+        self.reports.publish(String(data=json.dumps(report)))
+        if 'success_rate' in report:
+            self.get_logger().info(f'deployed {report["episodes"]} episodes: success rate '
+                                   f'{report["success_rate"]:.2f}, mean reward '
+                                   f'{report["mean_reward"]:.3f}')
+        else:
+            self.get_logger().info(f'{report["mode"]} episode {report["episode"]} (seed '
+                                   f'{report["seed"]}): reward {report["reward"]:+.3f}, '
+                                   f'{"success" if report["success"] else "no success"}, '
+                                   f'{report["steps"]} steps')
+
+    def run(self) -> int:
+        """Train or deploy; the exit code (0 done or stopped on request, 1 failure)."""
+        if not self.wait_for_peers():
+            return 0
+        self.check_reward_kind()
+        return self.train() if self.config.mode == 'train' else self.deploy()
+
+    def train(self) -> int:
+        from ocm_learner.train import run_training, TrainingInterrupted
+
+        factory = episode_seeded_vec_env(
+            make_backend=None, on_episode=self.report, env_class=_GraphEnv,
+            node=self)
+        try:
+            run_dir = run_training(self.config.task, self.config.algo, self.config.reward,
+                                   self.config.seed, self.config.run_dir,
+                                   self.config.episodes or None, self.overrides or None,
+                                   resume=True, progress=False,
+                                   should_stop=self.stop_requested.is_set,
+                                   make_vec_env=factory)
+        except TrainingInterrupted as stopped:
+            self.get_logger().info(f'stopped after {stopped.episodes} episodes; checkpoint '
+                                   f'{stopped.checkpoint}: restart to resume')
+            return 0
+        self.get_logger().info(f'training done: {run_dir}')
+        return 0
+
+    def deploy(self) -> int:
+        import torch
+
+        from ocm_learner.policy import Policy
+        from ocm_learner.train import load_policy
+
+        actor, ckpt = load_policy(self.config.checkpoint)
+        if ckpt['task'] != self.task.name and load_task(ckpt['task']).name != self.task.name:
+            raise ValueError(f'the checkpoint is of task {ckpt["task"]}, not {self.task.name}')
+        policy = Policy.from_checkpoint(actor, ckpt)
+        env = self.make_env(self.task, ckpt['reward'], None)
+        episodes = self.config.episodes or 10
+        torch.manual_seed(self.config.seed)
+        rewards, successes = [], []
+        for k in range(episodes):
+            if self.stop_requested.is_set():
+                break
+            seed = self.config.seed + k
+            obs, info = env.reset(seed=seed)
+            total, done = 0.0, False
+            while not done:
+                obs, reward, terminated, truncated, info = env.step(
+                    policy.act(obs, info, True))
+                total += reward
+                done = terminated or truncated
+            rewards.append(total)
+            successes.append(bool(info['success']))
+            self.report({'episode': k + 1, 'seed': seed, 'reward': total,
+                         'success': successes[-1], 'steps': int(info['step'])})
+        self.report({'summary': True, 'episodes': len(rewards),
+                     'success_rate': float(np.mean(successes)) if successes else math.nan,
+                     'mean_reward': float(np.mean(rewards)) if rewards else math.nan})
+        return 0
+
+
+class _GraphEnv(RosManipulationEnv):
+    """The env `episode_seeded_vec_env` builds for a `LearnerNode` (backend from it)."""
+
+    def __init__(self, task, backend, reward, on_episode, node: LearnerNode):
+        from ocm_ros.ros_backend import RosBackend
+
+        super().__init__(task, RosBackend(task, node.skills), node.skills, reward=reward,
+                         on_episode=on_episode)
+
+
+def main(args=None) -> None:
+    """Run until the work is done, or until Ctrl-C (SIGINT) or SIGTERM: exit code 0 (a
+    stop writes the checkpoint first); 2 for bad parameters; 1 when the graph fails.
+
+    The node's own handlers turn SIGINT / SIGTERM into a stop request, polled at update
+    boundaries (training) and between episodes (deploy): rclpy's default handlers would
+    shut the context down mid-step, before the checkpoint could be written. A second
+    signal stops at once.
+    """
+    node = None
+    executor = None
+    spinner = None
+    code = 0
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        node = LearnerNode()
+        stop = node.stop_requested
+
+        def on_signal(signum, _frame):
+            if stop.is_set():
+                raise KeyboardInterrupt
+            stop.set()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, on_signal)
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
+        spinner.start()
+        code = node.run()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except Exception as err:  # noqa: BLE001 - sorted below
+        from ocm_learner.train import ConfigError
+
+        if node is None or isinstance(err, (ValueError, FileNotFoundError,
+                                            ParameterException, ConfigError)):
+            print(f'learner_node: {clip_text(err, 2000)}', file=sys.stderr)
+            code = 2
+        elif isinstance(err, RuntimeError):  # RosCallError, WorldChangedError, a reward
+            node.get_logger().error(f'the graph failed: {clip_text(err, 2000)}')
+            code = 1
+        else:
+            raise
+    finally:
+        if node is not None:
+            node.session.close()
+        if executor is not None:
+            executor.shutdown(timeout_sec=2.0)
+        if spinner is not None:
+            spinner.join(timeout=5.0)
+        if node is not None:
+            node.destroy_node()
+        shutdown_context()
+    sys.exit(code)
+
+
+def _spin(executor) -> None:
+    try:
+        executor.spin()
+    except (ExternalShutdownException, KeyboardInterrupt):
+        pass
+
+
+if __name__ == '__main__':
+    main()

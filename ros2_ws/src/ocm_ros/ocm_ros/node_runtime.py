@@ -1,0 +1,216 @@
+"""What the ocm nodes run on: their main loops, their shutdown order, the per-goal
+cancel flag, ResetWorld's seed rule and the logging guard.
+
+``run_node(make_node, name)`` is the whole ``main()`` of a node that serves actions (the
+skill server, the sim node):
+- rclpy's own signal handlers are off: they would shut the context down inside the
+  signal, under callbacks still running, so the result of the goal in flight would never
+  be sent and rclpy's handling of other requests would fail on invalid handles. SIGINT and
+  SIGTERM end the spin instead, and the context goes down last;
+- a bad parameter or task at start (ValueError, FileNotFoundError, ParameterException)
+  prints ``<name>: <reason>`` and exits with code 2, without a traceback;
+- one failed callback is logged and ends nothing;
+- on the way out: cancel the goal in flight and spin on until it is answered (the client
+  hears CANCELED), let the node close what it owns once no callback can touch it, let
+  every dispatched callback return, then destroy the node and shut the context down.
+
+``run_spinning_node(make_node, name)`` is the ``main()`` of a node with short callbacks
+only (the reward node, the perception node).
+
+The node passed to ``run_node`` offers ``request_stop()`` (no new work, cancel the
+running one), ``idle`` (no callback of its own runs), ``stop()`` and ``wait_idle()``.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+import traceback
+
+from ocm_core.backend import CancelFlag
+from ocm_core.limits import clip_message, clip_text, MAX_SEED
+
+#: Seconds the shutdown waits for callbacks to return.
+STOP_TIMEOUT_S = 1.0
+#: How often the spin loop looks for a received signal (s).
+SIGNAL_POLL_S = 0.1
+#: Spin this long after the last callback so that rclpy sends the answers it queued (s).
+SEND_FLUSH_S = 0.1
+
+
+def loggable(text: str) -> str:
+    """``text`` as the logger takes it: a traceback quotes an exception as is, and text
+    that is not UTF-8 (a lone surrogate) would make the logger itself raise."""
+    return text.encode('utf-8', 'backslashreplace').decode('utf-8')
+
+
+class GoalCancel(CancelFlag):
+    """The cancel flag of one request: set by a cancel of *this* goal or by a shutdown.
+
+    The goal handle is the record of a cancel request (its status is CANCELING), so a
+    cancel that arrives before the work starts is seen when it starts, and a cancel of
+    another goal is never seen here. Once set it stays set.
+    """
+
+    def __init__(self, stopping: threading.Event, goal_handle=None) -> None:
+        super().__init__()
+        self._stopping = stopping
+        self._goal_handle = goal_handle
+
+    @property
+    def is_set(self) -> bool:
+        if not self._set:
+            if self._stopping.is_set() or (self._goal_handle is not None
+                                           and self._goal_handle.is_cancel_requested):
+                self._set = True
+        return self._set
+
+
+def reset_seed(requested: int, previous: int) -> tuple[int | None, str]:
+    """ResetWorld's seed rule, the same for every node that resets a world.
+
+    A seed in [0, MAX_SEED] is used as it is; -1 means the previous seed + 1, wrapping to
+    0 after MAX_SEED instead of overflowing the int64 field. Returns ``(seed, '')`` or
+    ``(None, reason)`` for anything else.
+    """
+    if not -1 <= requested <= MAX_SEED:
+        return None, (f'seed must lie in [-1, {MAX_SEED}] (-1: the previous seed + 1), got '
+                      f'{requested}')
+    if requested == -1:
+        return (0 if previous >= MAX_SEED else previous + 1), ''
+    return requested, ''
+
+
+def wait_for_dispatched_callbacks(executor, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+    """Wait until every callback the executor has handed to its threads has returned.
+
+    rclpy 7.1's ``Executor.shutdown(timeout_sec)`` does not wait for them (it tests its
+    shutdown flag right after setting it), and destroying the node under rclpy's own
+    handling of a goal request makes that handling fail on a destroyed handle. The
+    MultiThreadedExecutor keeps the tasks it gave its thread pool in ``_futures``.
+    """
+    pending = list(getattr(executor, '_futures', ()))
+    deadline = time.monotonic() + timeout_s
+    tick = threading.Event()
+    while not all(task.done() for task in pending):
+        if time.monotonic() > deadline:
+            return False
+        tick.wait(0.005)
+    return True
+
+
+def spin_until_answered(executor, node, timeout_s: float = STOP_TIMEOUT_S) -> None:
+    """Spin on until the node's callbacks have returned and their answers are sent.
+
+    rclpy sends an action result from a task it creates once the execute callback has
+    returned, so the executor must run a little longer than the callback itself.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not node.idle and time.monotonic() < deadline and executor.context.ok():
+        executor.spin_once(timeout_sec=SEND_FLUSH_S)
+    flush_until = time.monotonic() + SEND_FLUSH_S
+    while time.monotonic() < flush_until and executor.context.ok():
+        executor.spin_once(timeout_sec=SEND_FLUSH_S / 4)
+
+
+def run_node(make_node, name: str, args=None, num_threads: int = 3) -> None:
+    """Create the node with ``make_node()``, spin it on a multi-threaded executor until
+    SIGINT or SIGTERM, and stop it in order (module docstring). Exit code 2 for a bad
+    parameter at start."""
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from ocm_ros.node_config import shutdown_context
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signals = []  # list.append takes no lock: safe in a signal handler
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda number, _frame: signals.append(number))
+    node = None
+    executor = MultiThreadedExecutor(num_threads=num_threads)
+    exit_code = 0
+    try:
+        node = make_node()
+        executor.add_node(node)
+        while not signals and executor.context.ok():
+            try:
+                executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+            except ExternalShutdownException:
+                break
+            except Exception as err:  # noqa: BLE001 - one failed callback ends no node
+                node.get_logger().error(loggable(
+                    f'a callback raised {type(err).__name__}: {clip_text(err, 200)}\n'
+                    f'{traceback.format_exc(limit=8)[-4000:]}'))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, FileNotFoundError, ParameterException) as err:
+        print(f'{name}: {err}', file=sys.stderr)
+        exit_code = 2
+    finally:
+        if node is not None:
+            node.request_stop()
+            spin_until_answered(executor, node)
+            node.stop()
+            node.wait_idle()
+        wait_for_dispatched_callbacks(executor)
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        shutdown_context()
+    if exit_code:
+        sys.exit(exit_code)
+
+
+def run_spinning_node(make_node, name: str, args=None) -> None:
+    """The ``main()`` of a node with short callbacks only (reward, perception): spin on a
+    single-threaded executor until SIGINT or SIGTERM, exit code 0; 2 for bad parameters.
+
+    rclpy.init installs the handlers of both signals: they shut the context down, which
+    ends spin(). Every callback is short (bounded inputs), so that happens at once. A
+    signal during start-up makes rclpy refuse to create what comes next on the shut-down
+    context: that is a stop too, not a failure.
+    """
+    try:
+        _spin_node(make_node, name, args)
+    except KeyboardInterrupt:
+        # Ctrl-C raises in whatever Python runs next: also inside the except or finally
+        # block of _spin_node when the context went down first. The node is stopping.
+        pass
+
+
+def _spin_node(make_node, name: str, args) -> None:
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from ocm_ros.node_config import shutdown_context
+
+    node = None
+    initialised = False
+    try:
+        rclpy.init(args=args)
+        initialised = True
+        # Before the node: rclpy.spin would create its executor only after the start-up,
+        # and fail with a traceback if a SIGTERM had shut the context down meanwhile.
+        executor = SingleThreadedExecutor()
+        node = make_node()
+        rclpy.spin(node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as err:  # noqa: BLE001 - sorted below; anything else is re-raised
+        if initialised and not rclpy.ok():
+            pass
+        elif not initialised or isinstance(err, (ValueError, FileNotFoundError,
+                                                 ParameterException)):
+            # Bad parameters or ROS arguments (rclpy.init refused them): say why, no trace.
+            print(f'{name}: {clip_message(str(err))}', file=sys.stderr)
+            sys.exit(2)
+        else:
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        shutdown_context()

@@ -1,0 +1,166 @@
+"""A `ocm_core.backend.SkillBackend` over ROS: the skills of a running skill server.
+
+`RosBackend` turns the protocol's calls into the graph's interfaces, through an
+`ocm_ros.client.SkillClient`: ``reset`` is a ResetWorld call with the episode seed,
+``execute`` an ExecuteSkill goal; the scene is the one the skill server reports in each
+answer, put into the task's object order. With it, `ocm_learner.envs.ManipulationEnv`
+drives the node graph with the same step loop as the abstract and physics backends.
+
+The skill server places the objects itself, by its task's sampler from the ResetWorld
+seed. The env anchors its target configuration to the scene it sampled, so a reset must
+make the server place that very scene: ``reset`` refuses an episode without a seed and a
+scene the sampler does not draw from the seed (``options={'scene': ...}``), and checks
+the server's answer (seed used, objects, and, when its perception is noise-free, the
+positions).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ocm_core.backend import CancelFlag, FeedbackFn, scene_in_task_order, SkillResult
+from ocm_core.limits import clip_text
+from ocm_core.markov import Outcome
+from ocm_core.scene import Scene
+from ocm_core.task import load_task
+
+#: Largest difference (m) between the scene the caller sampled and the one a noise-free
+#: skill server reports after placing it from the same seed (same sampler; the physics
+#: reads the poses back within 0.1 mm).
+SAME_SCENE_TOLERANCE_M = 1e-3
+
+#: The skill server's node, whose ``pose_noise_std`` parameter says whether its scenes
+#: are the ground truth.
+SKILL_SERVER_NODE = '/skill_server'
+
+
+class RosBackend:
+    """Skills executed by the skill server of a node graph.
+
+    Args:
+        task: the task the skill server runs (a..d, a path or a Task).
+        skills: an `ocm_ros.client.SkillClient` of a live session.
+        pose_noise_std: the server's perception noise (m); None asks the server for its
+            ``pose_noise_std`` parameter at the first reset.
+        server_node: full name of the skill server's node (for that parameter).
+    """
+
+    name = 'ros'
+
+    def __init__(self, task, skills, pose_noise_std: float | None = None,
+                 server_node: str = SKILL_SERVER_NODE) -> None:
+        self.task = load_task(task)
+        self.skills = skills
+        self.pose_noise_std = pose_noise_std
+        self.server_node = server_node
+        self.scene: Scene | None = None
+        self.scene_msg = None  # the SceneState of ``scene``, as the skill server sent it
+        self.initial_scene: Scene | None = None  # the episode's sampled first scene
+        self.reset_msg = None  # the SceneState of the last reset (world id, episode)
+        self.result_msg = None  # the last ExecuteSkill result, as the skill server sent it
+
+    @property
+    def true_scene(self) -> Scene | None:
+        """The skill server's scene (the graph has no other ground truth)."""
+        return self.scene
+
+    def _take(self, scene_msg) -> Scene:
+        from ocm_ros.msg_conversions import msg_to_scene
+
+        self.scene_msg = scene_msg
+        self.scene = scene_in_task_order(self.task, msg_to_scene(scene_msg))
+        return self.scene
+
+    def server_pose_noise_std(self) -> float:
+        """The skill server's ``pose_noise_std`` (asked once, then kept)."""
+        if self.pose_noise_std is None:
+            from rcl_interfaces.srv import GetParameters
+
+            name = f'{self.server_node.rstrip("/")}/get_parameters'
+            reply = self.skills.session.call_service(
+                GetParameters, name, GetParameters.Request(names=['pose_noise_std']),
+                timeout_s=self.skills.timeout_s)
+            if len(reply.values) != 1:
+                raise RuntimeError(f'{name} gave no pose_noise_std parameter')
+            self.pose_noise_std = float(reply.values[0].double_value)
+        return self.pose_noise_std
+
+    def reset(self, initial_scene: Scene, seed: int | None = None) -> Scene:
+        """ResetWorld with ``seed``: the server places the scene its sampler draws from
+        the seed, which must be ``initial_scene``.
+
+        Raises ValueError, before calling the server, for ``seed=None`` (the server
+        would use its previous seed + 1, a scene the caller never sampled) and for an
+        ``initial_scene`` that ``task.sample_initial_scene`` does not draw from ``seed``
+        (a given scene: ResetWorld cannot place it). RuntimeError when the reset fails or
+        the server's answer is another scene (another seed, objects or, when the server
+        has no perception noise, positions more than ``SAME_SCENE_TOLERANCE_M`` away).
+        With noise the reported positions are the noisy ones and are not compared.
+        """
+        if seed is None:
+            raise ValueError('the ROS backend needs an episode seed (reset(seed=...)): the '
+                             'skill server places the objects from its ResetWorld seed, '
+                             'and without one it would place a scene nobody sampled')
+        seed = int(seed)
+        drawn = self.task.sample_initial_scene(np.random.default_rng(seed))
+        if not (drawn.positions.shape == initial_scene.positions.shape
+                and np.allclose(drawn.positions, initial_scene.positions, rtol=0.0,
+                                atol=1e-9)
+                and np.allclose(drawn.quaternions, initial_scene.quaternions, rtol=0.0,
+                                atol=1e-9)):
+            raise ValueError(f'the ROS backend cannot start from a given scene: the skill '
+                             f'server places the scene the task sampler draws from the seed '
+                             f'({seed}), and this one is another (options={{"scene": ...}} '
+                             f'is not supported over ROS)')
+        reply = self.skills.reset_world(seed=seed)
+        if not reply.success:
+            raise RuntimeError(f'reset_world failed: {reply.error_msg}')
+        if int(reply.seed) != seed:
+            raise RuntimeError(f'the skill server reset with seed {int(reply.seed)}, not '
+                               f'{seed}')
+        self.initial_scene = initial_scene.copy()
+        self.reset_msg = reply.scene
+        scene = self._take(reply.scene)
+        if self.server_pose_noise_std() == 0.0:
+            offset = float(np.max(np.abs(scene.positions - initial_scene.positions)))
+            if offset > SAME_SCENE_TOLERANCE_M:
+                raise RuntimeError(f'the skill server placed another scene for seed {seed} '
+                                   f'(objects up to {offset:.3g} m away from the sampled '
+                                   f'ones: another task or sampler on the server?)')
+        return scene
+
+    def execute(self, skill: str, object_id: str | None, time_budget: float | None = None,
+                cancel: CancelFlag | None = None,
+                feedback: FeedbackFn | None = None) -> SkillResult:
+        """One ExecuteSkill goal; the server checks the request and the preconditions."""
+        self.result_msg = None
+        if cancel is not None and cancel.is_set:
+            return SkillResult(skill, object_id, Outcome.CANCELED, 'canceled before it started',
+                               0.0)
+        relay = None
+        if feedback is not None:
+            def relay(msg):  # an ExecuteSkill.Feedback
+                feedback(msg.phase, msg.progress)
+        result = self.skills.execute(skill, object_id or '', float(time_budget or 0.0),
+                                     feedback=relay)
+        self.result_msg = result
+        self._take(result.scene)
+        try:
+            outcome = Outcome(int(result.error_code))
+        except ValueError:
+            return SkillResult(skill, object_id, Outcome.INTERNAL_ERROR,
+                               f'unknown error code {clip_text(result.error_code)} from the '
+                               f'skill server: {result.error_msg}', float(result.duration_s))
+        return SkillResult(skill, object_id, outcome, result.error_msg,
+                           float(result.duration_s))
+
+    def initial_scene_msg(self):
+        """The episode's sampled initial scene as a SceneState of the server's episode
+        (its world id and reset counter), e.g. for the reward node's SetTask."""
+        from ocm_ros.msg_conversions import scene_to_msg
+
+        return scene_to_msg(self.initial_scene, frame_id=self.reset_msg.header.frame_id,
+                            episode=self.reset_msg.episode,
+                            world_id=self.reset_msg.world_id)
+
+    def close(self) -> None:
+        """The session and the graph belong to the caller."""

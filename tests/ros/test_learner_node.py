@@ -1,0 +1,207 @@
+"""The learner node (issue 10): training over the graph is training in-process.
+
+A real skill server (abstract backend) and reward node run as processes; the learner node
+runs as a third one and writes its run folder. The same `run_training` in this process,
+with the same seed, budget and episode seeding (`episode_seeded_vec_env` over the abstract
+backend), must write the same metrics.csv and updates.csv (wall-clock columns aside) and
+the same final weights. num_envs is 1 on both sides: one skill server has one world.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+import signal
+import subprocess
+
+import pytest
+
+from harness.processes import wait_for_service
+
+pytestmark = pytest.mark.ros
+
+TASK = 'b'
+SEED = 0
+EPISODES = 6
+#: Small rollouts: several updates within the budget.
+OVERRIDES = 'num_steps=16;num_minibatches=2;update_epochs=2;critic_epochs=2'
+OVERRIDES_DICT = {'num_steps': 16, 'num_minibatches': 2, 'update_epochs': 2,
+                  'critic_epochs': 2, 'num_envs': 1}
+#: Columns that measure the wall clock, not the learning.
+CLOCK_COLUMNS = ('wall_time', 'steps_per_second')
+
+
+def _start_graph(launch, ros_session, task=TASK):
+    from ocm_interfaces.srv import ComputeReward, ResetWorld
+
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+           '-p', f'task:={task}')
+    launch('ocm_learner', 'reward_node', '--ros-args', '-p', f'task:={task}')
+    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+
+
+def _learner(launch, *params):
+    args = ['--ros-args']
+    for param in params:
+        args += ['-p', param]
+    return launch('ocm_learner', 'learner_node', *args)
+
+
+def _wait_exit(proc, timeout_s=240.0) -> int:
+    try:
+        return proc.popen.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f'the learner node still runs after {timeout_s} s:\n'
+                    f'{proc.output()[-4000:]}')
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline='') as fh:
+        return [{k: v for k, v in row.items() if k not in CLOCK_COLUMNS}
+                for row in csv.DictReader(fh)]
+
+
+def _final_learner(run_dir: Path) -> dict:
+    from ocm_learner.algos.checkpoint import load_checkpoint
+
+    return load_checkpoint(run_dir / 'checkpoints' / 'final.pt')['learner']
+
+
+def _assert_same_tensors(ours, theirs, where='learner'):
+    import torch
+
+    if isinstance(ours, torch.Tensor):
+        assert torch.equal(ours, theirs), f'{where} differs'
+    elif isinstance(ours, dict):
+        assert ours.keys() == theirs.keys(), where
+        for key in ours:
+            _assert_same_tensors(ours[key], theirs[key], f'{where}.{key}')
+    elif isinstance(ours, (list, tuple)):
+        assert len(ours) == len(theirs), where
+        for i, (a, b) in enumerate(zip(ours, theirs)):
+            _assert_same_tensors(a, b, f'{where}[{i}]')
+    else:
+        assert ours == theirs, f'{where}: {ours!r} != {theirs!r}'
+
+
+def _in_process(run_dir: Path, algo='mappo'):
+    from ocm_learner.learner_node import episode_seeded_vec_env
+    from ocm_learner.train import run_training
+
+    return run_training(TASK, algo, 'ocm', SEED, run_dir, episodes=EPISODES,
+                        overrides=OVERRIDES_DICT, resume=False, progress=False,
+                        make_vec_env=episode_seeded_vec_env())
+
+
+def _assert_same_run(graph_dir: Path, local_dir: Path) -> None:
+    graph_rows, local_rows = _rows(graph_dir / 'metrics.csv'), _rows(local_dir / 'metrics.csv')
+    assert len(graph_rows) == EPISODES
+    assert graph_rows == local_rows
+    assert _rows(graph_dir / 'updates.csv') == _rows(local_dir / 'updates.csv')
+    _assert_same_tensors(_final_learner(graph_dir), _final_learner(local_dir))
+    for name in ('config.yaml', 'DONE', 'checkpoints/latest.pt'):
+        assert (graph_dir / name).exists(), name
+    assert any((graph_dir / 'tb').iterdir())
+
+
+def test_training_over_the_graph_gives_the_in_process_transitions(launch, ros_session,
+                                                                   tmp_path):
+    _start_graph(launch, ros_session)
+    graph_dir = tmp_path / 'graph'
+    proc = _learner(launch, f'task:={TASK}', f'seed:={SEED}', f'episodes:={EPISODES}',
+                    f'run_dir:={graph_dir}', f'overrides:={OVERRIDES}')
+    code = _wait_exit(proc)
+    log = proc.output()
+    assert code == 0, log[-4000:]
+    assert 'Traceback' not in log, log
+    _in_process(tmp_path / 'local')
+    _assert_same_run(graph_dir, tmp_path / 'local')
+
+
+def test_a_stopped_training_resumes_on_the_same_curve(launch, ros_session, tmp_path):
+    """SIGTERM mid-training writes a checkpoint; a restart finishes the same curve."""
+    from std_msgs.msg import String
+
+    from ocm_learner.learner_node import EPISODE_REPORT_QOS
+
+    _start_graph(launch, ros_session)
+    reports = []
+    ros_session.node.create_subscription(String, '/ocm/learner/episodes',
+                                         lambda m: reports.append(json.loads(m.data)),
+                                         EPISODE_REPORT_QOS)
+    graph_dir = tmp_path / 'graph'
+    params = (f'task:={TASK}', f'seed:={SEED}', f'episodes:={EPISODES}',
+              f'run_dir:={graph_dir}', f'overrides:={OVERRIDES};checkpoint_interval=1')
+    proc = _learner(launch, *params)
+    assert ros_session.wait_for(lambda: len(reports) >= 2 or not proc.alive(), 120.0)
+    assert proc.alive(), proc.output()[-4000:]
+    proc.signal(signal.SIGTERM)
+    assert _wait_exit(proc, 60.0) == 0, proc.output()[-4000:]
+    assert 'checkpoint' in proc.output()
+    assert not (graph_dir / 'DONE').exists()
+    from ocm_learner.algos.checkpoint import load_checkpoint
+
+    # Stopped inside an episode: the restart must rebuild it on the skill server.
+    stopped = load_checkpoint(graph_dir / 'checkpoints' / 'latest.pt')
+    assert stopped['runner']['env_states'][0]['episode_actions']
+    resumed = _learner(launch, *params)
+    assert _wait_exit(resumed) == 0, resumed.output()[-4000:]
+    local = tmp_path / 'local'
+    from ocm_learner.learner_node import episode_seeded_vec_env
+    from ocm_learner.train import run_training
+
+    run_training(TASK, 'mappo', 'ocm', SEED, local, episodes=EPISODES,
+                 overrides={**OVERRIDES_DICT, 'checkpoint_interval': 1}, resume=False,
+                 progress=False, make_vec_env=episode_seeded_vec_env())
+    _assert_same_run(graph_dir, local)
+
+
+def test_deploy_reports_each_episode_like_the_in_process_evaluation(launch, ros_session,
+                                                                    tmp_path):
+    from std_msgs.msg import String
+
+    from ocm_learner.learner_node import EPISODE_REPORT_QOS
+    from ocm_learner.train import evaluate_checkpoint
+
+    run_dir = _in_process(tmp_path / 'local')
+    _start_graph(launch, ros_session)
+    reports = []
+    ros_session.node.create_subscription(String, '/ocm/learner/episodes',
+                                         lambda m: reports.append(json.loads(m.data)),
+                                         EPISODE_REPORT_QOS)
+    proc = _learner(launch, 'mode:=deploy', f'task:={TASK}', 'seed:=100', 'episodes:=3',
+                    f'checkpoint:={run_dir}')
+    assert _wait_exit(proc) == 0, proc.output()[-4000:]
+    assert ros_session.wait_for(lambda: any(r.get('summary') for r in reports), 10.0)
+    episodes = [r for r in reports if not r.get('summary')]
+    expected = evaluate_checkpoint(run_dir, episodes=3, seed=100)
+    assert [r['seed'] for r in episodes] == [100, 101, 102]
+    assert [r['success'] for r in episodes] == expected.successes
+    assert [r['reward'] for r in episodes] == pytest.approx(expected.rewards, abs=1e-9)
+    summary = [r for r in reports if r.get('summary')][0]
+    assert summary['success_rate'] == pytest.approx(expected.success_rate)
+    assert 'success rate' in proc.output()
+
+
+@pytest.mark.parametrize('param', ['algo:=a3c', 'mode:=fly', 'task:=no_such_task',
+                                   'overrides:=num_envs=4', 'overrides:=num_steps',
+                                   'overrides:=no_such_key=1', 'mode:=deploy',
+                                   'seed:=-1'])
+def test_a_bad_parameter_stops_the_node_at_start_with_exit_code_2(launch, param):
+    proc = _learner(launch, param)
+    assert _wait_exit(proc, 60.0) == 2, proc.output()[-3000:]
+    assert 'Traceback' not in proc.output()
+
+
+def test_a_missing_peer_is_waited_for_and_reported_then_a_signal_stops_it(launch, tmp_path):
+    proc = _learner(launch, 'peer_report_s:=0.5', f'run_dir:={tmp_path / "run"}')
+    from harness.processes import wait_until
+
+    assert wait_until(lambda: 'waiting for skill_server' in proc.output()
+                      or not proc.alive(), 60.0), proc.output()
+    assert proc.alive(), proc.output()
+    assert 'reward_node' in proc.output()
+    proc.signal(signal.SIGINT)
+    assert _wait_exit(proc, 10.0) == 0, proc.output()
+    assert 'Traceback' not in proc.output()
