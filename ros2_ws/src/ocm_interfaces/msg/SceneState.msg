@@ -27,3 +27,8 @@ uint64 seq
 # older than its staleness limit. Empty / false for the simulator's ground truth.
 string[] missing_object_ids
 bool stale
+# Arm commands (trajectories and suction switches) the world had completed when the
+# detections of this scene were taken (the sim node's ArmState / ObjectDetections
+# counter). A client that saw its command complete as number n waits for a scene with
+# commands_done >= n: the scene that reflects it. 0 where not counted.
+uint64 commands_done
