@@ -14,6 +14,10 @@
       <transport_descriptor>
         <transport_id>ocm_loopback_udp</transport_id>
         <type>UDPv4</type>
+        <!-- Announcements go to the discovery ports of participant ids 0..N-1 on each
+             initial peer. Fast DDS's default N = 4 lets two participants with ids >= 4
+             (the 5th and 6th process of a graph) never find each other. -->
+        <maxInitialPeersRange>32</maxInitialPeersRange>
         <interfaceWhiteList>
           <address>127.0.0.1</address>
         </interfaceWhiteList>
