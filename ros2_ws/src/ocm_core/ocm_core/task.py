@@ -16,10 +16,11 @@ A file looks like this (task b)::
       - {id: green_block, shape: cube, color: green}
     placement: {x: [0.35, 0.65], y: [-0.25, 0.25], min_separation: 0.09}
     target:
-      reference: red_cube
-      members:
-        red_cube: {anchor: initial}
-        yellow_cube: {relative_to: red_cube, offset: [0.0, 0.0, 0.05]}
+      on_top_of: {yellow_cube: red_cube}    # or, as offsets (the file's form):
+      # reference: red_cube
+      # members:
+      #   red_cube: {anchor: initial}
+      #   yellow_cube: {relative_to: red_cube, offset: [0.0, 0.0, 0.05]}
     reward:
       r_final: 10.0
       invalid_action_penalty: -1.0
@@ -28,9 +29,13 @@ A file looks like this (task b)::
     success: {position_tolerance: 0.015, orientation_tolerance: 0.1}
     max_steps: 20
 
-Loading validates everything; a problem raises :class:`TaskValidationError` naming the
-file, the field (dotted path) and the reason, in one line. docs/tasks.md explains the
-fields at length and how to write a task of your own.
+Relations (``on_top_of``, ``inside``, ``towers``, ``ee_over``) compile to the offsets the
+skills produce (:meth:`TaskFile._member_spec`), so both forms give the same
+:class:`Task`. Loading validates everything, including that the skills can produce the
+target (:func:`check_producible`, ``planner.plan_steps``); a problem raises
+:class:`TaskValidationError` naming the file, the field (dotted path) and the reason, in
+one line. docs/tasks.md explains the fields at length, what matching compares, and how
+to write a task of your own.
 """
 
 from dataclasses import dataclass
@@ -54,6 +59,7 @@ from pydantic import (
     Field,
     field_validator,
     model_validator,
+    PrivateAttr,
     Strict,
     Tag,
     ValidationError,
@@ -500,6 +506,21 @@ class _TaskYamlLoader(yaml.SafeLoader):
         finally:
             self._depth -= 1
 
+    def construct_mapping(self, node, deep=False):
+        # YAML 1.1 reads the plain words on/off/yes/no as booleans, so `on: {a: b}` would
+        # be {True: ...}. A key of a task file is always a name: such keys are read as
+        # the word written (values keep YAML's booleans).
+        if isinstance(node, yaml.MappingNode):
+            for key, _value in node.value:
+                if (isinstance(key, yaml.ScalarNode) and key.tag == _YAML_BOOL
+                        and key.style is None and key.value.lower() not in ('true', 'false')):
+                    key.tag = _YAML_STR
+        return super().construct_mapping(node, deep=deep)
+
+
+_YAML_BOOL = 'tag:yaml.org,2002:bool'
+_YAML_STR = 'tag:yaml.org,2002:str'
+
 
 def parse_task_yaml(text: str, source=MEMORY_SOURCE) -> Task:
     """Validate the YAML text of a task file and build the Task (bounded work).
@@ -523,7 +544,7 @@ def parse_task_yaml(text: str, source=MEMORY_SOURCE) -> Task:
         if count > MAX_OBJECTS:
             raise TaskValidationError(source, 'objects', f'{count} objects and distractors; '
                                                          f'the limit is {MAX_OBJECTS}')
-    task = task_from_dict(data, source=source)
+    task = task_from_dict(data, source=source, producible=True)
     # Names travel in messages (SceneState ids, SetTask answers): keep them short.
     n = len(task.objects)
     for field, value in [('name', task.name)] + [
@@ -766,10 +787,16 @@ class _Schema(BaseModel):
         # Our wording for the two commonest slips, with the allowed names.
         if not isinstance(data, dict):
             raise _problem(f'expected a mapping, got {type(data).__name__}')
+        data = cls._rename_keys(data)
         extra = sorted((k for k in data if k not in cls.model_fields), key=str)
         if extra:
             raise _problem(f'unknown field (allowed: {sorted(cls.model_fields)})',
                            str(extra[0]))
+        return data
+
+    @classmethod
+    def _rename_keys(cls, data: dict) -> dict:
+        """Hook: other names of fields (TargetModel's ``on``)."""
         return data
 
 
@@ -843,8 +870,9 @@ class PlacementModel(_Schema):
 class MemberModel(_Schema):
     """One member of the OTC: exactly one of anchor, relative_to, position."""
 
-    anchor: Literal['initial'] = Field(None, description="'initial': keeps its pose of the "
-                                                         'initial scene.')
+    anchor: Literal['initial'] = Field(None, description="'initial': the target is its "
+                                                         'pose in the initial scene (matching '
+                                                         'compares vectors to the reference).')
     relative_to: Name = Field(None, description="Pose of this object ('ee' too; chains "
                                                 'allowed) plus offset.')
     offset: Vector3 = Field((0.0, 0.0, 0.0), description='m, with relative_to only.')
@@ -872,35 +900,152 @@ class MemberModel(_Schema):
                           quaternion=self.quaternion)
 
 
+@dataclass(frozen=True)
+class _Entry:
+    """One member of a target as written: ``kind`` 'member' (the offset form, ``member``),
+    'anchor' (a base that no relation places: it stays), 'on_top_of', 'inside' or
+    'ee_over' (a relation onto ``base``); ``path``: its field path below ``target``."""
+
+    kind: str
+    base: str | None
+    path: tuple
+    member: object = None
+
+    def base_path(self) -> tuple:
+        """Field path of the base: ``relative_to`` in the offset form."""
+        return self.path + ('relative_to',) if self.kind == 'member' else self.path
+
+
+def _dotted(path: tuple) -> str:
+    return _field_path(('target',) + tuple(path))
+
+
+Relation = Annotated[dict[str, Name], BeforeValidator(_string_keys)]
+Tower = Annotated[list[Name], Field(min_length=2)]
+
+#: The relation keys of a target (``on`` is read as ``on_top_of``).
+RELATION_KEYS = ('on_top_of', 'inside', 'towers', 'ee_over')
+
+
 class TargetModel(_Schema):
-    """The Objects Target Configuration (OTC, equation (2)): K >= 2 members; their order
-    is the K order, with the reference moved first."""
+    """The Objects Target Configuration (OTC, equation (2)): K >= 2 members, written as
+    relations (on_top_of, inside, towers, ee_over), as offsets (members), or both.
 
-    reference: Name
+    The K order: the ``members`` as written, then the bases that no relation places
+    (they stay where they start: ``anchor: initial``) in the order they are first
+    named, then the placed objects, relations in the order written (towers bottom to
+    top); the reference (default: the first of them) is moved first."""
+
+    reference: Name = Field(None, description='The member the configuration vectors are '
+                                              'taken from; default: the first member.')
     members: Annotated[dict[str, MemberModel], BeforeValidator(_string_keys)] = Field(
-        description="Object ids (or 'ee') to their target poses.")
+        {}, description="Offset form: object ids (or 'ee') to their target poses.")
+    on_top_of: Relation = Field({}, description='object: base. The object rests on top of '
+                                                'the base, as place(base) leaves it. `on:` '
+                                                'is the same key.')
+    inside: Relation = Field({}, description="object: holed object. The object stands in "
+                                             "the base's hole (a cylinder in a holed cube).")
+    towers: list[Tower] = Field([], description='Lists of objects, bottom to top: each rests '
+                                                'on top of the one before.')
+    ee_over: Name = Field(None, description='The end effector hovers over this object, as '
+                                            'move(object) leaves it, gripper open.')
 
-    @model_validator(mode='after')
-    def _reference_and_chains(self):
-        members = self.members
-        for mid, m in members.items():
-            if m.relative_to == mid:
-                raise _problem('a member cannot be relative to itself',
-                               'members', mid, 'relative_to')
-        if self.reference not in members:
+    _entries: dict = PrivateAttr(default=None)
+
+    @classmethod
+    def _rename_keys(cls, data: dict) -> dict:
+        if any(k is True for k in data):
+            # A parser other than load_task's (yaml.safe_load) read `on:` as true.
+            raise _problem("a key read by YAML as the boolean true: `on:` (like yes:) is a "
+                           "boolean in YAML 1.1; write on_top_of: (or quote it: 'on':)", 'on')
+        if 'on' in data:
+            if 'on_top_of' in data:
+                raise _problem('give on or on_top_of, not both', 'on')
+            data = {('on_top_of' if k == 'on' else k): v for k, v in data.items()}
+        return data
+
+    @property
+    def entries(self) -> dict:
+        """Member id -> :class:`_Entry`, in the K order as written (reference not moved)."""
+        return self._entries
+
+    @property
+    def reference_id(self) -> str:
+        return self.reference if self.reference is not None else next(iter(self._entries))
+
+    def _compile(self, key_order) -> dict:
+        entries = {}
+
+        def add(mid, entry):
+            if mid in entries:
+                raise _problem(f'{_show(mid)} already has a target at '
+                               f'{_dotted(entries[mid].path)}: an object rests in one place',
+                               *entry.path)
+            entries[mid] = entry
+
+        for mid, m in self.members.items():
+            add(mid, _Entry('member', m.relative_to, ('members', mid), m))
+        placed = []
+        for key in key_order:
+            if key in ('on_top_of', 'inside'):
+                placed += [(mid, _Entry(key, base, (key, mid)))
+                           for mid, base in getattr(self, key).items()]
+            elif key == 'towers':
+                for i, tower in enumerate(self.towers):
+                    placed += [(tower[j], _Entry('on_top_of', tower[j - 1], ('towers', i, j)))
+                               for j in range(1, len(tower))]
+            elif key == 'ee_over' and self.ee_over is not None:
+                placed.append((EE_ID, _Entry('ee_over', self.ee_over, ('ee_over',))))
+        for mid, e in placed:
+            if mid == EE_ID and e.kind != 'ee_over':
+                raise _problem(f'the end effector is not put on or into objects: write '
+                               f'ee_over: {e.base}', *e.path)
+            if e.base == EE_ID:
+                raise _problem(f'{EE_ID!r} is the end effector: nothing is put on or into '
+                               'it', *e.path)
+        placed_ids = {mid for mid, _ in placed}
+        for _mid, e in placed:       # the bases no relation places stay where they start
+            if e.base not in placed_ids and e.base not in entries:
+                entries[e.base] = _Entry('anchor', None, e.path)
+        for mid, e in placed:
+            add(mid, e)
+        return entries
+
+    @model_validator(mode='wrap')
+    @classmethod
+    def _compiled(cls, data, handler):
+        # The relations in the order they are written (a mapping keeps it); 'on' is
+        # on_top_of. Anything else was refused by the handler.
+        if not isinstance(data, dict):      # a TargetModel (compiled) or a type error
+            return handler(data)
+        self = handler(data)
+        written = ['on_top_of' if k == 'on' else k for k in data
+                   if k in RELATION_KEYS + ('on',)]
+        return self._reference_and_chains(written)
+
+    def _reference_and_chains(self, key_order):
+        self._entries = entries = self._compile(key_order)
+        if not entries:
+            raise _problem('no target: give members or a relation '
+                           f'({", ".join(RELATION_KEYS)})')
+        for mid, e in entries.items():
+            if e.base == mid:
+                raise _problem('a member cannot be relative to itself' if e.kind == 'member'
+                               else 'an object cannot rest on or in itself', *e.base_path())
+        if self.reference is not None and self.reference not in entries:
             raise _problem(f'{_show(self.reference)} is not one of the members '
-                           f'{_show(list(members))}', 'reference')
-        if len(members) < 2:
+                           f'{_show(list(entries))}', 'reference')
+        if len(entries) < 2:
             raise _problem('need the reference and at least one more member', 'members')
         # relative_to chains must end in an anchor, an absolute member or a non-member.
-        for mid in members:
-            seen, cur = [mid], members[mid]
-            while cur.relative_to is not None and cur.relative_to in members:
-                if cur.relative_to in seen:
-                    raise _problem(f'cycle {" -> ".join(seen + [cur.relative_to])}',
-                                   'members', mid, 'relative_to')
-                seen.append(cur.relative_to)
-                cur = members[cur.relative_to]
+        for mid in entries:
+            seen, cur = [mid], entries[mid]
+            while cur.base is not None and cur.base in entries:
+                if cur.base in seen:
+                    raise _problem(f'cycle {" -> ".join(seen + [cur.base])}',
+                                   *entries[mid].base_path())
+                seen.append(cur.base)
+                cur = entries[cur.base]
         return self
 
 
@@ -955,14 +1100,37 @@ class TaskFile(_Schema):
                 where = ('objects', i) if i < n else ('distractors', i - n)
                 raise _problem(f'duplicate object id {_show(oid)}', *where, 'id')
         self._check_placement()
-        for mid, m in self.target.members.items():
+        for mid, e in self.target.entries.items():
             if mid not in ids and mid != EE_ID:
                 raise _problem(f'unknown object id {_show(mid)} (known: {sorted(ids)} and '
-                               f'{EE_ID!r})', 'target', 'members', mid)
-            if m.relative_to is not None and m.relative_to not in ids + [EE_ID]:
-                raise _problem(f'unknown object id {_show(m.relative_to)} (known: '
-                               f'{sorted(ids)})', 'target', 'members', mid, 'relative_to')
+                               f'{EE_ID!r})', 'target', *e.path)
+            if e.base is not None and e.base not in ids + [EE_ID]:
+                raise _problem(f'unknown object id {_show(e.base)} (known: '
+                               f'{sorted(ids)})', 'target', *e.base_path())
         return self
+
+    def member_paths(self) -> dict:
+        """Member id -> the field path (dotted) where the target gives it its place."""
+        return {mid: _dotted(e.path) for mid, e in self.target.entries.items()}
+
+    def _member_spec(self, mid: str, entry: _Entry, specs: dict) -> 'MemberSpec':
+        """The compiled form of one member: relations become the offsets the skills
+        produce (markov's place and move), the offset form is taken as written."""
+        if entry.kind == 'member':
+            return entry.member.spec(mid)
+        common = dict(id=mid, position=None)
+        if entry.kind == 'anchor':
+            return MemberSpec(**common, anchor='initial', relative_to=None,
+                              offset=(0.0, 0.0, 0.0), quaternion=None)
+        base_h = specs[entry.base].height
+        if entry.kind == 'ee_over':
+            dz, quaternion = 0.5 * base_h + cell.HOVER_HEIGHT, tuple(cell.EE_DOWN_QUATERNION)
+        elif entry.kind == 'on_top_of':      # centre = top(base) + h / 2
+            dz, quaternion = 0.5 * base_h + 0.5 * specs[mid].height, None
+        else:                                # inside: centre = bottom(base) + h / 2
+            dz, quaternion = 0.5 * specs[mid].height - 0.5 * base_h, None
+        return MemberSpec(**common, anchor=None, relative_to=entry.base,
+                          offset=(0.0, 0.0, dz), quaternion=quaternion)
 
     def _check_placement(self):
         p = self.placement
@@ -1003,13 +1171,15 @@ class TaskFile(_Schema):
 
     def to_task(self, source: str) -> Task:
         t = self.target
-        order = [t.reference] + [m for m in t.members if m != t.reference]
+        reference = t.reference_id
+        order = [reference] + [m for m in t.entries if m != reference]
+        specs = {o.id: o.spec() for o in self.objects + self.distractors}
         return Task(
             name=self.name, description=self.description,
             objects=tuple(o.spec() for o in self.objects),
             distractors=tuple(o.spec() for o in self.distractors),
-            placement=self.placement.spec(), reference=t.reference,
-            members=tuple(t.members[m].spec(m) for m in order),
+            placement=self.placement.spec(), reference=reference,
+            members=tuple(self._member_spec(m, t.entries[m], specs) for m in order),
             r_final=self.reward.r_final,
             invalid_action_penalty=self.reward.invalid_action_penalty,
             execution_failure_penalty=self.reward.execution_failure_penalty,
@@ -1083,10 +1253,17 @@ def _validation_error(err: ValidationError, source) -> TaskValidationError:
     return TaskValidationError(source, _field_path((*first['loc'], *at)), _reason(first))
 
 
-def task_from_dict(data, source=MEMORY_SOURCE) -> Task:
-    """Validate a parsed task file against :class:`TaskFile` and build the Task."""
+def task_from_dict(data, source=MEMORY_SOURCE, *, producible: bool = False) -> Task:
+    """Validate a parsed task file against :class:`TaskFile` and build the Task.
+
+    ``producible``: also refuse a target the skills cannot produce
+    (:func:`check_producible`), as :func:`parse_task_yaml` and so :func:`load_task` do.
+    Off by default: the schema alone, for targets that are only data (the reward's
+    tests, hand-made variants).
+    """
     try:
-        task = TaskFile.model_validate(data).to_task(source)
+        model = TaskFile.model_validate(data)
+        task = model.to_task(source)
     except ValidationError as err:
         raise _validation_error(err, source) from None
     # Feasibility: the sampler must be able to place everything.
@@ -1098,7 +1275,43 @@ def task_from_dict(data, source=MEMORY_SOURCE) -> Task:
                                   f'cannot place {task.n_objects} objects {p.min_separation}'
                                   f' m apart in x={list(p.x)} y={list(p.y)} within reach '
                                   '(region too small)') from None
+    if producible:
+        check_producible(task, model.member_paths())
     return task
+
+
+def check_producible(task: Task, member_paths=None) -> Task:
+    """Refuse a target the skills cannot produce: TaskValidationError naming the member's
+    field (``member_paths``: member id -> dotted path; default ``target.members.<id>``)
+    and the reason, from ``planner.plan_steps``, which also replays the plan in the
+    abstract model. Returns ``task``."""
+    from .planner import plan_steps, UnproducibleTargetError  # the planner imports this one
+
+    try:
+        plan_steps(task)
+    except UnproducibleTargetError as err:
+        paths = member_paths or {}
+        raise TaskValidationError(task.source, paths.get(err.member,
+                                                         f'target.members.{err.member}'),
+                                  err.reason) from None
+    return task
+
+
+#: Default training budget: episodes per target member besides the reference.
+EPISODES_PER_MEMBER = 1000
+
+
+def default_episodes(task) -> int:
+    """The default training budget (episodes) of a task: EPISODES_PER_MEMBER (1,000) per
+    target member besides the reference, K - 1.
+
+    A two-member task (b-like) keeps the old flat 1,000 of user tasks; task d's 4
+    members give 3,000, task c's 6 give 5,000 (the paper's c budget), a three-block
+    tower among distractors (3 members) 2,000. The paper's learners keep the paper's
+    budgets for the built-in tasks (``ocm_learner.algos.config.PAPER_EPISODES``).
+    ``task``: a Task or a name / path for :func:`load_task`.
+    """
+    return EPISODES_PER_MEMBER * max(1, len(load_task(task).members) - 1)
 
 
 def main(argv=None) -> int:
@@ -1130,4 +1343,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
-    raise SystemExit(main())
+    # The package's module, not this __main__ copy: the planner (check_producible) and
+    # this copy must share one Task class.
+    from ocm_core.task import main as _main
+    raise SystemExit(_main())
