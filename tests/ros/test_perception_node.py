@@ -48,6 +48,9 @@ class FakeSim:
         self.camera_from_base = invert(base_from_camera)
         self.visible = list(task.object_ids)
         self.episode = 0
+        self.commands_done = 0
+        self.arm_episode = None  # None: the detections' (a lagging arm state otherwise)
+        self.arm_commands_done = None
         self.det_pub = session.node.create_publisher(ObjectDetections,
                                                      '/ocm/camera/detections', SENSOR_DATA_QOS)
         self.arm_pub = session.node.create_publisher(ArmState, '/ocm/arm/state',
@@ -82,11 +85,15 @@ class FakeSim:
         det = ObjectDetections()
         det.header.stamp, det.header.frame_id = _stamp(self.sim_time), CAMERA_FRAME
         det.seq, det.world_id, det.episode = self.seq, WORLD, self.episode
+        det.commands_done = self.commands_done
         det.ids = list(self.visible)
         det.poses = [arrays_to_pose(p, q) for p, q in zip(positions, quaternions)]
         arm = ArmState()
         arm.header.stamp, arm.header.frame_id = _stamp(self.sim_time), BASE_FRAME
-        arm.seq, arm.world_id, arm.episode = self.seq, WORLD, self.episode
+        arm.seq, arm.world_id = self.seq, WORLD
+        arm.episode = self.episode if self.arm_episode is None else self.arm_episode
+        arm.commands_done = (self.commands_done if self.arm_commands_done is None
+                             else self.arm_commands_done)
         arm.ee_pose = arrays_to_pose(self.scene.ee_position, self.scene.ee_quaternion)
         self.det_pub.publish(det)
         self.arm_pub.publish(arm)
@@ -259,4 +266,36 @@ def test_sim_node_to_perception_node_gives_the_reset_scene(launch, ros_session):
     assert _same_rotations([ee_got[1]], [ee_want[1]], 1e-6)
     assert (msg.gripper_closed, msg.held_object_id) == (truth.gripper_closed,
                                                         truth.held_object_id)
+    assert msg.commands_done == truth.commands_done  # the reset reply counts them too
     assert not msg.stale and list(msg.missing_object_ids) == []
+
+
+def test_the_scene_carries_the_commands_done_that_both_inputs_have_seen(graph):
+    """Lockstep for clients that wait for "the scene after my command": commands_done is
+    the smaller count of detections and arm state, a scene goes out as soon as the arm
+    state catches up, and inputs of different episodes reflect no command (0)."""
+    task, scene, sim, scenes, proc = graph
+    scenes.wait(lambda m: True, 60.0)
+    with sim.lock:
+        sim.commands_done = 7
+    scenes.wait(lambda m: m.commands_done == 7, 10.0, 'commands_done 7')
+    # The arm state lags behind the detections: the scene shows the older command.
+    with sim.lock:
+        sim.commands_done, sim.arm_commands_done = 9, 8
+    lagging = scenes.wait(lambda m: m.commands_done == 8, 10.0, 'commands_done 8')
+    # The arm state catches up, nothing else changes: a scene that says 9.
+    with sim.lock:
+        sim.arm_commands_done = None
+    caught_up = scenes.wait(lambda m: m.commands_done == 9, 10.0, 'commands_done 9')
+    assert caught_up.seq > lagging.seq
+    assert all(m.commands_done <= 9 for m in scenes.received)
+    # Detections of a new episode with the arm state from before: not counted.
+    with sim.lock:
+        sim.episode, sim.arm_episode = 5, 4
+    mixed = scenes.wait(lambda m: m.episode == 5, 10.0, 'episode 5')
+    assert mixed.commands_done == 0
+    with sim.lock:
+        sim.arm_episode = None
+    scenes.wait(lambda m: m.episode == 5 and m.commands_done == 9, 10.0,
+                'episode 5 with both inputs')
+    assert proc.alive()

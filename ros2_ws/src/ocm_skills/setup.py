@@ -24,6 +24,7 @@ setup(
         ],
         'ocm.skill_backends': [
             'physics = ocm_skills.backends:PhysicsBackend',
+            'graph = ocm_skills.graph_backend:GraphBackend',
         ],
     },
 )

@@ -10,7 +10,7 @@ The perception node's whole logic, without ROS, so that it is unit-tested on its
   current episode, finds the held object (the object under the cup while the vacuum seals),
   adds the sensor noise (`SceneBuilder`, its own seeded generator), judges staleness, and
   says when a scene is due: :meth:`SceneTracker.poll` returns a :class:`Perception`
-  (scene, seq, missing ids, stale flag, world id, episode) or None.
+  (scene, seq, missing ids, stale flag, world id, episode, commands_done) or None.
 
 Missing objects and stale data are reported, never hidden: a missing object keeps the
 last pose published for it and is listed in ``missing_object_ids``; ``stale`` is set once
@@ -103,8 +103,10 @@ class ArmReading:
     vacuum_seal: bool
 
     def key(self) -> tuple:
-        return (self.world_id, self.ee_position.tobytes(), self.ee_quaternion.tobytes(),
-                self.suction_on, self.vacuum_seal)
+        # The counters too: a command that changed nothing visible (a hold, a suction
+        # switch that sealed nothing) still gives a scene that says it is done.
+        return (self.world_id, self.episode, self.commands_done, self.ee_position.tobytes(),
+                self.ee_quaternion.tobytes(), self.suction_on, self.vacuum_seal)
 
 
 @dataclass(frozen=True)
@@ -118,6 +120,21 @@ class Perception:
     stamp_s: float
     missing_object_ids: tuple
     stale: bool
+    #: Arm commands the world had completed in both inputs (`scene_commands_done`).
+    commands_done: int = 0
+
+
+def scene_commands_done(detections: Detections, arm: ArmReading) -> int:
+    """The ``commands_done`` a scene built from ``detections`` and ``arm`` reflects.
+
+    The smaller of the two counters: the scene shows the world after command n only when
+    both inputs do. Inputs of different worlds or episodes (the detections of a new
+    episode with the arm state from before the reset) reflect no command: 0, "not
+    counted", so that nobody who waits for a count takes that scene.
+    """
+    if (arm.world_id, int(arm.episode)) != (detections.world_id, int(detections.episode)):
+        return 0
+    return min(int(detections.commands_done), int(arm.commands_done))
 
 
 def _valid_quaternion(q: np.ndarray) -> np.ndarray | None:
@@ -356,7 +373,8 @@ class SceneTracker:
             self._published_poses[object_id] = (scene.positions[k].copy(),
                                                 scene.quaternions[k].copy())
         return Perception(scene=scene, seq=0, world_id=det.world_id, episode=det.episode,
-                          stamp_s=float(det.stamp_s), missing_object_ids=missing, stale=stale)
+                          stamp_s=float(det.stamp_s), missing_object_ids=missing, stale=stale,
+                          commands_done=scene_commands_done(det, arm))
 
     def status(self, wall_s: float) -> dict:
         """What the node logs when it changes: waiting reason, missing, stale, problems."""

@@ -8,9 +8,11 @@ Topics (names relative to the node's namespace):
 - publishes ``ocm/perception/scene`` (ocm_interfaces/SceneState, latched): the scene in
   ``base_link``, with a ``seq`` that counts up per published scene, the ``world_id`` and
   ``episode`` of the detections, the stamp of the detections it was built from,
-  ``missing_object_ids`` and ``stale``.
+  ``missing_object_ids``, ``stale`` and ``commands_done`` (the arm commands both the
+  detections and the arm state had seen completed; 0 while they are of different
+  episodes: `ocm_perception.detections.scene_commands_done`).
 
-A new scene goes out when a detection arrives whose content (or the arm's) changed, the
+A new scene goes out when a detection or an arm state arrives whose content changed, the
 last one again (new seq) when it turns stale or fresh, and at least every
 ``keepalive_period_s``. Missing objects keep their last pose and are listed; data older
 than ``stale_after_s`` is flagged. Both, and ignored inputs, are logged once per change.
@@ -137,6 +139,9 @@ class PerceptionNode(Node):
             episode=int(msg.episode), commands_done=int(msg.commands_done),
             ee_position=position, ee_quaternion=quaternion, suction_on=bool(msg.suction_on),
             vacuum_seal=bool(msg.vacuum_seal)), time.monotonic())
+        # At once, not at the next poll: a client waiting for the scene after its command
+        # (commands_done) needs the arm state of that command as much as the detections.
+        self._poll()
 
     def _poll(self) -> None:
         # Run-time parameter changes (declare_config keeps self.config current).
@@ -152,7 +157,8 @@ class PerceptionNode(Node):
             return
         stamp = Time(nanoseconds=int(round(perception.stamp_s * 1e9))).to_msg()
         msg = scene_to_msg(perception.scene, self._shapes, self._colors, BASE_FRAME, stamp,
-                           perception.episode, perception.world_id)
+                           perception.episode, perception.world_id,
+                           commands_done=perception.commands_done)
         msg.seq = perception.seq
         msg.missing_object_ids = list(perception.missing_object_ids)
         msg.stale = perception.stale

@@ -44,14 +44,16 @@ def arrays_to_pose(position, quaternion):
 
 
 def scene_to_msg(scene: Scene, shapes=None, colors=None, frame_id: str = 'base_link',
-                 stamp=None, episode: int = 0, world_id: str = ''):
+                 stamp=None, episode: int = 0, world_id: str = '', commands_done: int = 0):
     """Scene -> ocm_interfaces/SceneState. ``shapes``/``colors`` map object id -> name;
-    ``episode`` is the world's reset counter, ``world_id`` the publishing world's id."""
+    ``episode`` is the world's reset counter, ``world_id`` the publishing world's id,
+    ``commands_done`` the arm commands the world had completed (0: not counted)."""
     from ocm_interfaces.msg import ObjectState, SceneState
 
     msg = SceneState()
     msg.episode = int(episode)
     msg.world_id = str(world_id)
+    msg.commands_done = int(commands_done)
     msg.header.frame_id = frame_id
     if stamp is not None:
         msg.header.stamp = stamp

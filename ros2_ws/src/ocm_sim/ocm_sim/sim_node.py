@@ -618,7 +618,7 @@ class SimNode(Node):
         return scene_to_msg(scene, {i: s.shape for i, s in self._specs.items()},
                             {i: s.color for i, s in self._specs.items()}, frames.BASE_FRAME,
                             to_time_msg(snapshot.sim_time), episode=snapshot.episode,
-                            world_id=self.world_id)
+                            world_id=self.world_id, commands_done=snapshot.commands_done)
 
     # -- action -------------------------------------------------------------------------
     def _on_goal(self, _goal_request) -> GoalResponse:

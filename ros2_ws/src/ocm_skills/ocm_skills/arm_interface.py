@@ -23,6 +23,7 @@ class ExecutionStatus(enum.Enum):
     TIMEOUT = 'timeout'  # the deadline came first
     CANCELED = 'canceled'  # the cancel flag was raised
     TRACKING_ERROR = 'tracking_error'  # did not settle at the final point (blocked arm)
+    CONTACT = 'contact'  # a guarded move stopped at a contact (`execute_guarded`)
 
 
 @dataclass
@@ -61,6 +62,18 @@ class ArmInterface(ABC):
 
         Stops early at robot time `deadline` (TIMEOUT) or when `cancel` is set (CANCELED).
         """
+
+    def execute_guarded(self, trajectory: JointTrajectory, *, deadline: float | None = None,
+                        cancel: backend.CancelFlag | None = None) -> ExecutionResult:
+        """A guarded move (the descents of pick and place): contact may end it short of
+        its last point, which the caller accepts (CONTACT or TRACKING_ERROR).
+
+        The default runs `execute_trajectory`: a blocked arm then ends in TRACKING_ERROR
+        (the in-process `SimArm`). An arm whose controller can stop at the first contact
+        (a driver's guarded move, `ocm_skills.ros_arm.RosArm`) overrides it and reports
+        CONTACT.
+        """
+        return self.execute_trajectory(trajectory, deadline=deadline, cancel=cancel)
 
     @abstractmethod
     def set_gripper(self, on: bool) -> None:

@@ -13,8 +13,19 @@ Interfaces (names relative to the node's namespace):
 
 The skills run on a `ocm_core.backend.SkillBackend` named by the ``backend`` parameter
 (any installed entry point of ``ocm.skill_backends``, `ocm_core.backend.backend_factories`:
-abstract, physics); a reset places the objects by
+abstract, physics, graph); a reset places the objects by
 the task's sampler from the ResetWorld seed and hands that scene to the backend.
+
+With ``backend:=graph`` (`ocm_skills.graph_backend`) the node owns no world: the skills
+drive the sim node's ``ocm/arm/follow_joint_trajectory`` action and ``ocm/arm/set_suction``
+service, a reset is the sim node's ``ocm/sim/reset_world``, and every scene (results,
+``ocm/scene``) is the perception node's ``ocm/perception/scene`` message that reflects the
+last command, with its world_id, episode, seq and commands_done. The node starts serving
+at once and makes its first reset (``seed``) as soon as the sim and perception nodes
+answer, retrying every ``GRAPH_RETRY_S`` and saying what it waits for; the first scene on
+``ocm/scene`` means it is ready. Until then a skill ends INTERNAL_ERROR ("no scene yet").
+A sim node that dies mid-skill gives an INTERNAL_ERROR result within ``sim_timeout_s``
+plus a few seconds; a ResetWorld against a new sim node works again.
 
 One goal at a time on one arm: a lock guards the backend. A request that finds the arm
 busy is accepted and answered at once with error code BUSY: an action goal ends ABORTED
@@ -104,6 +115,10 @@ BACKENDS = tuple(sorted(backend_factories()))
 #: about 25 ms and with 2 s at about 17 ms (bench/bench_action_retention.py).
 RESULT_TIMEOUT_S = 2.0
 
+#: Seconds between two attempts of the graph backend's first reset (sim or perception
+#: node not up yet).
+GRAPH_RETRY_S = 1.0
+
 #: SceneState.episode is a uint32: the reset counter wraps instead of overflowing.
 EPISODE_MODULUS = 2**32
 
@@ -136,6 +151,9 @@ class SkillServerConfig:
     result_timeout_s: float = doc_field(
         RESULT_TIMEOUT_S, 'Seconds a finished goal keeps its result for a late client.',
         low=1.0, high=900.0, read_only=True)
+    sim_timeout_s: float = doc_field(
+        3.0, 'Graph backend: seconds without an arm state from the sim node before it '
+        'counts as gone.', low=0.5, high=60.0, read_only=True)
 
 
 def check_frame_id(frame_id: str) -> str | None:
@@ -183,9 +201,15 @@ class SkillServerNode(Node):
         reason = check_frame_id(self.config.frame_id)
         if reason is not None:
             raise ValueError(reason)
-        kwargs = ({'pose_noise_std': self.config.pose_noise_std,
-                   'real_time_factor': self.config.real_time_factor}
-                  if self.config.backend == 'physics' else {})
+        kwargs = {}
+        if self.config.backend == 'physics':
+            kwargs = {'pose_noise_std': self.config.pose_noise_std,
+                      'real_time_factor': self.config.real_time_factor}
+        elif self.config.backend == 'graph':
+            # The backend's client node lives in this context and namespace, on its own
+            # executor thread: a skill waits for the sim inside this node's callbacks.
+            kwargs = {'context': self.context, 'namespace': self.get_namespace(),
+                      'heartbeat_timeout_s': self.config.sim_timeout_s}
         self.backend = make_backend(self.config.backend, self.config.task, **kwargs)
         task = self.backend.task
         self.world_id = uuid.uuid4().hex  # new at every start: names this world
@@ -208,12 +232,53 @@ class SkillServerNode(Node):
                             callback_group=group)
         self._seed = int(self.config.seed)
         self._episode = 0  # world resets so far; SceneState.episode
+        self._graph = self.config.backend == 'graph'
+        self._ready = False  # the first reset is done: there is a scene
+        self._waiting_reason = None
+        self._retry_timer = None
+        if self._graph:
+            # Never block the start on a peer: reset once the sim and perception answer.
+            self.get_logger().info(f'skill server started: task {task.name}, graph backend; '
+                                   'waiting for the sim and perception nodes')
+            self._retry_timer = self.create_timer(GRAPH_RETRY_S, self._on_retry_reset,
+                                                  callback_group=group)
+            return
         with self._arm_lock:
             self._reset_backend(self._seed)
+            self._ready = True
             self._publish_scene()
-        self.get_logger().info(f'skill server ready: task {task.name}, '
+        self._log_ready()
+
+    def _log_ready(self) -> None:
+        self.get_logger().info(f'skill server ready: task {self.backend.task.name}, '
                                f'{self.config.backend} backend, seed {self._seed}, '
-                               f'world {self.world_id}')
+                               f'world {self._scene_msg().world_id or self.world_id}')
+
+    def _on_retry_reset(self) -> None:
+        """Graph backend: the first reset, retried until the sim and perception answer."""
+        with self._tracked():
+            if self._ready or self._stopping.is_set():
+                if self._retry_timer is not None:
+                    self._retry_timer.cancel()
+                return
+            if not self._arm_lock.acquire(blocking=False):
+                return  # a ResetWorld (or a skill) holds the arm: it may do the job
+            try:
+                if self._ready:
+                    return
+                self._reset_backend(self._seed)
+                self._ready = True
+                self._publish_scene()
+            except Exception as err:  # noqa: BLE001 - a missing peer: say so, retry
+                reason = f'{type(err).__name__}: {clip_text(err, 300)}'
+                if reason != self._waiting_reason and self.context.ok():
+                    self.get_logger().warning(f'first reset not done yet, retrying: {reason}')
+                self._waiting_reason = reason
+                return
+            finally:
+                self._arm_lock.release()
+            self._retry_timer.cancel()
+            self._log_ready()
 
     # -- helpers ------------------------------------------------------------------------
     @contextlib.contextmanager
@@ -235,13 +300,18 @@ class SkillServerNode(Node):
         self.backend.reset(task.sample_initial_scene(np.random.default_rng(seed)), seed)
 
     def _scene_msg(self):
+        if self._graph:
+            # The perception node's scene, as it came: its world, episode, seq and
+            # commands_done say which world state it shows. Empty before the first reset.
+            msg = self.backend.scene_msg
+            return SceneState() if msg is None else msg
         return scene_to_msg(self.backend.scene, self._shapes, self._colors,
                             self.config.frame_id, self.get_clock().now().to_msg(),
                             episode=self._episode, world_id=self.world_id)
 
     def _publish_scene(self) -> None:
         # On Ctrl-C the context goes down while a skill may still be finishing.
-        if not self.context.ok():
+        if not self.context.ok() or self.backend.scene is None:
             return
         try:
             self.scene_pub.publish(self._scene_msg())
@@ -419,7 +489,11 @@ class SkillServerNode(Node):
             self._reset_backend(new_seed)
             self._seed = new_seed
             self._episode = (self._episode + 1) % EPISODE_MODULUS
+            first = not self._ready
+            self._ready = True
             self._publish_scene()
+            if first:
+                self._log_ready()
         except Exception as err:  # noqa: BLE001 - report, keep serving
             self._log_failure('reset_world', err)
             return error_response(response, ResetWorld.Response.FAILED,
@@ -450,6 +524,9 @@ class SkillServerNode(Node):
         open (it is closed at exit). Returns True once the backend is closed.
         """
         self._stopping.set()
+        interrupt = getattr(self.backend, 'interrupt', None)
+        if interrupt is not None:
+            interrupt()  # graph backend: end its waits for peers now
         if not self._arm_lock.acquire(timeout=timeout_s):
             print('skill_server: a skill did not stop in time; the world stays open',
                   file=sys.stderr)

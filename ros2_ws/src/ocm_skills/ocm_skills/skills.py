@@ -244,10 +244,11 @@ class SkillExecutor:
         traj = time_path(waypoints, v, a, tcp_points=tcp_points,
                          max_tcp_speed=self.config.line_speed if line else None)
         self._phases.append(what)
-        res = self.arm.execute_trajectory(traj, deadline=self._deadline, cancel=self._cancel)
+        run = self.arm.execute_guarded if guarded else self.arm.execute_trajectory
+        res = run(traj, deadline=self._deadline, cancel=self._cancel)
         if res.ok or not fail_on_abort:
             return
-        if guarded and res.status is ExecutionStatus.TRACKING_ERROR:
+        if guarded and res.status in (ExecutionStatus.TRACKING_ERROR, ExecutionStatus.CONTACT):
             return  # a guarded move may end in contact short of its goal (cup on the face)
         if res.status is ExecutionStatus.CANCELED:
             raise _AbortError(Outcome.CANCELED, f'canceled during {what}')
