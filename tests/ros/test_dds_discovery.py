@@ -18,7 +18,7 @@ pytestmark = pytest.mark.ros
 #: plus two for headroom.
 PEERS = 8
 
-_PEER = r'''
+_PEER = r"""
 import sys, time
 import rclpy
 from rclpy.node import Node
@@ -36,7 +36,7 @@ print('MISSING', sorted(want - seen), flush=True)
 sys.stdin.read()  # stay in the graph until every peer has looked (DDS threads keep it listed)
 node.destroy_node()
 rclpy.try_shutdown()
-'''
+"""
 
 
 def test_every_participant_of_an_eight_process_graph_finds_every_other(ros_env):

@@ -34,38 +34,52 @@ def _run_demo(ros_env, args, timeout_s):
 
 
 @pytest.mark.timeout(600)
-def test_demo_trains_and_solves_task_a_on_the_simulated_ur5_over_ros(ros_env, tmp_path):
+def test_demo_trains_and_deploys_through_the_learner_node_on_the_simulated_ur5(ros_env,
+                                                                              tmp_path):
+    """The full design: train in-process, then sim -> perception -> skills -> reward ->
+    learner on the PyBullet UR5, the learner node deploying the policy (mode deploy)."""
     code, out = _run_demo(ros_env, ['--task', 'a', '--run-dir', str(tmp_path / 'runs'),
                                     '--test-episodes', '2'], timeout_s=560)
     assert code == 0, out[-4000:]
-    assert '[3/3] running the policy over ROS' in out
-    # The policy reaches the blue cube in physics, through ExecuteSkill goals.
-    assert re.search(r'move\s+blue_cube\s+ok', out), out[-3000:]
-    assert 'done: 2/2 episodes solved in physics over ROS' in out, out[-3000:]
+    assert ('ocm graph up (sim_node, perception_node, skill_server, reward_node, '
+            'learner_node; task task_a, physics backend, mode deploy)') in out, out[-3000:]
+    assert '[3/3] deploying the policy through the learner node for 2 episodes' in out
+    # Every skill call with its outcome, time and reward, from the goals the learner sent.
+    steps = re.findall(r'step\s+\d+\s+.*\s(ok|[A-Z_]+)\s+\d+\.\d\d s\s+reward\s+[-+]\d', out)
+    assert steps and 'ok' in steps, out[-3000:]
+    assert re.search(r'episode 1 \(world seed 20000\)', out), out[-3000:]
+    assert 'task complete' in out
+    assert 'deployed 2 episodes: success rate 100%' in out, out[-3000:]
+    assert 'done: 2/2 episodes solved (100%) in physics over ROS' in out, out[-3000:]
     logs = tmp_path / 'runs' / 'task_a_mappo_ocm_s0' / 'node_logs'
     assert f'node logs in {logs}' in out
-    assert (logs / 'skill_server.log').stat().st_size > 0
+    for node in ('sim_node', 'perception_node', 'skill_server', 'reward_node',
+                 'learner_node'):
+        assert (logs / f'{node}.log').stat().st_size > 0, node
+    assert 'deployed 2 episodes' in (logs / 'learner_node.log').read_text()
     _check_recording(tmp_path / 'runs' / 'task_a_mappo_ocm_s0' / 'demo.mcap', out)
 
 
 def _check_recording(path, out) -> None:
-    """The demo's MCAP file holds every step of its episodes: goal, result, scene and
-    reward, in order, and decodes with Foxglove's ROS 2 library."""
+    """The demo's MCAP file holds every step of its episodes: result, scene and reward,
+    in order (goals too once the learner reports its steps), and decodes with Foxglove's
+    ROS 2 library."""
     from mcap_ros2.reader import read_ros2_messages
 
     assert f'recording (open in Foxglove) {path}' in out
     messages = list(read_ros2_messages(str(path)))
     topics = [m.channel.topic for m in messages]
-    goals = [m.ros_msg for m in messages if m.channel.topic == '/ocm/execute_skill/goal']
+    results = [m.ros_msg for m in messages if m.channel.topic == '/ocm/execute_skill/result']
     steps = re.findall(r'step\s+(\d+)', out)
-    assert goals and topics[0] == '/ocm/scene'
-    assert len(goals) >= len(steps)  # repeated steps are printed once
+    assert results and topics[0] == '/ocm/scene'
+    assert len(results) >= len(steps)  # repeated steps are printed once
     for i, topic in enumerate(topics):
-        if topic == '/ocm/execute_skill/goal':
-            assert topics[i + 1:i + 4] == ['/ocm/execute_skill/result', '/ocm/scene',
-                                           '/ocm/compute_reward/response']
-    assert any(m.ros_msg.skill == 'move' and m.ros_msg.object_id == 'blue_cube'
-               for m in messages if m.channel.topic == '/ocm/execute_skill/goal')
+        if topic == '/ocm/execute_skill/result':
+            assert topics[i + 1:i + 3] == ['/ocm/scene', '/ocm/compute_reward/response']
+    rewards = [m.ros_msg for m in messages if m.channel.topic == '/ocm/compute_reward/response']
+    assert len(rewards) == len(results) and any(r.task_complete for r in rewards)
+    # Task a: the arm's TCP ends over the blue cube in a successful result.
+    assert any(r.success for r in results)
 
 
 def test_demo_keeps_the_node_logs_in_its_run_folder(ros_env, tmp_path):
@@ -79,6 +93,8 @@ def test_demo_keeps_the_node_logs_in_its_run_folder(ros_env, tmp_path):
     assert f'node logs in {logs}' in out, out[-2000:]
     for node in ('skill_server', 'reward_node'):
         assert 'ready' in (logs / f'{node}.log').read_text(), node
+    # The abstract graph has no sim and no perception node.
+    assert not (logs / 'sim_node.log').exists() and not (logs / 'perception_node.log').exists()
     # ROS's own log files go there too, not to ~/.ros/log.
     assert any((logs / 'ros').iterdir())
 
@@ -127,7 +143,7 @@ def test_graph_runner_stops_its_nodes_on_sigterm(ros_env, tmp_path):
         while 'ocm graph up' not in line:
             line = proc.stdout.readline()
             assert line, 'graph runner exited before it was up'
-        assert len(find_marked_processes(token)) >= 3  # runner + two nodes
+        assert len(find_marked_processes(token)) >= 3  # runner + two nodes (idle graph)
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(30)
         assert code == 0, f'exit {code}: {proc.stdout.read()}'

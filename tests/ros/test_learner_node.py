@@ -187,7 +187,7 @@ def test_deploy_reports_each_episode_like_the_in_process_evaluation(launch, ros_
 @pytest.mark.parametrize('param', ['algo:=a3c', 'mode:=fly', 'task:=no_such_task',
                                    'overrides:=num_envs=4', 'overrides:=num_steps',
                                    'overrides:=no_such_key=1', 'mode:=deploy',
-                                   'seed:=-1'])
+                                   'seed:=-1', 'max_lost_in_a_row:=0'])
 def test_a_bad_parameter_stops_the_node_at_start_with_exit_code_2(launch, param):
     proc = _learner(launch, param)
     assert _wait_exit(proc, 60.0) == 2, proc.output()[-3000:]

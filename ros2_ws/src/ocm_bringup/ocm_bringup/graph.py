@@ -1,32 +1,65 @@
-"""Launch-free graph runner: start the ocm nodes from Python, and the end-to-end demo.
+"""Launch-free graph runner: the whole ocm node graph as supervised processes, and the demo.
 
-    ocm graph --task b --backend physics        # bring the graph up, Ctrl-C stops it
-    ocm demo                                     # train, then run the policy over ROS
+    ocm graph --task b --mode train --backend abstract --episodes 50   # train over ROS
+    ocm graph --task b --mode deploy --checkpoint runs/x/... --backend physics
+    ocm graph --task b --mode idle                                       # Ctrl-C stops it
+    ocm demo                                                             # the main job
+
+The graph (`graph_nodes`, the one table the runner and docker/launch/ocm_graph.launch.py
+both build from), in start order:
+
+- ``sim_node`` (ocm_sim): the PyBullet UR5 cell, camera detections, arm driver interfaces;
+- ``perception_node`` (ocm_perception): detections -> latched ``ocm/perception/scene``;
+- ``skill_server`` (ocm_skills): the skills; on the physics graph with
+  ``GraphConfig.skill_backend`` (``graph``: over sim_node's trajectory and suction
+  interfaces and perception's scene, once that backend is installed, else ``physics``);
+- ``reward_node`` (ocm_learner): OCM over ``ocm/compute_reward``;
+- ``learner_node`` (ocm_learner): trains (``mode train``) or deploys a checkpoint
+  (``mode deploy``); absent in ``mode idle``.
+
+On the abstract backend there is no sim_node and no perception_node: the skill server's
+abstract backend owns the abstract world (the paper's virtual environment).
+
+The runner waits until every node is ready (its services and action servers offered, the
+first scene received), prints progress (a progress bar of the learner's episode reports
+in training, one line per episode in deploy), and supervises the nodes
+(`ocm_bringup.supervisor.Supervisor`): a node that dies is restarted with the same
+parameters after a backoff, a bounded number of times; the learner, restarted, resumes
+from its checkpoint. It exits when the learner is done (0), when a node fails for good
+(1), or on Ctrl-C / SIGTERM (130), and stops every node first.
 
 Node logs (each node's output, and ROS's own log files unless ROS_LOG_DIR is set) go to
 ``runs/graph/<YYYYmmdd-HHMMSS>/`` for ``ocm graph`` (or ``--log-dir``) and to
 ``<run folder>/node_logs/`` for ``ocm demo``. The nodes run loopback-only DDS
 (`ocm_bringup.dds`) unless ``OCM_DDS=network``.
 
-``demo`` is the project's main job and the paper's pipeline end to end: train a
-manipulation-set PPO (MAPPO) policy in the fast abstract environment, then start the
-node graph (skill server over the PyBullet UR5, reward node) and run the trained policy
-through the same ROS interfaces a real UR5 cell would use: scene from ``SceneState``,
-actions as ``ExecuteSkill`` goals, rewards from the reward node's OCM service.
+``demo`` is the project's main job, the paper's pipeline end to end: train a
+manipulation-set PPO (MAPPO) policy in the fast abstract environment (in this process),
+then bring the graph up on the PyBullet UR5 and deploy the policy through the learner node
+for several seeded episodes, printing every skill call with its outcome, time and reward
+and recording the episodes to MCAP.
 """
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+import json
 from pathlib import Path
+import queue
+import re
 import sys
 import time
 
-_NODE_SERVICES = {
-    # node: (package, executable, service that tells it is up)
-    'skill_server': ('ocm_skills', 'skill_server', '/ocm/run_skill'),
-    'reward_node': ('ocm_learner', 'reward_node', '/ocm/compute_reward'),
-}
+MODES = ('train', 'deploy', 'idle')
+GRAPH_BACKENDS = ('physics', 'abstract')
+
+
+def default_skill_backend() -> str:
+    """Skill-server backend of the physics graph: ``graph`` (skills over sim_node and
+    perception) when that backend is installed, else ``physics`` (its own PyBullet)."""
+    from ocm_core.backend import backend_factories
+
+    return 'graph' if 'graph' in backend_factories() else 'physics'
 
 
 @dataclass
@@ -34,17 +67,153 @@ class GraphConfig:
     """What the graph runs."""
 
     task: str = 'b'
-    """Task of the world and the reward (a..d or a task file)."""
+    """Task of every node (a..d or a task file)."""
+    mode: str = 'idle'
+    """'train', 'deploy' (both with a learner node) or 'idle' (no learner)."""
     backend: str = 'physics'
-    """Skill backend: 'physics' (PyBullet UR5) or 'abstract'."""
+    """'physics' (sim_node, perception, PyBullet UR5) or 'abstract' (skill server only)."""
     seed: int = 0
-    """Seed of the first object placement."""
+    """Seed of the first object placement and of the learner."""
     reward: str = 'ocm'
-    """Reward of the reward node: 'ocm' or 'linear'."""
+    """Reward of the reward node and the learner: 'ocm' or 'linear'."""
+    algo: str = 'mappo'
+    """Learner of train mode: 'mappo' or 'ppo'."""
+    episodes: int = 0
+    """Train: episode budget (0: the paper's); deploy: episodes to run (0: 10)."""
+    run_dir: str = 'runs/learner_node'
+    """Run folder of train mode (resumed when unfinished)."""
+    checkpoint: str = ''
+    """Checkpoint file or run folder of deploy mode."""
+    overrides: str = ''
+    """Learner config overrides, ``key=value`` separated by ';'."""
+    skill_backend: str = field(default_factory=default_skill_backend)
+    """Skill-server backend on the physics graph (see `default_skill_backend`)."""
     log_dir: str = ''
     """Folder for the nodes' logs; empty: a new ``runs/graph/<timestamp>`` folder."""
-    startup_timeout_s: float = 60.0
-    """How long to wait for each node's services."""
+    startup_timeout_s: float = 120.0
+    """How long to wait for the whole graph to be ready."""
+    max_restarts: int = 5
+    """Restarts per node within the supervisor's window before the run fails."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f'mode must be one of {", ".join(MODES)}, got {self.mode!r}')
+        if self.backend not in GRAPH_BACKENDS:
+            raise ValueError(f'backend must be one of {", ".join(GRAPH_BACKENDS)}, got '
+                             f'{self.backend!r}')
+        if self.mode == 'deploy' and not self.checkpoint:
+            raise ValueError('deploy mode needs a checkpoint (file or run folder)')
+
+
+#: The graph's arguments as strings (``ros2 launch`` arguments of
+#: docker/launch/ocm_graph.launch.py): name -> (default, description). Empty
+#: ``skill_backend``: `default_skill_backend`.
+GRAPH_ARGUMENTS = {
+    'task': ('b', 'task of every node (a..d or a task file)'),
+    'mode': ('idle', 'train, deploy or idle (no learner node)'),
+    'backend': ('physics', 'physics (sim_node, perception_node) or abstract'),
+    'skill_backend': ('', 'skill-server backend of the physics graph (empty: graph if '
+                      'installed, else physics)'),
+    'seed': ('0', 'seed of the first placement and of the learner'),
+    'reward': ('ocm', 'ocm or linear'),
+    'algo': ('mappo', 'mappo or ppo (train)'),
+    'episodes': ('0', "train: budget (0: the paper's); deploy: episodes (0: 10)"),
+    'run_dir': ('runs/learner_node', 'run folder (train)'),
+    'checkpoint': ('', 'checkpoint file or run folder (deploy)'),
+    'overrides': ('', "learner config overrides, key=value separated by ';'"),
+}
+
+
+def graph_config_from_strings(values: dict[str, str], **extra) -> 'GraphConfig':
+    """A `GraphConfig` from `GRAPH_ARGUMENTS`-named strings (missing: their defaults)."""
+    unknown = set(values) - set(GRAPH_ARGUMENTS)
+    if unknown:
+        raise ValueError(f'unknown graph arguments: {", ".join(sorted(unknown))}')
+    text = {name: str(values.get(name, default)) for name, (default, _doc)
+            in GRAPH_ARGUMENTS.items()}
+    kwargs = {name: text[name] for name in ('task', 'mode', 'backend', 'reward', 'algo',
+                                            'run_dir', 'checkpoint', 'overrides')}
+    for name in ('seed', 'episodes'):
+        try:
+            kwargs[name] = int(text[name])
+        except ValueError:
+            raise ValueError(f'graph argument {name} must be an integer, got '
+                             f'{text[name]!r}') from None
+    if text['skill_backend']:
+        kwargs['skill_backend'] = text['skill_backend']
+    return GraphConfig(**kwargs, **extra)
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: how to start it and how to tell it is ready.
+
+    ``services`` / ``actions`` must be offered and ``scene_topic`` (latched SceneState)
+    must have delivered a message before the node counts as ready. ``after``: nodes that
+    must be ready before this one starts (the skill server's graph backend resets the
+    world through sim_node as it starts).
+    """
+
+    name: str
+    package: str
+    executable: str
+    params: dict
+    services: tuple = ()
+    actions: tuple = ()
+    scene_topic: str = ''
+    after: tuple = ()
+    finishes: bool = False
+    """Its exit with code 0 ends the run (the learner's work is done)."""
+
+    def ros_args(self) -> list[str]:
+        """``--ros-args -p k:=v ...`` as ``ros2 run`` takes them."""
+        args = ['--ros-args']
+        for key, value in self.params.items():
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            args += ['-p', f'{key}:={text}']
+        return args
+
+
+def graph_nodes(config: GraphConfig) -> list[NodeSpec]:
+    """The graph's nodes in start order, with their parameters and readiness checks.
+
+    The one table of the graph: the runner and docker/launch/ocm_graph.launch.py both
+    build from it.
+    """
+    nodes = []
+    physics = config.backend == 'physics'
+    if physics:
+        nodes.append(NodeSpec(
+            'sim_node', 'ocm_sim', 'sim_node', {'task': config.task, 'seed': config.seed},
+            services=('/ocm/sim/reset_world', '/ocm/arm/set_suction'),
+            actions=('/ocm/arm/follow_joint_trajectory',)))
+        nodes.append(NodeSpec(
+            'perception_node', 'ocm_perception', 'perception_node',
+            {'task': config.task, 'seed': config.seed},
+            services=('/perception_node/get_parameters',),
+            scene_topic='/ocm/perception/scene'))
+    nodes.append(NodeSpec(
+        'skill_server', 'ocm_skills', 'skill_server',
+        {'task': config.task, 'seed': config.seed,
+         'backend': config.skill_backend if physics else 'abstract'},
+        services=('/ocm/run_skill', '/ocm/reset_world'), actions=('/ocm/execute_skill',),
+        scene_topic='/ocm/scene', after=('sim_node', 'perception_node') if physics else ()))
+    nodes.append(NodeSpec(
+        'reward_node', 'ocm_learner', 'reward_node',
+        {'task': config.task, 'reward': config.reward},
+        services=('/ocm/compute_reward', '/ocm/set_task')))
+    if config.mode != 'idle':
+        params = {'mode': config.mode, 'task': config.task, 'algo': config.algo,
+                  'reward': config.reward, 'seed': config.seed, 'episodes': config.episodes}
+        if config.mode == 'train':
+            params['run_dir'] = config.run_dir
+            if config.overrides:
+                params['overrides'] = config.overrides
+        else:
+            params['checkpoint'] = config.checkpoint
+        nodes.append(NodeSpec('learner_node', 'ocm_learner', 'learner_node', params,
+                              services=('/learner_node/get_parameters',), finishes=True))
+    return nodes
 
 
 def default_log_dir(root: Path = Path('runs') / 'graph') -> Path:
@@ -62,63 +231,155 @@ def default_log_dir(root: Path = Path('runs') / 'graph') -> Path:
 
 
 class Graph:
-    """The ocm nodes as child processes; a context manager that always stops them.
+    """The graph's nodes as supervised child processes; a context manager that always
+    stops them (thin wrapper: the decisions are `ocm_bringup.supervisor.Supervisor`'s).
 
     Args:
         config: what to run; ``config.log_dir`` is where the node logs go.
         env: environment of the nodes (default: this process's), made loopback-only
             by `ocm_bringup.dds.loopback_env` unless it says ``OCM_DDS=network``.
+        log: ``log(text)`` for supervision events (default: print to stdout).
+        policy: the restart policy (default: `RestartPolicy` with ``config.max_restarts``).
     """
 
-    def __init__(self, config: GraphConfig, env: dict | None = None) -> None:
+    def __init__(self, config: GraphConfig, env: dict | None = None, log=None,
+                 policy=None) -> None:
         from ocm_bringup.dds import loopback_env
+        from ocm_bringup.supervisor import RestartPolicy, Supervisor
 
         self.config = config
+        self.nodes = {spec.name: spec for spec in graph_nodes(config)}
         self.log_dir = Path(config.log_dir) if config.log_dir else default_log_dir()
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = loopback_env(env)
         # ROS's own log files (rcl logging) beside the node output, not in ~/.ros/log.
         self.env.setdefault('ROS_LOG_DIR', str(self.log_dir / 'ros'))
+        self.log = log or (lambda text: print(f'[graph] {text}', flush=True))
+        self.supervisor = Supervisor(
+            self.nodes, policy or RestartPolicy(max_restarts=config.max_restarts),
+            finishing=[n for n, spec in self.nodes.items() if spec.finishes], log=self.log)
         self.processes = {}
+        self.scenes_seen: set[str] = set()
 
-    def start(self, session) -> None:
-        """Start every node and wait until its service answers (or raise)."""
+    # -- start and readiness ------------------------------------------------------------
+    def _spawn(self, name: str) -> None:
         from ocm_bringup.processes import NodeProcess
 
-        params = {
-            'skill_server': [f'task:={self.config.task}', f'backend:={self.config.backend}',
-                             f'seed:={self.config.seed}'],
-            'reward_node': [f'task:={self.config.task}', f'reward:={self.config.reward}'],
-        }
-        for name, (package, executable, _service) in _NODE_SERVICES.items():
-            args = ['--ros-args'] + [a for p in params[name] for a in ('-p', p)]
-            cmd = [sys.executable, '-m', 'ocm_bringup.cli', 'run', package, executable, *args]
+        spec = self.nodes[name]
+        old = self.processes.get(name)
+        if old is not None:
+            self.processes[name] = old.restarted()
+            self.log(f'{name} restarted (pid {self.processes[name].pid})')
+        else:
+            cmd = [sys.executable, '-m', 'ocm_bringup.cli', 'run', spec.package,
+                   spec.executable, *spec.ros_args()]
             self.processes[name] = NodeProcess(cmd, self.env, self.log_dir / f'{name}.log')
-        for name, (_package, _executable, service) in _NODE_SERVICES.items():
-            self._wait_up(session, name, service)
+        self.supervisor.started(name)
 
-    def _wait_up(self, session, name: str, service: str) -> None:
+    def start(self, session) -> None:
+        """Start every node in table order, each once the nodes it comes ``after`` are
+        ready, and wait until all are ready (or raise).
+
+        Nodes without ``after`` start at once: they wait for missing peers themselves
+        (the learner node reports it is waiting for the skill server and reward node).
+        """
+        from ocm_interfaces.msg import SceneState
+        from ocm_ros.qos import LATCHED_STATE_QOS
+
+        for spec in self.nodes.values():
+            if spec.scene_topic:
+                session.node.create_subscription(
+                    SceneState, spec.scene_topic,
+                    lambda _msg, topic=spec.scene_topic: self.scenes_seen.add(topic),
+                    LATCHED_STATE_QOS, callback_group=session.callback_group)
+        self.wait_ready(session)
+
+    def not_ready(self, session) -> dict[str, list[str]]:
+        """Per node, what it does not offer yet (services, actions, first scene)."""
+        from rclpy.action import get_action_names_and_types
+
+        services = set(dict(session.node.get_service_names_and_types()))
+        actions = set(dict(get_action_names_and_types(session.node)))
+        missing = {}
+        for name, spec in self.nodes.items():
+            lacking = [s for s in spec.services if s not in services]
+            lacking += [a for a in spec.actions if a not in actions]
+            if spec.scene_topic and spec.scene_topic not in self.scenes_seen:
+                lacking.append(f'first scene on {spec.scene_topic}')
+            if lacking:
+                missing[name] = lacking
+        return missing
+
+    def wait_ready(self, session) -> None:
+        """Start the nodes (each once the nodes it comes ``after`` are ready) and
+        supervise until every node is ready; RuntimeError after the start-up timeout or
+        when a node fails for good meanwhile."""
         deadline = time.monotonic() + self.config.startup_timeout_s
-        process = self.processes[name]
-        while time.monotonic() < deadline:
-            if not process.alive():
-                raise RuntimeError(f'{name} exited during start-up:\n{process.output()}')
-            if service in dict(session.node.get_service_names_and_types()):
+        while True:
+            self.supervise()
+            missing = self.not_ready(session)
+            for name, spec in self.nodes.items():
+                if name not in self.processes and not any(a in missing for a in spec.after):
+                    self._spawn(name)
+            if not missing:
                 return
-            time.sleep(0.2)
-        raise RuntimeError(f'{name} did not offer {service} within '
-                           f'{self.config.startup_timeout_s:.0f} s:\n{process.output()}')
+            if self.supervisor.failure:
+                raise RuntimeError(self._failure_text())
+            if self.supervisor.finished:
+                return  # a learner that is already done (e.g. a finished run resumed)
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f'the graph was not ready within {self.config.startup_timeout_s:.0f} '
+                    's; missing: ' + '; '.join(f'{n} ({", ".join(m)})'
+                                              for n, m in missing.items())
+                    + f'. Node logs: {self.log_dir}')
+            time.sleep(0.1)
+
+    # -- supervision ----------------------------------------------------------------------
+    def supervise(self) -> None:
+        """Report exited processes to the supervisor, start the restarts that are due."""
+        for name, process in self.processes.items():
+            record = self.supervisor.records[name]
+            if record.running and not process.alive():
+                self.supervisor.exited(name, process.popen.returncode)
+        if self.supervisor.done:
+            return
+        for name in self.supervisor.due():
+            self._spawn(name)
+
+    def _failure_text(self) -> str:
+        name = next((r.name for r in self.supervisor.records.values()
+                     if r.exit_codes and not r.running and r.restart_at is None
+                     and r.name != self.supervisor.finished), None)
+        tail = ''
+        if name is not None:
+            tail = f'\n--- last lines of {self.processes[name].log_path} ---\n' + '\n'.join(
+                self.processes[name].output().splitlines()[-15:])
+        return f'{self.supervisor.failure}{tail}'
 
     def check_alive(self) -> None:
-        """Raise when a node died (a peer that dies is an error, not a hang)."""
+        """RuntimeError when a node process is not running now (for callers that want a
+        dead peer to be an error at once, without supervision)."""
         for name, process in self.processes.items():
             if not process.alive():
                 raise RuntimeError(f'node {name} died (exit {process.popen.returncode}); '
                                    f'log: {process.log_path}')
 
+    def check(self) -> None:
+        """Supervise once; RuntimeError when the run failed."""
+        self.supervise()
+        if self.supervisor.failure:
+            raise RuntimeError(self._failure_text())
+
     def stop(self) -> None:
-        for process in self.processes.values():
-            process.stop()
+        """Stop the learner first (SIGINT: it writes its checkpoint while its peers still
+        answer), then every other node at once."""
+        from ocm_bringup.processes import stop_all
+
+        learner = self.processes.get('learner_node')
+        if learner is not None:
+            learner.stop(grace_s=20.0)
+        stop_all([p for n, p in self.processes.items() if n != 'learner_node'])
 
     def __enter__(self) -> 'Graph':
         return self
@@ -127,128 +388,418 @@ class Graph:
         self.stop()
 
 
-def run_policy_over_ros(skills, actor, ckpt, task, seed: int, out=print,
-                        recorder=None) -> dict:
-    """One episode of a trained policy through the graph's services and action.
+# -- progress ---------------------------------------------------------------------------
+class EpisodeReports:
+    """The learner's ``ocm/learner/episodes`` JSON reports, queued for the main thread."""
 
-    The episode is `ocm_learner.envs.ManipulationEnv` over a `RosBackend`: the same step
-    loop, action decoding (`ocm_learner.policy.Policy`) and reward
-    (`ocm_core.markov.step_result`) as in the abstract and physics envs, on the scenes the
-    skill server reports. The reward node's OCM value for the same scene is printed
-    beside it and must agree. ``recorder``: an `ocm_ros.recorder.McapRecorder` that gets
-    the episode's scenes, goals, results and rewards (Foxglove opens the file).
+    def __init__(self, session) -> None:
+        from std_msgs.msg import String
+
+        from ocm_ros.qos import EPISODE_REPORT_QOS
+
+        self.queue: queue.Queue = queue.Queue()
+        session.node.create_subscription(
+            String, '/ocm/learner/episodes', lambda msg: self.queue.put(json.loads(msg.data)),
+            EPISODE_REPORT_QOS, callback_group=session.callback_group)
+
+    def drain(self) -> list[dict]:
+        out = []
+        while True:
+            try:
+                out.append(self.queue.get_nowait())
+            except queue.Empty:
+                return out
+
+
+def progress_bar(done: int, total: int, successes: list[bool], width: int = 30) -> str:
+    """``[#######.......]  12/50 episodes, success 40% (last 10)``."""
+    filled = 0 if total <= 0 else min(width, round(width * done / total))
+    recent = successes[-10:]
+    rate = f', success {sum(recent) / len(recent):.0%} (last {len(recent)})' if recent else ''
+    return f'[{"#" * filled}{"." * (width - filled)}] {done:4d}/{total} episodes{rate}'
+
+
+class TrainingProgress:
+    """A progress bar of the training episodes (a line every 10% when not a terminal)."""
+
+    def __init__(self, total: int, out=sys.stdout) -> None:
+        self.total = total
+        self.out = out
+        self.done = 0
+        self.successes: list[bool] = []
+        self.tty = hasattr(out, 'isatty') and out.isatty()
+        self.step = max(1, total // 10)
+        self._printed = 0
+
+    def update(self, report: dict) -> None:
+        episode = episode_number(report)
+        if episode is None:
+            # Not a finished episode (e.g. one ended by a peer's restart): say so.
+            self.out.write(f'{chr(10) if self.tty else ""}[learner] {json.dumps(report)}\n')
+            self.out.flush()
+            return
+        if episode <= self.done:
+            return  # the restarted learner repeats nothing, but be safe
+        self.done = episode
+        self.successes.append(bool(report['success']))
+        line = progress_bar(self.done, self.total, self.successes)
+        if self.tty:
+            self.out.write('\r' + line)
+            if self.done >= self.total:
+                self.out.write('\n')
+        elif self.done >= self._printed + self.step or self.done >= self.total:
+            self._printed = self.done
+            self.out.write(line + '\n')
+        self.out.flush()
+
+
+def episode_number(report: dict) -> int | None:
+    """The number of the finished episode a learner report is about, else None."""
+    episode = report.get('episode')
+    return episode if isinstance(episode, int) and not isinstance(episode, bool) else None
+
+
+def print_deploy_report(report: dict, out=print) -> None:
+    """One line per deployed episode, and the summary (other reports as they are)."""
+    if not report.get('summary') and episode_number(report) is None:
+        out(f'[learner] {json.dumps(report)}')
+    elif report.get('summary'):
+        out(f'deployed {report["episodes"]} episodes: success rate '
+            f'{report["success_rate"]:.0%}, mean reward {report["mean_reward"]:.2f}')
+    else:
+        out(f' episode {report["episode"]} (world seed {report["seed"]}) '
+            f'{"solved" if report["success"] else "not solved"} in {report["steps"]} steps, '
+            f'reward {report["reward"]:+.3f}')
+
+
+class SkillResultTap:
+    """Watches the skill server's ExecuteSkill goals from outside (the learner node sends
+    them): each finished goal's result (from the action's get_result service, asked as
+    soon as the goal shows in the status topic) and the reward node's value for its scene.
+
+    ``pop()`` gives ``(result, reward response)`` pairs in goal order, for printing and
+    for the MCAP recording. Goals themselves cross no topic, so the skill names printed
+    come from the learner's step reports when it publishes them (``ocm/learner/steps``).
     """
+
+    def __init__(self, session, namespace: str = '/ocm') -> None:
+        from action_msgs.msg import GoalStatusArray
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        from ocm_interfaces.action import ExecuteSkill
+
+        self.session = session
+        self.namespace = namespace
+        self.asked: set[bytes] = set()
+        self.results: queue.Queue = queue.Queue()
+        self.client = session.node.create_client(
+            ExecuteSkill.Impl.GetResultService, f'{namespace}/execute_skill/_action/get_result',
+            callback_group=session.callback_group)
+        # rclpy's action status profile: reliable, transient local.
+        status_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        session.node.create_subscription(
+            GoalStatusArray, f'{namespace}/execute_skill/_action/status', self._on_status,
+            status_qos, callback_group=session.callback_group)
+
+    def _on_status(self, msg) -> None:
+        from ocm_interfaces.action import ExecuteSkill
+
+        for status in msg.status_list:
+            key = bytes(status.goal_info.goal_id.uuid)
+            if key in self.asked:
+                continue
+            self.asked.add(key)
+            stamp = status.goal_info.stamp.sec * 10**9 + status.goal_info.stamp.nanosec
+            request = ExecuteSkill.Impl.GetResultService.Request(
+                goal_id=status.goal_info.goal_id)
+            future = self.client.call_async(request)
+            future.add_done_callback(
+                lambda f, stamp=stamp: self.results.put((stamp, f.result())))
+
+    def pop(self, skills) -> list[tuple]:
+        """Finished goals as ``(stamp_ns, result, reward response or None)``."""
+        ready = []
+        while True:
+            try:
+                stamp, response = self.results.get_nowait()
+            except queue.Empty:
+                break
+            if response is None or response.status == 0:  # unknown: retention passed
+                continue
+            result = response.result
+            try:
+                scored = skills.compute_reward(result.scene)
+            except RuntimeError:
+                scored = None
+            ready.append((stamp, result, scored))
+        return sorted(ready, key=lambda item: item[0])
+
+
+def format_step(number: int, result, scored, step: dict | None = None) -> str:
+    """``step  1  pick     yellow_cube      ok      3.97 s sim  reward   -0.529``."""
     from ocm_core.markov import Outcome
-    from ocm_interfaces.action import ExecuteSkill
-    from ocm_learner.envs import ManipulationEnv
-    from ocm_learner.policy import Policy
-    from ocm_ros.ros_backend import RosBackend
 
-    backend = RosBackend(task, skills)
-    policy = Policy.from_checkpoint(actor, ckpt)
-    env = ManipulationEnv(task, backend=backend, reward=ckpt['reward'])
-    obs, info = env.reset(seed=seed)
-    # The reward node anchors the target configuration to this episode's initial scene,
-    # the one the env sampled and anchored its own target to.
-    set_task = skills.set_task(task=str(task.source),
-                               initial_scene=backend.initial_scene_msg())
-    if not set_task.success:
-        raise RuntimeError(f'set_task failed: {set_task.error_msg}')
-    if recorder is not None:
-        recorder.write('/ocm/scene', backend.scene_msg)
-    total, steps, done = 0.0, 0, False
-    last_line, repeats = '', 0
-    while not done:
-        action = policy.act(obs, info, True)
-        obs, reward, terminated, truncated, info = env.step(action)
-        scored = skills.compute_reward(backend.scene_msg)
-        if not scored.success:
-            raise RuntimeError(f'compute_reward failed: {scored.error_msg}')
-        if abs(info['base_reward'] - scored.reward) > 1e-6:
-            raise RuntimeError(f'reward node says {scored.reward}, the core '
-                               f"{info['base_reward']}: the target configurations differ")
-        total += reward
-        steps = info['step']
-        skill = info['skill'] or '?'
-        object_id = '' if skill == 'arm_init' else task.object_ids[info['object']]
-        outcome = info['outcome']
-        if recorder is not None:
-            recorder.write('/ocm/execute_skill/goal',
-                           ExecuteSkill.Goal(skill=skill, object_id=object_id))
-            recorder.write('/ocm/execute_skill/result', backend.result_msg)
-            recorder.write('/ocm/scene', backend.scene_msg)
-            recorder.write('/ocm/compute_reward/response', scored)
-        line = (f'{skill:8s} {object_id:16s} '
-                f'{"ok" if outcome == Outcome.SUCCESS else Outcome(outcome).name:18s} '
-                f'{info["sim_time"]:5.2f} s sim  reward {scored.reward:+8.3f}'
-                f'{"  task complete" if info["success"] else ""}')
-        if line != last_line:
-            if repeats:
-                out(f'  ... the same for {repeats} more step(s)')
-            out(f'  step {steps:2d}  {line}')
-            last_line, repeats = line, 0
-        else:
-            repeats += 1
-        done = terminated or truncated
-    if repeats:
-        out(f'  ... the same for {repeats} more step(s)')
-    return {'seed': seed, 'success': bool(info['success']), 'reward': total, 'steps': steps}
+    outcome = 'ok' if result.success else Outcome(result.error_code).name
+    held = result.scene.held_object_id
+    what = (f'{step["skill"]:8s} {step["object_id"]:16s} ' if step else
+            f'holding {held or "nothing":16s} ')
+    reward = '   (no reward)' if scored is None or not scored.success else \
+        f'reward {scored.reward:+8.3f}'
+    done = '  task complete' if scored is not None and scored.task_complete else ''
+    return f'  step {number:2d}  {what}{outcome:18s} {result.duration_s:5.2f} s  {reward}{done}'
 
 
-def backend_names() -> list[str]:
-    """The skill server's backends: the installed ``ocm.skill_backends`` entry points."""
-    from ocm_core.backend import backend_factories
+# -- commands ---------------------------------------------------------------------------
+def training_budget(config: GraphConfig) -> int:
+    """Episodes the learner node will train (its resolved config)."""
+    from ocm_learner.learner_node import parse_overrides
+    from ocm_learner.train import resolve_config
 
-    return sorted(backend_factories())
+    return int(resolve_config(config.task, config.algo, config.reward,
+                              config.episodes or None,
+                              parse_overrides(config.overrides)).total_episodes)
+
+
+def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
+    """Bring the graph up, follow the learner to its end, stop everything.
+
+    Returns the exit code: 0 when the learner finished (train / deploy) or the idle graph
+    was stopped by SIGTERM; RuntimeError when a node failed for good. ``on_up(graph,
+    session)`` runs once the graph is ready; ``on_tick(graph, session, reports, final)``
+    every loop with the learner's new episode reports (the demo prints and records there).
+    """
+    from ocm_ros.client import RosSession
+
+    budget = training_budget(config) if config.mode == 'train' else 0
+    with RosSession('ocm_graph') as session, Graph(config) as graph:
+        reports = EpisodeReports(session) if config.mode != 'idle' else None
+        graph.start(session)
+        out(f'ocm graph up ({", ".join(graph.nodes)}; task {config.task}, '
+            f'{config.backend} backend, mode {config.mode}); logs in {graph.log_dir}. '
+            'Ctrl-C stops it.')
+        if on_up is not None:
+            on_up(graph, session)
+        progress = TrainingProgress(budget) if config.mode == 'train' else None
+        while not graph.supervisor.finished:
+            graph.check()
+            new = reports.drain() if reports is not None else []
+            for report in new:
+                if progress is not None:
+                    progress.update(report)
+                elif config.mode == 'deploy' and on_tick is None:
+                    print_deploy_report(report, out)
+            if on_tick is not None:
+                on_tick(graph, session, new)
+            time.sleep(0.1)
+        # The learner's last reports may still be in flight.
+        time.sleep(0.3)
+        new = reports.drain() if reports is not None else []
+        for report in new:
+            if progress is not None:
+                progress.update(report)
+            elif config.mode == 'deploy' and on_tick is None:
+                print_deploy_report(report, out)
+        if on_tick is not None:
+            on_tick(graph, session, new, final=True)
+        out(f'learner finished; {graph.supervisor.summary()}')
+    if config.mode == 'train' and not (Path(config.run_dir) / 'DONE').exists():
+        raise RuntimeError(f'the learner exited without finishing {config.run_dir}')
+    return 0
 
 
 def _graph_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog='ocm graph', description=__doc__.split('\n\n')[0])
     parser.add_argument('--task', default='b')
-    parser.add_argument('--backend', default='physics', choices=backend_names())
+    parser.add_argument('--mode', default='idle', choices=MODES)
+    parser.add_argument('--backend', default='physics', choices=GRAPH_BACKENDS)
+    parser.add_argument('--skill-backend', default=None,
+                        help='skill-server backend of the physics graph (default: graph if '
+                        'installed, else physics)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
+    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo'))
+    parser.add_argument('--episodes', type=int, default=0,
+                        help="train: budget (0: the paper's); deploy: episodes (0: 10)")
+    parser.add_argument('--run-dir', default='runs/learner_node', help='train: run folder')
+    parser.add_argument('--checkpoint', default='', help='deploy: checkpoint or run folder')
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='learner config override (repeatable)')
+    parser.add_argument('--max-restarts', type=int, default=5)
     parser.add_argument('--log-dir', default='',
                         help='folder for the node logs (default: runs/graph/<timestamp>)')
     args = parser.parse_args(argv)
+    config = GraphConfig(
+        task=args.task, mode=args.mode, backend=args.backend, seed=args.seed,
+        reward=args.reward, algo=args.algo, episodes=args.episodes, run_dir=args.run_dir,
+        checkpoint=args.checkpoint, overrides=';'.join(args.set),
+        log_dir=args.log_dir, max_restarts=args.max_restarts,
+        **({'skill_backend': args.skill_backend} if args.skill_backend else {}))
+    if config.mode == 'idle':
+        return _idle(config)
+    return run_graph(config, out=lambda text: print(text, flush=True))
+
+
+def _idle(config: GraphConfig) -> int:
     from ocm_ros.client import RosSession
 
-    config = GraphConfig(args.task, args.backend, args.seed, args.reward, args.log_dir)
     with RosSession('ocm_graph') as session, Graph(config) as graph:
         graph.start(session)
-        print(f'ocm graph up (task {args.task}, {args.backend} backend); logs in '
-              f'{graph.log_dir}. Ctrl-C stops it.', flush=True)
+        print(f'ocm graph up ({", ".join(graph.nodes)}; task {config.task}, '
+              f'{config.backend} backend, mode idle); logs in {graph.log_dir}. '
+              'Ctrl-C stops it.', flush=True)
         try:
             while True:
-                graph.check_alive()
-                time.sleep(1.0)
+                graph.check()
+                time.sleep(0.2)
         except KeyboardInterrupt:
             print('stopping the graph', flush=True)
     return 0
 
 
+class DemoDeployment:
+    """The demo's view of the deployment: prints every skill call (outcome, time, reward)
+    and every episode, records scenes, goals, results and rewards to MCAP."""
+
+    def __init__(self, recorder, first_seed: int) -> None:
+        self.recorder = recorder
+        self.first_seed = first_seed
+        self.tap = None
+        self.skills = None
+        self.steps_queue: queue.Queue = queue.Queue()
+        self.step_number = 0
+        self.pending_results: list = []
+        self.pending_steps: list[dict] = []
+        self.pending_reports: list[dict] = []
+        self.last_line, self.repeats = '', 0
+        self.episode_number = 0
+        self.resets_recorded: set = set()
+        self.episodes: dict[int, dict] = {}
+        self.summary: dict | None = None
+        self.last_episode_seen = None
+
+    def _print_step(self, line: str) -> None:
+        """Print a step line; the same line again (but its number) is counted instead."""
+        body = re.sub(r'^\s*step\s+\d+\s+', '', line)
+        if body == self.last_line:
+            self.repeats += 1
+            return
+        self._flush_repeats()
+        self.last_line = body
+        print(line, flush=True)
+
+    def _flush_repeats(self) -> None:
+        if self.repeats:
+            print(f'  ... the same for {self.repeats} more step(s)', flush=True)
+        self.repeats, self.last_line = 0, ''
+
+    def on_up(self, graph, session) -> None:
+        from std_msgs.msg import String
+
+        from ocm_interfaces.msg import SceneState
+        from ocm_ros.client import SkillClient
+        from ocm_ros.qos import EPISODE_REPORT_QOS, LATCHED_STATE_QOS
+
+        self.skills = SkillClient(session, processes=graph.processes, timeout_s=10.0)
+        self.tap = SkillResultTap(session)
+        self.scene_queue: queue.Queue = queue.Queue()
+        session.node.create_subscription(SceneState, '/ocm/scene', self.scene_queue.put,
+                                         LATCHED_STATE_QOS,
+                                         callback_group=session.callback_group)
+        # Per-step reports of the learner node, when it publishes them.
+        session.node.create_subscription(
+            String, '/ocm/learner/steps', lambda m: self.steps_queue.put(json.loads(m.data)),
+            EPISODE_REPORT_QOS, callback_group=session.callback_group)
+
+    def on_tick(self, graph, session, reports: list[dict], final: bool = False) -> None:
+        """Print and record what happened since the last tick; ``final``: flush all."""
+        while not self.scene_queue.empty():
+            scene = self.scene_queue.get_nowait()
+            key = (scene.world_id, scene.episode)
+            if key not in self.resets_recorded:  # a reset: the episode's first scene
+                self.resets_recorded.add(key)
+                self.recorder.write('/ocm/scene', scene)
+        self.pending_results.extend(self.tap.pop(self.skills))
+        while not self.steps_queue.empty():
+            self.pending_steps.append(self.steps_queue.get_nowait())
+        # With the learner's step reports, each result waits for its report (the learner
+        # publishes it after the result): results and reports pair up in order.
+        steps_live = session.node.count_publishers('/ocm/learner/steps') > 0
+        while self.pending_results and (self.pending_steps or not steps_live or final):
+            self._show_result(*self.pending_results.pop(0)[1:],
+                              self.pending_steps.pop(0) if self.pending_steps else None)
+        self.pending_reports.extend(reports)
+        while self.pending_reports and (final or self._episode_shown(self.pending_reports[0])):
+            self._show_report(self.pending_reports.pop(0))
+
+    def _episode_shown(self, report: dict) -> bool:
+        """Every step of the report's episode has been printed."""
+        episode = episode_number(report)
+        if episode is None or report.get('summary'):
+            return not self.pending_results
+        return (self.episode_number > episode or (self.episode_number == episode
+                                                  and self.step_number >= report['steps']))
+
+    def _show_result(self, result, scored, step: dict | None) -> None:
+        from ocm_interfaces.action import ExecuteSkill
+
+        if step is not None:
+            self.recorder.write('/ocm/execute_skill/goal', ExecuteSkill.Goal(
+                skill=str(step.get('skill', '')), object_id=str(step.get('object_id', ''))))
+        # A result's scene names its episode: the world and its reset counter.
+        key = (result.scene.world_id, result.scene.episode)
+        if key != self.last_episode_seen:
+            self.last_episode_seen = key
+            self.step_number = 0
+            self.episode_number += 1
+            self._flush_repeats()
+            print(f' episode {self.episode_number} (world seed '
+                  f'{self.first_seed + self.episode_number - 1})', flush=True)
+        self.step_number += 1
+        self._print_step(format_step(self.step_number, result, scored, step))
+        self.recorder.write('/ocm/execute_skill/result', result)
+        self.recorder.write('/ocm/scene', result.scene)
+        if scored is not None:
+            self.recorder.write('/ocm/compute_reward/response', scored)
+
+    def _show_report(self, report: dict) -> None:
+        self._flush_repeats()
+        episode = episode_number(report)
+        if report.get('summary') or episode is None:
+            print_deploy_report(report, lambda text: print(text, flush=True))
+        else:
+            print(f'  -> {"solved" if report["success"] else "not solved"} in '
+                  f'{report["steps"]} steps, reward {report["reward"]:+.3f}', flush=True)
+        if report.get('summary'):
+            self.summary = report
+        elif episode is not None:
+            self.episodes[episode] = report
+
+
 def _demo_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
-        prog='ocm demo', description='Train in the abstract env, then run the policy on the '
-        'simulated UR5 through the ROS graph.')
+        prog='ocm demo', description='Train in the abstract env, then deploy the policy '
+        'on the simulated UR5 through the whole ROS graph (sim, perception, skills, '
+        'reward, learner node).')
     parser.add_argument('--task', default='b', help='task a..d (default b: stack yellow on red)')
-    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo', 'a3c'))
+    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo'))
     parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
     parser.add_argument('--seed', type=int, default=0, help='training seed')
     parser.add_argument('--episodes', type=int, default=None,
                         help="training budget in episodes (default: the task's paper budget)")
     parser.add_argument('--run-dir', default='runs/demo',
                         help='run folder; an existing finished run is reused')
-    parser.add_argument('--backend', default='physics', choices=backend_names())
+    parser.add_argument('--backend', default='physics', choices=GRAPH_BACKENDS)
     parser.add_argument('--test-episodes', type=int, default=3,
-                        help='episodes run over ROS after training')
+                        help='episodes deployed over ROS after training')
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='learner config override (repeatable)')
     args = parser.parse_args(argv)
+    if args.test_episodes < 1:
+        raise ValueError('--test-episodes must be at least 1')
 
     from ocm_core.task import load_task
-    from ocm_learner.train import evaluate_checkpoint, load_policy, run_training
-    from ocm_ros.client import RosSession, SkillClient
+    from ocm_learner.train import evaluate_checkpoint, run_training
     from ocm_ros.recorder import McapRecorder
 
     overrides = {}
@@ -265,31 +816,31 @@ def _demo_main(argv: list[str]) -> int:
     print(f'      abstract env, 100 episodes: success {abstract.success_rate:.0%}, mean '
           f'reward {abstract.mean_reward:.2f}, mean steps {abstract.mean_steps:.1f}',
           flush=True)
-    actor, ckpt = load_policy(run_dir)
-    print(f'[2/3] starting the ROS graph (skill server with the {args.backend} backend, '
-          'reward node)', flush=True)
-    results = []
     log_dir = run_dir / 'node_logs'  # the latest ROS run's logs, replaced by the next
     recording = run_dir / 'demo.mcap'  # the deployed episodes, for Foxglove
-    with RosSession('ocm_demo') as session, McapRecorder(recording) as recorder, \
-            Graph(GraphConfig(task.name, args.backend, 0, args.reward,
-                              str(log_dir))) as graph:
-        graph.start(session)
-        skills = SkillClient(session, processes=graph.processes)
-        print(f'[3/3] running the policy over ROS for {args.test_episodes} episodes',
-              flush=True)
-        for k in range(args.test_episodes):
-            seed = 20_000 + k
-            print(f' episode {k + 1} (world seed {seed})', flush=True)
-            graph.check_alive()
-            results.append(run_policy_over_ros(skills, actor, ckpt, task, seed,
-                                               out=lambda s: print(s, flush=True),
-                                               recorder=recorder))
-    wins = sum(r['success'] for r in results)
-    print(f'done: {wins}/{len(results)} episodes solved in {args.backend} over ROS; '
-          f'node logs in {graph.log_dir}; recording (open in Foxglove) {recording}',
-          flush=True)
-    return 0 if results else 1
+    config = GraphConfig(task=task.name, mode='deploy', backend=args.backend, seed=20_000,
+                         reward=args.reward, algo=args.algo, episodes=args.test_episodes,
+                         checkpoint=str(run_dir), log_dir=str(log_dir))
+    names = ', '.join(spec.name for spec in graph_nodes(config))
+    print(f'[2/3] starting the ROS graph on the {args.backend} backend: {names}', flush=True)
+    with McapRecorder(recording) as recorder:
+        deployment = DemoDeployment(recorder, config.seed)
+
+        def on_up(graph, session):
+            print(f'[3/3] deploying the policy through the learner node for '
+                  f'{args.test_episodes} episodes', flush=True)
+            deployment.on_up(graph, session)
+
+        run_graph(config, out=lambda text: print(text, flush=True), on_up=on_up,
+                  on_tick=deployment.on_tick)
+    summary = deployment.summary
+    if summary is None or not deployment.episodes:
+        raise RuntimeError('the learner node reported no deployed episodes')
+    wins = sum(r['success'] for r in deployment.episodes.values())
+    print(f'done: {wins}/{len(deployment.episodes)} episodes solved '
+          f'({summary["success_rate"]:.0%}) in {args.backend} over ROS; node logs in '
+          f'{log_dir}; recording (open in Foxglove) {recording}', flush=True)
+    return 0
 
 
 def _parse_overrides(raw: dict) -> dict:
@@ -328,3 +879,8 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as err:
         print(f'ocm {command}: {err}', file=sys.stderr)
         return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
+

@@ -31,6 +31,24 @@ generator of the first seed, which ResetWorld cannot place.
 
 Peers that are missing at start are waited for and reported every ``peer_report_s``.
 Bad parameters stop the node at start with exit code 2.
+
+Faults (a peer killed mid-episode, restarted by a supervisor): a step whose goal or
+reward is lost (`LOST_STEP_ERRORS`: the server died or left the graph, no answer within
+``call_timeout_s``, a result of a restarted skill server's world, a reward the reward
+node could not give or gave for another anchor, an INTERNAL_ERROR result) is not a
+transition. The env returns it as a truncation with ``info['step_lost']`` and the
+observation the step started from; the on-policy runner stores no transition for it and
+ends the episode as truncated after its last real step (`ocm_learner.algos.onpolicy`).
+The episode is reported (``lost`` in its report, a warning in the log) and, if it had a
+real step, gets its metrics row. The next reset, with the next episode seed, waits for
+the skill server and the reward node to be back (reported every ``peer_report_s``) and
+retries until they answer (a reset the server answers with FAILED, e.g. while its own
+peers are down, is retried ``max_lost_in_a_row`` times, waiting 1 s, 2 s, ...). More
+than ``max_lost_in_a_row`` lost steps without a real step between them stop the node
+with exit code 1 (the graph keeps failing). A stop request while waiting ends the node
+with exit code 0; the restart resumes from the last checkpoint. A restart after any
+exit (``kill -9`` too) resumes from checkpoints/latest.pt: metrics.csv and updates.csv
+are cut back to the rows it counts and the same rows are written again.
 """
 from __future__ import annotations
 
@@ -46,21 +64,24 @@ import time
 import numpy as np
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 from ocm_core.fields import doc_field
-from ocm_core.limits import clip_text, MAX_SEED, MAX_TIMEOUT_S
+from ocm_core.limits import clip_message, clip_text, MAX_SEED, MAX_TIMEOUT_S
+from ocm_core.markov import Outcome
 from ocm_core.scene import Scene
 from ocm_core.task import load_task
+from ocm_learner.algos.onpolicy import STEP_LOST_KEY
 from ocm_learner.envs import FlatActionWrapper, ManipulationEnv
 from ocm_learner.envs.manipulation_env import _json_state, decode_action
 from ocm_learner.envs.vector import sync_vec_env
-from ocm_ros.client import NodeSession, SkillClient
+from ocm_ros.client import NodeSession, RosCallError, SkillClient
 from ocm_ros.node_config import declare_config, shutdown_context
 from ocm_ros.qos import EPISODE_REPORT_QOS
+from ocm_ros.ros_backend import WorldBusyError, WorldResetFailedError
 
 #: Largest difference between the reward node's OCM value and the core's for one scene.
 REWARD_TOLERANCE = 1e-6
@@ -74,6 +95,22 @@ GRAPH_ALGOS = ('mappo', 'ppo')
 
 class WorldChangedError(RuntimeError):
     """A result's scene is of another world or reset than the episode's (a restart)."""
+
+
+class StepLostError(RuntimeError):
+    """A step the graph could not carry out or score (not an outcome of the action)."""
+
+
+class PeerWaitStopped(KeyboardInterrupt):
+    """A stop request arrived while the node waited for a peer to come back."""
+
+
+#: Errors of a step that make it a lost step (see the module doc), not a transition.
+LOST_STEP_ERRORS = (RosCallError, WorldChangedError, StepLostError)
+
+#: Errors of a reset that are retried once the peers are back (a FAILED answer only
+#: ``max_lost_in_a_row`` times in a row, a second longer each time).
+RESET_RETRY_ERRORS = (RosCallError, WorldBusyError, WorldResetFailedError)
 
 
 def next_episode_seed(seed: int) -> int:
@@ -180,23 +217,110 @@ class RosManipulationEnv(EpisodeSeededEnv):
     (SetTask); every step scores the scene of the goal's result on ComputeReward, checks
     it against the core's OCM value (`REWARD_TOLERANCE`) and that the scene is of the
     episode's world and reset (`WorldChangedError` otherwise).
+
+    With ``recover`` (``recover(reason)``: returns once the peers are back, raises to
+    give up), a step that fails with one of `LOST_STEP_ERRORS` is returned as a lost
+    step (truncated, ``info[STEP_LOST_KEY]``, the observation it started from, reward 0)
+    and a reset that fails with one of `RESET_RETRY_ERRORS` is retried with the same
+    seed after ``recover``. Without it these errors propagate.
+
+    Args:
+        max_lost_in_a_row: lost steps without a real step between them before the env
+            gives up (RuntimeError).
     """
 
     def __init__(self, task, backend, skills: SkillClient, reward='ocm', on_episode=None,
-                 **kwargs):
+                 recover=None, max_lost_in_a_row: int = 5, **kwargs):
         super().__init__(task, backend=backend, reward=reward, on_episode=on_episode,
                          **kwargs)
         self.skills = skills
+        self.recover = recover
+        self.max_lost_in_a_row = int(max_lost_in_a_row)
+        self.lost_in_a_row = 0
+        self.episode_steps = 0  # real steps of the episode
+        self.last_obs = None  # the observation the next step starts from
+        self.lost_reason: str | None = None  # set by a lost step: recover before a reset
 
     def reset(self, *, seed=None, options=None):
-        obs, info = super().reset(seed=seed, options=options)
-        reply = self.skills.set_task(task=str(self.task.source),
-                                     initial_scene=self.backend.initial_scene_msg())
+        if seed is None:  # fixed here: a retry after a fault places the same scene
+            seed = 0 if self.episode_seed is None else next_episode_seed(self.episode_seed)
+        failed = 0
+        while True:
+            if self.lost_reason is not None and self.recover is not None:
+                reason, self.lost_reason = self.lost_reason, None
+                self.recover(reason)
+            try:
+                obs, info = super().reset(seed=seed, options=options)
+                reply = self.skills.set_task(task=str(self.task.source),
+                                             initial_scene=self.backend.initial_scene_msg())
+                break
+            except RESET_RETRY_ERRORS as err:
+                if self.recover is None:
+                    raise
+                if isinstance(err, WorldResetFailedError):  # the server answers: no peer
+                    failed += 1  # to wait for, so a lasting failure must end the run
+                    if failed > self.max_lost_in_a_row:
+                        raise RuntimeError(f'{failed} resets in a row failed, the last: '
+                                           f'{clip_message(str(err))}') from err
+                    time.sleep(float(failed))
+                self.lost_reason = clip_message(f'reset with seed {seed} failed: {err}')
         if not reply.success:
             raise RuntimeError(f'set_task on the reward node failed: {reply.error_msg}')
+        self.episode_steps = 0
+        self.last_obs = obs
         return obs, info
 
+    def step(self, action):
+        if self.recover is None:
+            return super().step(action)
+        mask_before = self.last_info.get('action_mask')
+        try:
+            out = super().step(action)
+        except LOST_STEP_ERRORS as err:
+            return self._lost_step(err, self.last_obs, mask_before)
+        self.lost_in_a_row = 0
+        self.episode_steps += 1
+        self.last_obs = out[0]
+        return out
+
+    def set_state(self, state: dict) -> None:
+        super().set_state(state)
+        self.episode_steps = len(self.episode_actions)
+        self.last_obs = None
+
+    def _lost_step(self, err: Exception, obs_before, mask_before):
+        """The lost step's return: a truncation that stores no transition (module doc)."""
+        self.lost_in_a_row += 1
+        if self.lost_in_a_row > self.max_lost_in_a_row:
+            raise RuntimeError(f'{self.lost_in_a_row} steps lost in a row (more than '
+                               f'max_lost_in_a_row = {self.max_lost_in_a_row}), the last: '
+                               f'{clip_message(str(err))}') from err
+        steps = self.episode_steps
+        del self.episode_actions[steps:]  # the lost action is not part of the episode
+        reason = clip_message(f'{type(err).__name__}: {err}')
+        self.lost_reason = (f'the step of episode seed {self.episode_seed} was lost '
+                            f'({reason})')
+        if steps > 0:
+            self.episodes_done += 1
+        if self.on_episode is not None:
+            self.on_episode({'episode': self.episodes_done if steps > 0 else None,
+                             'seed': self.episode_seed, 'reward': self.episode_reward,
+                             'success': False, 'steps': steps, 'truncated': True,
+                             'lost': reason})
+        if obs_before is None:  # the first step after a resume from a checkpoint
+            observe = getattr(self, 'observe', None)
+            obs_before = observe() if observe is not None else self.scene.observation()
+        if mask_before is None:
+            mask_before = self.action_mask()
+        info = {'action_mask': mask_before, 'success': False, 'is_success': False,
+                'step': steps, STEP_LOST_KEY: reason}
+        self.last_info = info
+        return obs_before, 0.0, False, True, info
+
     def score(self, reward: float, info: dict) -> float:
+        if info['outcome'] == Outcome.INTERNAL_ERROR:
+            raise StepLostError(f'the skill server could not carry the skill out '
+                                f'(INTERNAL_ERROR): {clip_message(str(info["message"]))}')
         scene, first = self.backend.scene_msg, self.backend.reset_msg
         if (scene.world_id, scene.episode) != (first.world_id, first.episode):
             raise WorldChangedError(
@@ -204,11 +328,13 @@ class RosManipulationEnv(EpisodeSeededEnv):
                 f'{scene.episode}, the episode of world {clip_text(first.world_id)} reset '
                 f'{first.episode}: the skill server restarted or another client reset it')
         scored = self.skills.compute_reward(scene)
+        # Over a restarted reward node (no SetTask yet) both happen once; a lasting
+        # disagreement ends the run through max_lost_in_a_row.
         if not scored.success:
-            raise RuntimeError(f'compute_reward failed: {scored.error_msg}')
+            raise StepLostError(f'compute_reward failed: {scored.error_msg}')
         if not abs(scored.reward - info['base_reward']) <= REWARD_TOLERANCE:
-            raise RuntimeError(f'the reward node says {scored.reward}, the core '
-                               f"{info['base_reward']}: their targets or rewards differ")
+            raise StepLostError(f'the reward node says {scored.reward}, the core '
+                                f"{info['base_reward']}: their targets or rewards differ")
         info['reward_node'] = float(scored.reward)
         return float(scored.reward) + float(info['penalty'])
 
@@ -266,6 +392,10 @@ class LearnerNodeConfig:
                                       'call.', low=1.0, high=MAX_TIMEOUT_S, read_only=True)
     peer_report_s: float = doc_field(3.0, 'Seconds between reports while waiting for a '
                                      'missing peer.', low=0.5, high=60.0, read_only=True)
+    max_lost_in_a_row: int = doc_field(5, 'Lost steps (a peer died, no answer, a reward '
+                                       'the reward node could not give) without a real step '
+                                       'between them before the node gives up (exit 1).',
+                                       low=1, high=1000, read_only=True)
 
 
 def parse_overrides(text: str) -> dict:
@@ -287,7 +417,8 @@ class LearnerNode(Node):
     """Trains (``mode:=train``) or deploys (``mode:=deploy``) over the graph; see module doc.
 
     The work runs in the caller's thread (:meth:`run`); the node must be spun meanwhile by
-    an executor with a free thread (the calls wait on their futures).
+    an executor in another thread (the calls wait on their futures; `main` spins a
+    single-threaded executor in a background thread).
     """
 
     def __init__(self) -> None:
@@ -306,8 +437,10 @@ class LearnerNode(Node):
                              f'run folder; got {clip_text(self.config.checkpoint)}')
         self.stop_requested = threading.Event()
         self.session = NodeSession(self)
+        # Goals through the action's services: no goal-status stream to convert per goal.
         self.skills = SkillClient(self.session, namespace=self.config.namespace,
-                                  timeout_s=self.config.call_timeout_s)
+                                  timeout_s=self.config.call_timeout_s,
+                                  goals_via_services=True)
         self.reports = self.create_publisher(String, 'ocm/learner/episodes',
                                              EPISODE_REPORT_QOS)
         self.get_logger().info(f'learner node: {self.config.mode} {self.config.algo} '
@@ -353,18 +486,33 @@ class LearnerNode(Node):
                              f'{clip_text(reply.values[0].string_value)} reward, this node '
                              f'the {self.config.reward} reward')
 
+    def recover(self, reason: str) -> None:
+        """After a fault: report it and wait until both peers offer their interfaces
+        again (`wait_for_peers`); `PeerWaitStopped` on a stop request meanwhile."""
+        self.get_logger().warning(f'{clip_message(reason)}; waiting for the skill server '
+                                  'and the reward node')
+        # A killed peer stays in the graph until its lease ends: do not spin on its name.
+        if self.stop_requested.wait(0.5) or not self.wait_for_peers():
+            raise PeerWaitStopped('stop requested while waiting for the peers')
+
     # -- work -----------------------------------------------------------------------------
     def make_env(self, task, reward, on_episode) -> RosManipulationEnv:
         from ocm_ros.ros_backend import RosBackend
 
         return RosManipulationEnv(task, RosBackend(task, self.skills), self.skills,
-                                  reward=reward, on_episode=on_episode)
+                                  reward=reward, on_episode=on_episode, recover=self.recover,
+                                  max_lost_in_a_row=self.config.max_lost_in_a_row)
 
     def report(self, report: dict) -> None:
         """Log one episode and publish it as JSON on ocm/learner/episodes."""
         report = {'mode': self.config.mode, **report}
         self.reports.publish(String(data=json.dumps(report)))
-        if 'success_rate' in report:
+        if report.get('lost'):
+            number = '' if report['episode'] is None else f' {report["episode"]}'
+            self.get_logger().warning(f'{report["mode"]} episode{number} (seed '
+                                      f'{report["seed"]}) truncated after {report["steps"]} '
+                                      f'steps, its step lost: {report["lost"]}')
+        elif 'success_rate' in report:
             self.get_logger().info(f'deployed {report["episodes"]} episodes: success rate '
                                    f'{report["success_rate"]:.2f}, mean reward '
                                    f'{report["mean_reward"]:.3f}')
@@ -398,6 +546,10 @@ class LearnerNode(Node):
             self.get_logger().info(f'stopped after {stopped.episodes} episodes; checkpoint '
                                    f'{stopped.checkpoint}: restart to resume')
             return 0
+        except PeerWaitStopped:
+            self.get_logger().info('stopped while waiting for the peers: a restart resumes '
+                                   'from the last checkpoint')
+            return 0
         self.get_logger().info(f'training done: {run_dir}')
         return 0
 
@@ -415,20 +567,28 @@ class LearnerNode(Node):
         episodes = self.config.episodes or 10
         torch.manual_seed(self.config.seed)
         rewards, successes = [], []
-        for k in range(episodes):
-            if self.stop_requested.is_set():
-                break
+        k = 0
+        while k < episodes and not self.stop_requested.is_set():
             seed = self.config.seed + k
-            obs, info = env.reset(seed=seed)
-            total, done = 0.0, False
-            while not done:
-                obs, reward, terminated, truncated, info = env.step(
-                    policy.act(obs, info, True))
-                total += reward
-                done = terminated or truncated
+            try:
+                obs, info = env.reset(seed=seed)
+                total, done = 0.0, False
+                while not done:
+                    obs, reward, terminated, truncated, info = env.step(
+                        policy.act(obs, info, True))
+                    total += reward
+                    done = terminated or truncated
+            except PeerWaitStopped:
+                break
+            if info.get(STEP_LOST_KEY):  # not an outcome of the policy: run it again
+                self.report({'episode': None, 'seed': seed, 'reward': total,
+                             'success': False, 'steps': int(info['step']),
+                             'truncated': True, 'lost': info[STEP_LOST_KEY]})
+                continue
+            k += 1
             rewards.append(total)
             successes.append(bool(info['success']))
-            self.report({'episode': k + 1, 'seed': seed, 'reward': total,
+            self.report({'episode': k, 'seed': seed, 'reward': total,
                          'success': successes[-1], 'steps': int(info['step'])})
         self.report({'summary': True, 'episodes': len(rewards),
                      'success_rate': float(np.mean(successes)) if successes else math.nan,
@@ -443,7 +603,8 @@ class _GraphEnv(RosManipulationEnv):
         from ocm_ros.ros_backend import RosBackend
 
         super().__init__(task, RosBackend(task, node.skills), node.skills, reward=reward,
-                         on_episode=on_episode)
+                         on_episode=on_episode, recover=node.recover,
+                         max_lost_in_a_row=node.config.max_lost_in_a_row)
 
 
 def main(args=None) -> None:
@@ -470,7 +631,9 @@ def main(args=None) -> None:
             stop.set()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, on_signal)
-        executor = MultiThreadedExecutor(num_threads=2)
+        # Its callbacks only complete the futures the work thread waits on: one thread
+        # serves them, with less overhead per call (bench/bench_graph.py --executor).
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
         spinner.start()

@@ -1,8 +1,9 @@
 """Client helpers that hide the rclpy goal/result plumbing (as nav2_simple_commander does).
 
-`RosSession` owns an rclpy context, one node and an executor spinning in a background
-thread. A call waits on a `threading.Event` set by its future's done-callback, in slices of
-`POLL_S`; between slices it checks that the server is still there (still in the ROS graph
+`RosSession` owns an rclpy context, one node (no parameter services) and an executor
+(multi- or single-threaded) spinning in a background thread. A call waits on a
+`threading.Event` set by its future's done-callback, in slices of `POLL_S`; between
+slices it checks that the server is still there (still in the ROS graph
 and, when the caller started it and says so, its process still running). A server that
 dies ends the wait with `ServerDiedError` within a few seconds (the loopback Fast DDS
 profile drops a silent participant after 2 s) instead of at the timeout, and no wait
@@ -20,12 +21,17 @@ from __future__ import annotations
 import threading
 import time
 from typing import Any, Callable, Mapping
+import uuid
 
 import rclpy
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -33,6 +39,13 @@ from rclpy.task import Future
 POLL_S = 0.1
 #: A server missing from the graph this long counts as dead (rides over a discovery blip).
 GONE_CONFIRM_S = 0.5
+
+
+#: Executors a `RosSession` can spin with, by name: factory(context).
+EXECUTORS = {
+    'multi': lambda context: MultiThreadedExecutor(num_threads=2, context=context),
+    'single': lambda context: SingleThreadedExecutor(context=context),
+}
 
 
 class RosCallError(RuntimeError):
@@ -148,24 +161,30 @@ def _type_name(interface: Any) -> str:
 
 
 class RosSession:
-    """An rclpy context with one node spun by a multi-threaded executor in a thread.
+    """An rclpy context with one node spun by an executor in a background thread.
 
     Args:
         node_name: name of the session's node.
         domain_id: DDS domain; None uses ROS_DOMAIN_ID from the environment.
         args: ROS command-line arguments (``--ros-args ...``).
+        executor: ``'multi'`` (a MultiThreadedExecutor with 2 threads) or ``'single'``
+            (a SingleThreadedExecutor); the session's callbacks only complete futures, so
+            one thread serves them (``bench/bench_graph.py`` compares the two).
     """
 
     def __init__(self, node_name: str = 'ocm_client', domain_id: int | None = None,
-                 args: list[str] | None = None) -> None:
+                 args: list[str] | None = None, executor: str = 'multi') -> None:
+        if executor not in EXECUTORS:
+            raise ValueError(f'executor must be one of {sorted(EXECUTORS)}, got {executor!r}')
         self.context = Context()
         init_kwargs = {'args': args, 'context': self.context}
         if domain_id is not None:
             init_kwargs['domain_id'] = domain_id
         rclpy.init(**init_kwargs)
-        self.node = Node(node_name, context=self.context)
+        # A client node: no parameter services (six more entities in every wait set).
+        self.node = Node(node_name, context=self.context, start_parameter_services=False)
         self.callback_group = ReentrantCallbackGroup()
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor = EXECUTORS[executor](self.context)
         self.executor.add_node(self.node)
         # Clients live as long as the session: destroying one while the executor thread
         # may still take its feedback is a known rclpy race that kills the spin thread.
@@ -239,15 +258,28 @@ class RosSession:
     def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
                   wait_s: float = 5.0,
                   feedback: Callable[[Any], None] | None = None,
-                  process_alive: Callable[[], bool] | None = None) -> tuple[int, Any]:
+                  process_alive: Callable[[], bool] | None = None,
+                  via_services: bool = False) -> tuple[int, Any]:
         """Send an action goal and wait for its result: returns ``(status, result)``.
 
         Waits up to ``wait_s`` for the server to appear; ``timeout_s`` then bounds the
         whole goal (acceptance and result). On a timeout the goal is cancelled. Raises
         `ServerDiedError` when the server goes away meanwhile.
+
+        ``via_services`` (without ``feedback``): the goal goes through the action's own
+        services (``<name>/_action/send_goal``, ``get_result``, ``cancel_goal``) instead
+        of an rclpy ActionClient. It is the same action protocol for the server, without
+        the client's goal-status subscription: every status message lists every goal
+        whose result the server still keeps, and converting it to Python costs the
+        client about 18 µs per goal listed, several times per goal
+        (``bench/bench_graph.py``). rclpy's service clients record a request under a
+        lock, so ros2/rclpy#1123 does not apply.
         """
         _check_seconds('timeout_s', timeout_s)
         _check_seconds('wait_s', wait_s)
+        if via_services and feedback is None:
+            return self._send_goal_via_services(action_type, name, goal, timeout_s, wait_s,
+                                                process_alive)
         client = self._client('action', action_type, name)
         if not client.wait_for_server(timeout_sec=wait_s):
             from rclpy.action import get_action_names_and_types
@@ -270,6 +302,43 @@ class RosSession:
             raise
         except RosCallError:
             handle.cancel_goal_async()  # best effort: stop the arm we no longer wait for
+            raise
+        return response.status, response.result
+
+    def _send_goal_via_services(self, action_type: Any, name: str, goal: Any,
+                                timeout_s: float, wait_s: float,
+                                process_alive: Callable[[], bool] | None) -> tuple[int, Any]:
+        """`send_goal` over the action's services (see there)."""
+        impl = action_type.Impl
+        send = self._client('service', impl.SendGoalService, f'{name}/_action/send_goal')
+        results = self._client('service', impl.GetResultService, f'{name}/_action/get_result')
+        if not (send.wait_for_service(timeout_sec=wait_s)
+                and results.wait_for_service(timeout_sec=wait_s)):
+            from rclpy.action import get_action_names_and_types
+            self._raise_unavailable('action server', name, action_type,
+                                    get_action_names_and_types(self.node), wait_s)
+        deadline = time.monotonic() + timeout_s
+        watch = ServerWatch(lambda: send.service_is_ready() and results.service_is_ready(),
+                            process_alive)
+        request = impl.SendGoalService.Request(goal=goal)
+        request.goal_id.uuid = list(uuid.uuid4().bytes)  # the client names the goal
+        goal_id = request.goal_id
+        accepted = wait_future(send.call_async(request), min(wait_s, timeout_s),
+                               f"goal to '{name}'", watch)
+        if not accepted.accepted:
+            raise RosCallError(f"goal to '{name}' was rejected")
+        try:
+            response = wait_future(
+                results.call_async(impl.GetResultService.Request(goal_id=goal_id)),
+                max(0.0, deadline - time.monotonic()), f"result of '{name}'", watch)
+        except ServerDiedError:
+            raise
+        except RosCallError:  # best effort: stop the arm we no longer wait for
+            cancel = self._client('service', impl.CancelGoalService,
+                                  f'{name}/_action/cancel_goal')
+            request = impl.CancelGoalService.Request()
+            request.goal_info.goal_id = goal_id
+            cancel.call_async(request)
             raise
         return response.status, response.result
 
@@ -348,10 +417,13 @@ class SkillClient:
         processes: the server processes when the caller started them, by node name
             (``skill_server``, ``reward_node``; e.g. ``Graph.processes``): anything with
             ``alive()``. A call then also ends as soon as its server's process exits.
+        goals_via_services: send ExecuteSkill goals without feedback through the
+            action's services (`RosSession.send_goal` ``via_services``; the learner node).
     """
 
     def __init__(self, session: RosSession, namespace: str = '/ocm',
-                 timeout_s: float = 120.0, processes: Mapping[str, Any] | None = None) -> None:
+                 timeout_s: float = 120.0, processes: Mapping[str, Any] | None = None,
+                 goals_via_services: bool = False) -> None:
         from ocm_interfaces.action import ExecuteSkill
         from ocm_interfaces.srv import ComputeReward, ResetWorld, RunSkill, SetTask
 
@@ -359,6 +431,7 @@ class SkillClient:
         self.ns = namespace.rstrip('/')
         self.timeout_s = timeout_s
         self.processes = dict(processes or {})
+        self.goals_via_services = goals_via_services
         self._types = {'ExecuteSkill': ExecuteSkill, 'RunSkill': RunSkill,
                        'ResetWorld': ResetWorld, 'SetTask': SetTask,
                        'ComputeReward': ComputeReward}
@@ -377,7 +450,8 @@ class SkillClient:
         goal = action.Goal(skill=skill, object_id=object_id, timeout_s=float(timeout_s))
         _status, result = self.session.send_goal(
             action, f'{self.ns}/execute_skill', goal, timeout_s=self.timeout_s,
-            feedback=feedback, process_alive=self._alive('skill_server'))
+            feedback=feedback, process_alive=self._alive('skill_server'),
+            via_services=self.goals_via_services)
         return result
 
     def run_skill(self, skill: str, object_id: str = '', timeout_s: float = 0.0) -> Any:

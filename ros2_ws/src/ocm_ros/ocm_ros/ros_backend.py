@@ -33,6 +33,16 @@ SAME_SCENE_TOLERANCE_M = 1e-3
 SKILL_SERVER_NODE = '/skill_server'
 
 
+class WorldBusyError(RuntimeError):
+    """ResetWorld answered BUSY: a skill still runs on the arm (e.g. a goal whose client
+    gave up); a later reset may succeed."""
+
+
+class WorldResetFailedError(RuntimeError):
+    """ResetWorld answered FAILED (e.g. the skill server's own peers are down, or it is
+    shutting down); the message says why."""
+
+
 class RosBackend:
     """Skills executed by the skill server of a node graph.
 
@@ -93,7 +103,9 @@ class RosBackend:
         ``initial_scene`` that ``task.sample_initial_scene`` does not draw from ``seed``
         (a given scene: ResetWorld cannot place it). RuntimeError when the reset fails or
         the server's answer is another scene (another seed, objects or, when the server
-        has no perception noise, positions more than ``SAME_SCENE_TOLERANCE_M`` away).
+        has no perception noise, positions more than ``SAME_SCENE_TOLERANCE_M`` away);
+        `WorldBusyError` when the server answers BUSY, `WorldResetFailedError` when it
+        answers FAILED (both RuntimeErrors).
         With noise the reported positions are the noisy ones and are not compared.
         """
         if seed is None:
@@ -113,7 +125,9 @@ class RosBackend:
                              f'is not supported over ROS)')
         reply = self.skills.reset_world(seed=seed)
         if not reply.success:
-            raise RuntimeError(f'reset_world failed: {reply.error_msg}')
+            error = WorldBusyError if reply.error_code == reply.BUSY else \
+                WorldResetFailedError
+            raise error(f'reset_world failed: {reply.error_msg}')
         if int(reply.seed) != seed:
             raise RuntimeError(f'the skill server reset with seed {int(reply.seed)}, not '
                                f'{seed}')

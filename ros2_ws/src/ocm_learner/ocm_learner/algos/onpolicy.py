@@ -6,6 +6,13 @@ the finished episode's last observation / info are in info['final_obs'] /
 info['final_info']. Episode statistics are tracked here (no wrappers), so the whole
 loop state is: learner + optimiser states, the RNGs, the sub-env states, the current
 observation / mask and the per-env running episode sums.
+
+Lost steps: a sub-env whose step could not be carried out (its skill server or reward
+node died mid-step) returns ``truncated=True`` with ``info[STEP_LOST_KEY]`` (the reason)
+and the observation it started from. That step is not a transition and is not stored:
+the episode ends as truncated after its last real step, which is bootstrapped with
+V(observation the lost step started from), and the rollout slot is filled by the next
+episode's first step. The episode gets its metrics row when it had at least one real step.
 """
 
 import time
@@ -15,14 +22,23 @@ import torch
 
 from .buffer import RolloutBuffer
 
+#: Info key of a step that was not carried out (value: the reason, a str); see module doc.
+STEP_LOST_KEY = 'step_lost'
+
 
 def sub_env_states(vec) -> list:
-    """Per-sub-env `get_state()` of a vector env (plain python)."""
+    """Per-sub-env `get_state()` of a vector env (plain python); the batched env's own
+    `get_state()` as a list of one."""
+    if not hasattr(vec.unwrapped, 'envs') and hasattr(vec.unwrapped, 'get_state'):
+        return [vec.unwrapped.get_state()]
     return [env.unwrapped.get_state() for env in vec.unwrapped.envs]
 
 
 def set_sub_env_states(vec, states: list) -> None:
     """Inverse of `sub_env_states`."""
+    if not hasattr(vec.unwrapped, 'envs') and hasattr(vec.unwrapped, 'set_state'):
+        vec.unwrapped.set_state(states[0])
+        return
     for env, state in zip(vec.unwrapped.envs, states):
         env.unwrapped.set_state(state)
 
@@ -126,11 +142,18 @@ class OnPolicyRunner:
         steps_before = self.global_step
         if cfg.anneal_lr:
             learner.set_lr_fraction(max(0.0, 1.0 - self.episodes / self.budget_episodes))
-        for t in range(cfg.num_steps):
+        t = 0
+        while t < cfg.num_steps:
             mask = self.mask if cfg.mask_actions else None
             actions, logp, values = learner.act(self.obs, mask)
             obs, rew, term, trunc, info = self.vec.step(learner.env_actions(actions))
             term, trunc = np.asarray(term, bool), np.asarray(trunc, bool)
+            lost = self._lost_steps(trunc, info)
+            if lost.any():  # no transition: the slot t goes to the next real step
+                self._end_lost_episodes(lost, t, info)
+                self.obs = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+                self.mask = self._mask(info)
+                continue
             rew = np.asarray(rew, np.float64)
             final_values = np.zeros(cfg.num_envs, np.float32)
             boot = trunc & ~term
@@ -146,6 +169,7 @@ class OnPolicyRunner:
                 self._log_episode(i, info)
             self.obs = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
             self.mask = self._mask(info)
+            t += 1
         buf.compute(learner.value(self.obs).numpy(), cfg.gamma, cfg.advantage, cfg.gae_lambda)
         stats = learner.update(buf)
         self.updates += 1
@@ -154,6 +178,34 @@ class OnPolicyRunner:
                      steps_per_second=(self.global_step - steps_before) / max(dt, 1e-9),
                      wall_time=self.wall_time())
         self.logger.update(stats)
+
+    def _lost_steps(self, trunc: np.ndarray, info: dict) -> np.ndarray:
+        """bool (E,): the sub-envs whose step was lost (truncated with STEP_LOST_KEY)."""
+        lost = np.zeros(self.cfg.num_envs, bool)
+        for i in np.flatnonzero(trunc):
+            lost[i] = bool(final_field(info, STEP_LOST_KEY, i, None))
+        if lost.any() and not lost.all():
+            raise RuntimeError('a lost step in some sub-envs only: the rollout slot would '
+                               'hold real and missing transitions (lost steps need '
+                               'num_envs = 1)')
+        return lost
+
+    def _end_lost_episodes(self, lost: np.ndarray, t: int, info: dict) -> None:
+        """End the episodes whose step was lost as truncated after their last real step.
+
+        Step t - 1 of the buffer (when the episode's last real step is in this rollout)
+        becomes a truncation bootstrapped with V(the observation the lost step started
+        from); a last real step at the end of the previous rollout was already
+        bootstrapped with that very value (the rollout's last value).
+        """
+        buf = self.buffer
+        for i in np.flatnonzero(lost):
+            if self.ep_length[i] == 0:
+                continue  # the episode had no real step: nothing to end, no row
+            if t > 0:
+                buf.truncated[t - 1, i] = True
+                buf.final_values[t - 1, i] = float(self.learner.value(self.obs[i:i + 1])[0])
+            self._log_episode(i, info)
 
     def _log_episode(self, i: int, info: dict) -> None:
         reward, length = float(self.ep_reward[i]), int(self.ep_length[i])

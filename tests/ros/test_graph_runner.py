@@ -1,0 +1,267 @@
+"""`ocm graph`: the whole graph as supervised processes (issue 10, orchestration).
+
+The runner brings the abstract graph up (skill server, reward node, learner node), trains
+a few episodes to DONE, survives a node killed with SIGKILL (the supervisor restarts it and
+the learner resumes from its checkpoint), and leaves no process behind on Ctrl-C. The
+launch file for real ROS installs is compiled and checked to build from the same table.
+"""
+from __future__ import annotations
+
+import ast
+import csv
+import os
+from pathlib import Path
+import py_compile
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from harness.processes import find_marked_processes, wait_until
+
+REPO = Path(__file__).resolve().parents[2]
+LAUNCH_FILE = REPO / 'docker' / 'launch' / 'ocm_graph.launch.py'
+#: Small rollouts: several learner updates (and checkpoints) within a few episodes.
+SMALL = ['--set', 'num_steps=16', '--set', 'num_minibatches=2', '--set', 'update_epochs=2',
+         '--set', 'critic_epochs=2']
+
+
+class Runner:
+    """``ocm graph ...`` as a child process whose output is collected line by line."""
+
+    def __init__(self, ros_env, args) -> None:
+        self.token = ros_env['OCM_TEST_PROCESS']
+        self.proc = subprocess.Popen(
+            [sys.executable, '-m', 'ocm_bringup.cli', 'graph', *args], env=ros_env,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            start_new_session=True)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip('\n'))
+
+    @property
+    def output(self) -> str:
+        return '\n'.join(self.lines)
+
+    def wait_for(self, text: str, timeout_s: float) -> None:
+        if not wait_until(lambda: any(text in line for line in self.lines), timeout_s,
+                          period_s=0.1):
+            pytest.fail(f'no {text!r} within {timeout_s} s:\n{self.output[-4000:]}')
+
+    def wait(self, timeout_s: float) -> int:
+        try:
+            code = self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f'ocm graph still runs after {timeout_s} s:\n{self.output[-4000:]}')
+        self._reader.join(5.0)
+        return code
+
+    def close(self) -> None:
+        """Stop the runner if it still runs; nothing of it may be left behind."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(40)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        leaked = []
+        if not wait_until(lambda: not find_marked_processes(self.token), 15.0):
+            leaked = find_marked_processes(self.token)
+            for pid in leaked:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        assert not leaked, f'ocm graph left processes behind: {leaked}'
+
+
+@pytest.fixture
+def runner(ros_env):
+    started: list[Runner] = []
+
+    def _start(*args: str) -> Runner:
+        started.append(Runner(ros_env, list(args)))
+        return started[-1]
+
+    yield _start
+    for run in started:
+        run.close()
+
+
+def _node_pid(token: str, executable: str) -> int | None:
+    """Pid of the test's node process running ``executable``."""
+    for pid in find_marked_processes(token):
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as fh:
+                argv = [a.decode(errors='replace') for a in fh.read().split(b'\0')]
+        except OSError:
+            continue
+        # ``python -m ocm_bringup.cli run <pkg> <exe>`` execs <prefix>/lib/<pkg>/<exe>.
+        if any(a == executable or a.endswith(f'/{executable}') for a in argv):
+            return pid
+    return None
+
+
+def _episodes(run_dir: Path) -> list[int]:
+    with open(run_dir / 'metrics.csv', newline='') as fh:
+        return [int(row['episode']) for row in csv.DictReader(fh)]
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_runner_trains_over_the_abstract_graph_to_done(runner, tmp_path):
+    run_dir = tmp_path / 'run'
+    run = runner('--task', 'b', '--mode', 'train', '--backend', 'abstract', '--episodes',
+                 '6', '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'), *SMALL)
+    code = run.wait(150)
+    assert code == 0, run.output[-4000:]
+    out = run.output
+    assert 'ocm graph up (skill_server, reward_node, learner_node; task b, abstract' in out
+    assert 'sim_node' not in out  # the abstract graph has no sim or perception node
+    assert '6/6 episodes' in out and 'restarts: none' in out, out[-3000:]
+    assert (run_dir / 'DONE').exists()
+    assert _episodes(run_dir) == list(range(1, 7))
+    for node in ('skill_server', 'reward_node', 'learner_node'):
+        assert (tmp_path / 'logs' / f'{node}.log').stat().st_size > 0, node
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_sigint_to_the_runner_stops_every_node_and_leaves_a_checkpoint(runner, ros_env,
+                                                                      tmp_path):
+    run_dir = tmp_path / 'run'
+    run = runner('--task', 'b', '--mode', 'train', '--backend', 'abstract', '--episodes',
+                 '500', '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'),
+                 *SMALL)
+    run.wait_for('episodes, success', 120)  # training over the graph is under way
+    token = ros_env['OCM_TEST_PROCESS']
+    assert len(find_marked_processes(token)) >= 4  # runner + three nodes
+    run.proc.send_signal(signal.SIGINT)
+    assert run.wait(60) == 130, run.output[-3000:]
+    assert wait_until(lambda: not find_marked_processes(token), 10.0), \
+        f'left behind: {find_marked_processes(token)}'
+    # The learner was stopped first, while its peers answered: it wrote its checkpoint.
+    assert (run_dir / 'checkpoints' / 'latest.pt').exists()
+    assert not (run_dir / 'DONE').exists()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_path):
+    """SIGKILL the reward node, then the learner: both come back, training resumes from
+    the checkpoint and every episode is in metrics.csv exactly once."""
+    run_dir = tmp_path / 'run'
+    budget = 40
+    run = runner('--task', 'b', '--mode', 'train', '--backend', 'abstract', '--episodes',
+                 str(budget), '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'),
+                 *SMALL)
+    token = ros_env['OCM_TEST_PROCESS']
+    run.wait_for('episodes, success', 120)
+    for node in ('reward_node', 'learner_node'):
+        pid = _node_pid(token, node)
+        assert pid is not None, f'no {node} process'
+        os.kill(pid, signal.SIGKILL)
+        run.wait_for(f'{node} died (killed by SIGKILL)', 20)
+        run.wait_for(f'{node} restarted', 30)
+        assert wait_until(lambda n=node, p=pid: _node_pid(token, n) not in (None, p), 30.0)
+        time.sleep(3.0)  # let the restarted learner get going again
+    code = run.wait(200)
+    assert code == 0, run.output[-4000:]
+    assert (run_dir / 'DONE').exists()
+    assert f'{budget}/{budget} episodes' in run.output
+    assert _episodes(run_dir) == list(range(1, budget + 1))
+    assert 'learner_node x' in run.output and 'reward_node x1' in run.output
+
+
+@pytest.mark.ros
+def test_runner_refuses_a_deploy_without_checkpoint(ros_env, tmp_path):
+    proc = subprocess.run([sys.executable, '-m', 'ocm_bringup.cli', 'graph', '--mode',
+                           'deploy', '--backend', 'abstract', '--log-dir', str(tmp_path)],
+                          env=ros_env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert 'deploy mode needs a checkpoint' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+# -- the launch file of real ROS installs -----------------------------------------------
+def test_launch_file_compiles_and_builds_from_the_runner_table(tmp_path):
+    """docker/launch/ocm_graph.launch.py cannot run here (no ros2 launch): it compiles,
+    takes its nodes from `graph_nodes` (package, executable, parameters of each spec, not
+    a copy) and declares exactly the `GRAPH_ARGUMENTS`."""
+    from ocm_bringup.graph import GRAPH_ARGUMENTS, graph_config_from_strings, graph_nodes
+
+    py_compile.compile(str(LAUNCH_FILE), cfile=str(tmp_path / 'launch.pyc'), doraise=True)
+    tree = ast.parse(LAUNCH_FILE.read_text())
+    imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                and node.module == 'ocm_bringup.graph' for alias in node.names}
+    assert {'graph_nodes', 'GRAPH_ARGUMENTS', 'graph_config_from_strings'} <= imported
+    node_calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+                  and getattr(n.func, 'id', '') == 'Node']
+    assert len(node_calls) == 1
+    keywords = {k.arg: ast.unparse(k.value) for k in node_calls[0].keywords}
+    assert keywords['package'] == 'spec.package'
+    assert keywords['executable'] == 'spec.executable'
+    assert keywords['name'] == 'spec.name'
+    assert keywords['parameters'] == '[spec.params]'
+    # No node name, package or parameter is spelled out in the launch file.
+    text = LAUNCH_FILE.read_text().split('"""', 2)[2]
+    for spec in graph_nodes(graph_config_from_strings({'mode': 'train'})):
+        assert f"'{spec.executable}'" not in text and f"'{spec.package}'" not in text
+    # The arguments give the runner's defaults.
+    defaults = graph_config_from_strings({})
+    assert (defaults.task, defaults.mode, defaults.backend) == ('b', 'idle', 'physics')
+    assert set(GRAPH_ARGUMENTS) >= {'task', 'mode', 'backend', 'checkpoint', 'run_dir',
+                                    'episodes', 'seed'}
+
+
+def test_graph_table_names_every_node_of_each_mode_and_backend():
+    from ocm_bringup.graph import graph_config_from_strings, graph_nodes
+
+    def names(**values):
+        return [s.name for s in graph_nodes(graph_config_from_strings(values))]
+
+    assert names(mode='train', backend='physics') == [
+        'sim_node', 'perception_node', 'skill_server', 'reward_node', 'learner_node']
+    assert names(mode='idle', backend='abstract') == ['skill_server', 'reward_node']
+    physics = {s.name: s for s in graph_nodes(graph_config_from_strings(
+        {'mode': 'deploy', 'checkpoint': 'x.pt', 'skill_backend': 'physics'}))}
+    assert physics['skill_server'].params['backend'] == 'physics'
+    assert physics['skill_server'].after == ('sim_node', 'perception_node')
+    assert physics['learner_node'].params['checkpoint'] == 'x.pt'
+    assert physics['learner_node'].ros_args()[:3] == ['--ros-args', '-p', 'mode:=deploy']
+    abstract = {s.name: s for s in graph_nodes(graph_config_from_strings(
+        {'backend': 'abstract', 'skill_backend': 'graph'}))}
+    assert abstract['skill_server'].params['backend'] == 'abstract'
+    with pytest.raises(ValueError, match='deploy mode needs a checkpoint'):
+        graph_config_from_strings({'mode': 'deploy'})
+    with pytest.raises(ValueError, match='seed must be an integer'):
+        graph_config_from_strings({'seed': 'x'})
+    with pytest.raises(ValueError, match='unknown graph arguments: nope'):
+        graph_config_from_strings({'nope': '1'})
+
+
+def test_training_progress_counts_episodes_and_shows_other_reports():
+    """A report that is not a finished episode (no episode number) is shown, not a crash
+    of the runner (it was: int(None) stopped the whole graph)."""
+    import io
+
+    from ocm_bringup.graph import progress_bar, TrainingProgress
+
+    out = io.StringIO()
+    progress = TrainingProgress(4, out=out)
+    for episode, success in ((1, False), (2, True), (2, True), (3, True)):
+        progress.update({'episode': episode, 'success': success})
+    progress.update({'mode': 'train', 'episode': None, 'truncated': True})
+    progress.update({'episode': 4, 'success': True})
+    lines = out.getvalue().splitlines()
+    assert lines[-1] == progress_bar(4, 4, [False, True, True, True])
+    assert lines[-1].endswith('4/4 episodes, success 75% (last 4)')
+    assert '[learner] {"mode": "train", "episode": null, "truncated": true}' in lines
+    assert progress.done == 4 and len(progress.successes) == 4  # the repeat is ignored
