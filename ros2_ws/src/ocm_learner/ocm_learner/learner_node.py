@@ -19,7 +19,8 @@ Modes (parameter ``mode``):
 
 Episode reports: ``ocm/learner/episodes`` (std_msgs/String, one JSON object per finished
 episode: mode, episode, seed, reward, success, steps; deploy ends with a summary object),
-and the log.
+``ocm/learner/steps`` (one JSON object per step: mode, episode, seed, step, skill,
+object_id, outcome, message, reward, success), and the log.
 
 Episode seeds: the skill server places a scene only from a ResetWorld seed, so every
 episode is reset with one: the first with the sub-env's seed, each next one with the
@@ -127,12 +128,17 @@ class EpisodeSeededEnv(ManipulationEnv):
 
     Args:
         on_episode: optional ``callback(report dict)`` at the end of every episode.
+        on_step: optional ``callback(report dict)`` after every step: episode (its
+            number once finished), seed, step, skill, object_id, outcome, message,
+            reward, success.
         Other arguments as `ManipulationEnv`.
     """
 
-    def __init__(self, task, backend='abstract', reward='ocm', on_episode=None, **kwargs):
+    def __init__(self, task, backend='abstract', reward='ocm', on_episode=None, on_step=None,
+                 **kwargs):
         super().__init__(task, backend=backend, reward=reward, **kwargs)
         self.on_episode = on_episode
+        self.on_step = on_step
         self.episode_seed: int | None = None
         self.episode_actions: list[list[int]] = []
         self.episode_reward = 0.0
@@ -148,11 +154,17 @@ class EpisodeSeededEnv(ManipulationEnv):
         return obs, info
 
     def step(self, action):
-        k, o, _skill, _object_id = decode_action(action, self.task.object_ids)
+        k, o, skill, object_id = decode_action(action, self.task.object_ids)
         obs, reward, terminated, truncated, info = super().step(action)
         self.episode_actions.append([k, o])
         reward = self.score(reward, info)
         self.episode_reward += reward
+        if self.on_step is not None:
+            self.on_step({'episode': self.episodes_done + 1, 'seed': self.episode_seed,
+                          'step': int(info['step']), 'skill': skill,
+                          'object_id': object_id or '', 'outcome': info['outcome_name'],
+                          'message': clip_text(info.get('message', '')),
+                          'reward': float(reward), 'success': bool(info['success'])})
         if (terminated or truncated) and self.on_episode is not None:
             self.episodes_done += 1
             self.on_episode({'episode': self.episodes_done, 'seed': self.episode_seed,
@@ -443,6 +455,8 @@ class LearnerNode(Node):
                                   goals_via_services=True)
         self.reports = self.create_publisher(String, 'ocm/learner/episodes',
                                              EPISODE_REPORT_QOS)
+        self.step_reports = self.create_publisher(String, 'ocm/learner/steps',
+                                                  EPISODE_REPORT_QOS)
         self.get_logger().info(f'learner node: {self.config.mode} {self.config.algo} '
                                f'{self.config.reward} on task {self.task.name}, seed '
                                f'{self.config.seed}')
@@ -501,7 +515,13 @@ class LearnerNode(Node):
 
         return RosManipulationEnv(task, RosBackend(task, self.skills), self.skills,
                                   reward=reward, on_episode=on_episode, recover=self.recover,
-                                  max_lost_in_a_row=self.config.max_lost_in_a_row)
+                                  max_lost_in_a_row=self.config.max_lost_in_a_row,
+                                  on_step=self.report_step)
+
+    def report_step(self, report: dict) -> None:
+        """Publish one step as JSON on ocm/learner/steps (the demo prints them)."""
+        self.step_reports.publish(String(data=json.dumps({'mode': self.config.mode,
+                                                          **report})))
 
     def report(self, report: dict) -> None:
         """Log one episode and publish it as JSON on ocm/learner/episodes."""
@@ -604,7 +624,8 @@ class _GraphEnv(RosManipulationEnv):
 
         super().__init__(task, RosBackend(task, node.skills), node.skills, reward=reward,
                          on_episode=on_episode, recover=node.recover,
-                         max_lost_in_a_row=node.config.max_lost_in_a_row)
+                         max_lost_in_a_row=node.config.max_lost_in_a_row,
+                         on_step=node.report_step)
 
 
 def main(args=None) -> None:
