@@ -131,3 +131,16 @@ def test_summary_and_exit_descriptions():
     assert sup.summary() == 'restarts: sim_node x1'
     assert describe_exit(-signal.SIGTERM) == 'killed by SIGTERM'
     assert describe_exit(3) == 'exit 3' and describe_exit(None) == 'still running'
+
+
+def test_the_first_restart_waits_until_the_dead_node_has_left_the_dds_graph():
+    """Regression: with a 0.5 s backoff a restarted reward node rejoined within the 2 s
+    DDS lease of the killed one, and the learner's call to the dead server waited its
+    whole 120 s timeout (the server never left the graph, so no client noticed)."""
+    import xml.etree.ElementTree as ET
+
+    from ocm_bringup.dds import loopback_profile
+
+    lease = ET.parse(loopback_profile()).find('.//{*}leaseDuration')
+    lease_s = float(lease.findtext('{*}sec', '0')) + float(lease.findtext('{*}nanosec', '0')) / 1e9
+    assert RestartPolicy().delay_s(0) >= lease_s + 0.5

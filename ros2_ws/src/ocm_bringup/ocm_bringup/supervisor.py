@@ -11,7 +11,7 @@ so the policy is tested here without ROS or processes (tests/learner/test_superv
 
     supervisor = Supervisor(['sim_node', 'learner_node'], finishing={'learner_node'})
     supervisor.started('sim_node')
-    decision = supervisor.exited('sim_node', -9)     # Decision(RESTART, delay_s=0.5, ...)
+    decision = supervisor.exited('sim_node', -9)     # Decision(RESTART, delay_s=3.0, ...)
     for name in supervisor.due():                     # after the delay
         start(name); supervisor.started(name)
 """
@@ -32,8 +32,12 @@ class RestartPolicy:
     """Restarts allowed per node within ``window_s``; one more dies: the run fails."""
     window_s: float = 300.0
     """Sliding window (s) over which restarts are counted."""
-    backoff_initial_s: float = 0.5
-    """Delay before the first restart of a node (s)."""
+    backoff_initial_s: float = 3.0
+    """Delay before the first restart of a node (s). Longer than the DDS participant
+    lease (2 s, config/fastdds_localhost.xml): the dead node must leave the ROS graph
+    before its successor joins under the same names, or a client waiting on the dead one
+    sees the server "still there" and waits out its whole timeout for an answer that the
+    new server never got."""
     backoff_factor: float = 2.0
     """Each further restart within the window waits this much longer."""
     backoff_max_s: float = 10.0
