@@ -157,7 +157,9 @@ def test_sigint_to_the_runner_stops_every_node_and_leaves_a_checkpoint(runner, r
 @pytest.mark.timeout(240)
 def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_path):
     """SIGKILL the reward node, then the learner: both come back, training resumes from
-    the checkpoint and every episode is in metrics.csv exactly once."""
+    the checkpoint and every episode is in metrics.csv exactly once. The learner lives
+    through the reward node's death: it truncates the episode and trains on as soon as
+    the restarted reward node answers (no wait for its 120 s call timeout)."""
     run_dir = tmp_path / 'run'
     budget = 40
     run = runner('--task', 'b', '--mode', 'train', '--backend', 'abstract', '--episodes',
@@ -172,7 +174,13 @@ def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_p
         run.wait_for(f'{node} died (killed by SIGKILL)', 20)
         run.wait_for(f'{node} restarted', 30)
         assert wait_until(lambda n=node, p=pid: _node_pid(token, n) not in (None, p), 30.0)
-        time.sleep(3.0)  # let the restarted learner get going again
+        if node == 'reward_node':
+            learner = _node_pid(token, 'learner_node')
+            rows = len(_episodes(run_dir))
+            assert wait_until(lambda r=rows: len(_episodes(run_dir)) > r, 30.0), \
+                f'training stalled after the reward node restarted:\n{run.output[-3000:]}'
+            assert _node_pid(token, 'learner_node') == learner, 'the learner died too'
+        time.sleep(3.0)  # let the restarted node get going again
     code = run.wait(200)
     assert code == 0, run.output[-4000:]
     assert (run_dir / 'DONE').exists()
