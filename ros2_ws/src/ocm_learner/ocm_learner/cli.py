@@ -1,7 +1,10 @@
 """Command line of the learner core: ``ocm train|evaluate|config`` (console script `ocm_learn`).
 
-    python -m ocm_learner.cli train --task a --algo mappo --reward ocm --seed 0 \\
-        [--episodes N] [--run-dir DIR] [--set key=value ...] [--no-resume] [--quiet]
+    python -m ocm_learner.cli train --task a [--algo ocppo|mappo|ppo|a3c] [--reward ocm] \\
+        [--seed 0] [--episodes N] [--run-dir DIR] [--set key=value ...] [--no-resume] [--quiet]
+
+Without ``--algo`` training uses the default learner, ``ocppo`` (object-centric PPO,
+docs/learners.md); ``--algo mappo`` is the paper's configuration (Table 1's paper rows).
     python -m ocm_learner.cli evaluate --checkpoint PATH [--episodes 100] [--seed S] \\
         [--env abstract|physics] [--stochastic]
     python -m ocm_learner.cli config --algo mappo      # list the config fields
@@ -27,12 +30,15 @@ def _parse_sets(items) -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog='ocm', description='Train and evaluate the ocm learners (MAPPO = '
-        'manipulation-set PPO, PPO, A3C) on the abstract env.')
+        prog='ocm', description='Train and evaluate the ocm learners (OCPPO = object-centric '
+        "PPO, the default; MAPPO = manipulation-set PPO, the paper's; PPO, A3C) on the "
+        'abstract env.')
     sub = parser.add_subparsers(dest='command', required=True)
     tr = sub.add_parser('train', help='train one task / algo / reward / seed into a run dir')
     tr.add_argument('--task', required=True, help='task name (a, b, c, d) or a task YAML path')
-    tr.add_argument('--algo', required=True, help='mappo | ppo | a3c')
+    tr.add_argument('--algo', default=None,
+                    help="ocppo (default: object-centric PPO) | mappo (the paper's "
+                    'configuration) | ppo | a3c')
     tr.add_argument('--reward', default='ocm', help='ocm | linear (default ocm)')
     tr.add_argument('--seed', type=int, default=0)
     tr.add_argument('--episodes', type=int, default=None,
@@ -61,8 +67,10 @@ def _fail(message: str) -> int:
 
 
 def _train(args) -> int:
+    from .algos.config import DEFAULT_ALGO
     from .train import ConfigError, resolve_config, run_training, TrainingInterrupted
 
+    args.algo = args.algo or DEFAULT_ALGO
     try:
         overrides = _parse_sets(args.sets)
         resolve_config(args.task, args.algo, args.reward, args.episodes, overrides)

@@ -4,8 +4,11 @@
 (7 N + 8,) and the env's info (or its ``action_mask``) and returns the action of
 ``ManipulationEnv``, int64 (2,) = (skill index, object index). What lies between (the
 mask in the actor's shape, the flat index ``skill * N + object`` of the flat actors of
-PPO and A3C, ``markov.unflatten_actions``) is written here once, for evaluation, the A3C
-workers and the ROS graph runner alike.
+PPO and A3C, ``markov.unflatten_actions``, the joint index of the object-centric actor of
+``ocppo``, ``object_centric.joint_to_env``) is written here once, for evaluation, the A3C
+workers and the ROS graph runner alike. An ``ocppo`` policy reads the object-token
+observation (``ocm_core.tokens``; env ``observation='tokens'``), see
+:attr:`Policy.observation`.
 """
 
 import numpy as np
@@ -15,6 +18,8 @@ from ocm_core.markov import SKILLS, unflatten_actions
 
 #: Algorithms whose actor is factored (skill head, object head); the others are flat.
 FACTORED_ALGOS = ('mappo',)
+#: Algorithms whose actor is the joint object-centric actor over token observations.
+JOINT_ALGOS = ('ocppo',)
 
 
 class Policy:
@@ -36,12 +41,16 @@ class Policy:
     def __init__(self, actor, algo: str, mask_actions: bool = False):
         self.actor = actor
         self.algo = str(algo)
-        self.flat = self.algo not in FACTORED_ALGOS
+        self.joint = self.algo in JOINT_ALGOS
+        self.flat = self.algo not in FACTORED_ALGOS and not self.joint
         self.mask_actions = bool(mask_actions)
-        expected = 1 if self.flat else 2
-        if getattr(actor, 'action_dim', None) != expected:
-            raise ValueError(f'{self.algo} needs a {"flat" if self.flat else "factored"} '
-                             f'actor, got {type(actor).__name__}')
+        #: The env observation encoding the actor reads: 'tokens' or 'paper'.
+        self.observation = 'tokens' if self.joint else 'paper'
+        expected = 2 if not (self.flat or self.joint) else 1
+        kind = 'joint' if self.joint else 'flat' if self.flat else 'factored'
+        if getattr(actor, 'action_dim', None) != expected or (
+                self.joint != hasattr(actor, 'logits')):
+            raise ValueError(f'{self.algo} needs a {kind} actor, got {type(actor).__name__}')
         self.mask_shape = tuple(actor.mask_shape)
         self.n_objects = int(np.prod(self.mask_shape)) // len(SKILLS)
 
@@ -77,6 +86,10 @@ class Policy:
     def env_action(self, actions) -> np.ndarray:
         """int64 (2,) (skill, object) of one stored action (action_dim,) or (1, action_dim)."""
         a = np.asarray(actions, dtype=np.int64).reshape(-1)
+        if self.joint:
+            from .algos.object_centric import joint_to_env
+
+            return joint_to_env(a[0], self.n_objects).astype(np.int64)
         if self.flat:
             return np.array(unflatten_actions(a[0], self.n_objects), dtype=np.int64)
         return a[:2].copy()

@@ -31,12 +31,20 @@ import numpy as np
 import torch
 
 from .algos.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint, to_plain
-from .algos.config import config_from_dict, config_to_dict, make_config, paper_episodes
+from .algos.config import (
+    config_from_dict,
+    config_to_dict,
+    DEFAULT_ALGO,
+    make_config,
+    paper_episodes,
+)
 from .algos.logger import plot_learning_curve, RunLogger
 from .policy import Policy
 from .seeding import get_rng_state, seed_everything, set_rng_state
 
-ALGOS = ('mappo', 'ppo', 'a3c')
+ALGOS = ('ocppo', 'mappo', 'ppo', 'a3c')
+#: Learners over the object-token observation (`ocm_core.tokens`) and the joint actor.
+TOKEN_ALGOS = ('ocppo',)
 REWARDS = ('ocm', 'linear')
 _BUDGET_KEYS = ('total_episodes', 'total_timesteps')
 _ARTEFACTS = ('config.yaml', 'metrics.csv', 'updates.csv', 'checkpoints', 'tb',
@@ -77,16 +85,31 @@ class EvalResult:
 
 
 # -- environment construction (indirection so tests can substitute toy envs) ---------------
-def _make_vec_env(task, num_envs, seed, reward, flat, backend):
+def _make_vec_env(task, num_envs, seed, reward, flat, backend, **kwargs):
     from . import envs
 
-    return envs.make_vec_env(task, num_envs, seed, reward=reward, flat=flat, backend=backend)
+    return envs.make_vec_env(task, num_envs, seed, reward=reward, flat=flat, backend=backend,
+                             **kwargs)
 
 
-def _make_env(task, reward, flat, backend):
+def _make_env(task, reward, flat, backend, **kwargs):
     from . import envs
 
-    return envs.make_env(task, reward=reward, flat=flat, backend=backend)
+    return envs.make_env(task, reward=reward, flat=flat, backend=backend, **kwargs)
+
+
+def default_episodes(task: str, algo: str) -> int:
+    """Episode budget when none is given: the paper's for the paper's learners; for the
+    default learner `ocm_core.task.default_episodes(task)` when it exists (a budget that
+    scales with the task's target members), else the paper's."""
+    if algo in TOKEN_ALGOS:
+        try:
+            from ocm_core.task import default_episodes as task_default_episodes
+            from ocm_core.task import load_task
+        except ImportError:
+            return paper_episodes(task, 'mappo')
+        return int(task_default_episodes(load_task(task)))
+    return paper_episodes(task, algo)
 
 
 def _check_task(task: str) -> None:
@@ -101,8 +124,12 @@ def _check_task(task: str) -> None:
         raise ConfigError(f'unknown or invalid task {task!r}: {err}') from None
 
 
-def resolve_config(task: str, algo: str, reward: str, episodes=None, overrides=None):
-    """Validate the arguments and return the algorithm config (budget resolved)."""
+def resolve_config(task: str, algo: str | None, reward: str, episodes=None, overrides=None):
+    """Validate the arguments and return the algorithm config (budget resolved).
+
+    `algo` None is the default learner (`algos.config.DEFAULT_ALGO`, 'ocppo'); 'mappo'
+    with no overrides is the paper's configuration."""
+    algo = DEFAULT_ALGO if algo is None else algo
     if algo not in ALGOS:
         raise ConfigError(f'unknown algo {algo!r}; choose one of {", ".join(ALGOS)}')
     if reward not in REWARDS:
@@ -115,10 +142,26 @@ def resolve_config(task: str, algo: str, reward: str, episodes=None, overrides=N
     if episodes is not None:
         config.total_episodes = int(episodes)
     if config.total_episodes is None:
-        config.total_episodes = paper_episodes(task, algo)
+        config.total_episodes = default_episodes(task, algo)
     if config.total_episodes <= 0:
         raise ConfigError('the episode budget must be positive')
+    if algo in TOKEN_ALGOS:
+        from ocm_core.task import load_task
+
+        loaded = load_task(task)
+        if config.num_steps is None:
+            config.num_steps = int(loaded.max_steps)  # rollouts of whole episodes
+        if config.num_envs is None:
+            config.num_envs = default_num_envs(loaded)
     return config
+
+
+def default_num_envs(task) -> int:
+    """Parallel episodes of the default learner: 4 per member the target places relative
+    to another (the objects to move), between 4 and 16. Short tasks learn in fewer
+    episodes with small rollouts (b: 4); long ones need the batch (d: 12)."""
+    moved = sum(1 for m in task.members[1:] if getattr(m, 'relative_to', None) is not None)
+    return int(min(16, max(4, 4 * (moved or len(task.members) - 1))))
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -196,6 +239,7 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
     after a requested stop (checkpoint written).
     """
     run_dir = Path(run_dir)
+    algo = DEFAULT_ALGO if algo is None else algo
     config = resolve_config(task, algo, reward, episodes, overrides)
     ckpt_dir = run_dir / 'checkpoints'
     latest = ckpt_dir / 'latest.pt'
@@ -235,7 +279,8 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
                        counters.get('global_step', 0))
     bar = _progress_bar(progress, config.total_episodes, counters.get('episodes', 0),
                         f'{algo} {reward} task {task} seed {seed}')
-    flat = algo != 'mappo'
+    # The factored actor and the joint actor (it decodes its own actions) take (skill, obj).
+    flat = algo not in ('mappo', *TOKEN_ALGOS)
     vec = None
     try:
         with _StopFlag(should_stop) as stop:
@@ -263,8 +308,13 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
             else:
                 from .algos.onpolicy import OnPolicyRunner
 
-                vec = (make_vec_env or _make_vec_env)(task, config.num_envs, int(seed),
-                                                      reward, flat, config.backend)
+                if algo in TOKEN_ALGOS:
+                    vec = (make_vec_env or _make_vec_env)(
+                        task, config.num_envs, int(seed), reward, flat, config.backend,
+                        vectorization=config.vectorization, observation='tokens')
+                else:
+                    vec = (make_vec_env or _make_vec_env)(task, config.num_envs, int(seed),
+                                                          reward, flat, config.backend)
                 obs_dim, n_objects = _space_sizes(vec)
                 learner = make_learner(algo, obs_dim, n_objects, config)
                 runner = OnPolicyRunner(learner, vec, config, logger, int(seed),
@@ -277,20 +327,39 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
                 else:
                     runner.reset()
 
+                selector = None
+                if algo in TOKEN_ALGOS:
+                    selector = _GreedySelector(task, reward, config, run_dir,
+                                               state.get('selector') if state else None)
+
                 def payload(status):
-                    return _payload(meta, config, obs_dim, n_objects, learner.state_dict(),
-                                    runner.state_dict(), status)
+                    out = _payload(meta, config, obs_dim, n_objects, learner.state_dict(),
+                                   runner.state_dict(), status)
+                    if selector is not None:
+                        out['selector'] = selector.state_dict()
+                    return out
 
                 def on_update(r):
+                    if selector is not None:
+                        selector.after_update(r, learner)
                     if r.updates % config.checkpoint_interval == 0:
                         _save(logger, latest, payload('running'))
 
-                status = runner.run(stop, on_update)
+                def should_stop():
+                    return stop() or (selector is not None and selector.reached_stop)
+
+                status = runner.run(should_stop, on_update)
+                if status == 'interrupted' and selector is not None and selector.reached_stop \
+                        and not stop():
+                    status = 'done'  # stop_success reached: a finished run
             if status == 'interrupted':
                 _save(logger, latest, payload('interrupted'))
                 raise TrainingInterrupted(run_dir, latest, runner.episodes)
             final = payload('done')
             _save(logger, latest, final)
+            if algo in TOKEN_ALGOS:
+                selector.final(runner, learner)
+                final = dict(final, learner=selector.best_learner_state(learner))
             save_checkpoint(ckpt_dir / 'final.pt', final)
     finally:
         bar.close()
@@ -301,6 +370,66 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
     _write_text_atomic(run_dir / 'DONE', f'episodes: {runner.episodes}\n'
                        f'global_step: {runner.global_step}\n')
     return run_dir
+
+
+class _GreedySelector:
+    """Greedy evaluation every `eval_interval` episodes; keeps the best weights (the
+    final checkpoint's learner) and writes evals.csv (episode, success). Ties go to the
+    later evaluation (more training at the same greedy success)."""
+
+    def __init__(self, task, reward, config, run_dir: Path, state=None):
+        self.task, self.reward, self.cfg = task, reward, config
+        self.path = Path(run_dir) / 'evals.csv'
+        state = state or {}
+        self.next_eval = int(state.get('next_eval', config.eval_interval))
+        self.best_success = float(state.get('best_success', -1.0))
+        self.best_episode = int(state.get('best_episode', -1))
+        self.best_state = state.get('best_state')
+        self.reached_stop = bool(state.get('reached_stop', False))
+        if not state and self.path.exists():
+            self.path.unlink()
+
+    def state_dict(self) -> dict:
+        return {'next_eval': self.next_eval, 'best_success': self.best_success,
+                'best_episode': self.best_episode, 'best_state': self.best_state,
+                'reached_stop': self.reached_stop}
+
+    def _evaluate(self, runner, learner) -> None:
+        from .algos.ocppo import greedy_success
+
+        success = greedy_success(learner.actor, self.task, self.cfg.eval_episodes,
+                                 self.cfg.eval_seed, self.reward, self.cfg.mask_actions)
+        new = not self.path.exists()
+        with open(self.path, 'a') as fh:
+            if new:
+                fh.write('episode,global_step,greedy_success\n')
+            fh.write(f'{runner.episodes},{runner.global_step},{success:.4f}\n')
+        if success >= self.best_success:
+            self.best_success, self.best_episode = success, runner.episodes
+            self.best_state = {k: {n: t.clone() for n, t in getattr(learner, k).state_dict()
+                                   .items()} for k in ('actor', 'critic')}
+        stop_at = self.cfg.stop_success
+        if stop_at is not None and success >= stop_at:
+            self.reached_stop = True
+
+    def after_update(self, runner, learner) -> None:
+        if self.cfg.eval_interval <= 0 or runner.episodes < self.next_eval:
+            return
+        while self.next_eval <= runner.episodes:
+            self.next_eval += self.cfg.eval_interval
+        self._evaluate(runner, learner)
+
+    def final(self, runner, learner) -> None:
+        """Evaluate the last weights too (unless just evaluated)."""
+        if self.cfg.eval_interval > 0 and self.best_episode != runner.episodes:
+            self._evaluate(runner, learner)
+
+    def best_learner_state(self, learner) -> dict:
+        """The learner state of the final checkpoint: the best greedy weights."""
+        state = learner.state_dict()
+        if self.best_state is not None:
+            state = dict(state, actor=self.best_state['actor'], critic=self.best_state['critic'])
+        return state
 
 
 def _payload(meta, config, obs_dim, n_objects, learner_state, runner_state, status) -> dict:
@@ -374,6 +503,10 @@ def make_learner(algo: str, obs_dim: int, n_objects: int, config):
     if algo == 'ppo':
         return PPO(make_actor(False, obs_dim, n_objects, tuple(config.hidden_sizes),
                               config.activation), config)
+    if algo == 'ocppo':
+        from .algos.ocppo import ObjectCentricPPO
+
+        return ObjectCentricPPO(n_objects, config)
     raise ConfigError(f'{algo!r} is not an on-policy PPO learner')
 
 
@@ -387,8 +520,13 @@ def load_policy(checkpoint):
 
     ckpt = load_checkpoint(_resolve_checkpoint(checkpoint))
     cfg = ckpt['config']
-    actor = make_actor(ckpt['algo'] == 'mappo', ckpt['obs_dim'], ckpt['n_objects'],
-                       tuple(cfg['hidden_sizes']), cfg['activation'])
+    if ckpt['algo'] in TOKEN_ALGOS:
+        from .algos.ocppo import make_actor as make_token_actor
+
+        actor = make_token_actor(ckpt['n_objects'], cfg)
+    else:
+        actor = make_actor(ckpt['algo'] == 'mappo', ckpt['obs_dim'], ckpt['n_objects'],
+                           tuple(cfg['hidden_sizes']), cfg['activation'])
     actor.load_state_dict(ckpt['learner']['actor'])
     actor.eval()
     return actor, ckpt
@@ -408,7 +546,8 @@ def evaluate_checkpoint(checkpoint, episodes: int = 100, seed: int = 10_000,
         raise ConfigError(f'unknown env backend {backend!r}; choose one of {backends}')
     actor, ckpt = load_policy(checkpoint)
     policy = Policy.from_checkpoint(actor, ckpt)
-    env = _make_env(ckpt['task'], ckpt['reward'], False, backend)
+    env = _make_env(ckpt['task'], ckpt['reward'], False, backend,
+                    **({'observation': 'tokens'} if ckpt['algo'] in TOKEN_ALGOS else {}))
     gen_state = torch.get_rng_state()
     torch.manual_seed(seed)
     rewards, steps, successes = [], [], []

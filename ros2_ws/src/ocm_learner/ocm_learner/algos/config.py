@@ -1,4 +1,4 @@
-"""One dataclass config per learner (MAPPO, PPO, A3C).
+"""One dataclass config per learner (OCPPO, the default; MAPPO, PPO, A3C).
 
 Every field is an `ocm_core.fields.doc_field`: its description (and, where it applies,
 its accepted choices) is in the field's metadata, read the same way as the ROS node
@@ -9,7 +9,12 @@ The defaults are the paper's algorithm (section IV, Algorithm 1): Monte-Carlo ad
 critic epochs, no action masking; plus the usual PPO hygiene (Adam, minibatches,
 advantage normalisation, gradient clipping, an entropy bonus) which the paper does not
 specify. The refinements (`advantage='gae'`, `mask_actions=True`, `clip_vloss=True`,
-`anneal_lr=True`) are opt-in so the paper's setting stays reproducible.
+`anneal_lr=True`) are opt-in so the paper's setting stays reproducible: `mappo` with its
+defaults IS the paper configuration.
+
+`OCPPOConfig` is the default learner of `ocm train` (issue 12): object tokens, a
+permutation-equivariant joint (skill, object) actor, masks, GAE, value normalisation and
+greedy-success checkpoint selection (`algos.ocppo`, docs/learners.md).
 """
 
 import dataclasses
@@ -133,7 +138,84 @@ class A3CConfig:
         choices=('abstract', 'physics'))
 
 
-CONFIGS = {'mappo': MAPPOConfig, 'ppo': PPOConfig, 'a3c': A3CConfig}
+@dataclass
+class OCPPOConfig:
+    """Object-centric PPO (`algos.ocppo`), the default learner: token observation,
+    set encoder, joint "skill on object" head, masks, GAE, value normalisation."""
+
+    learning_rate: float = doc_field(
+        3e-3, 'Adam step size of the actor (1e-3 needed about 1.5x the episodes on b and d).')
+    critic_learning_rate: float | None = doc_field(
+        None, 'Adam step size of the critic; None means the same as `learning_rate`.')
+    anneal_lr: bool = doc_field(
+        False, 'Decay both step sizes linearly to 0 over the episode budget.')
+    gamma: float = doc_field(0.99, 'Discount factor of the returns.')
+    advantage: str = doc_field(
+        'gae', "'gae': GAE(gamma, lambda) (default); 'paper_mc': return - V (eq. 11).",
+        choices=('paper_mc', 'gae'))
+    gae_lambda: float = doc_field(0.95, 'GAE lambda.')
+    num_envs: int | None = doc_field(
+        None, 'Parallel episodes of the (batched) vector env used for rollouts; None = 4 per '
+        'object the target places relative to another (task b: 4, c and d: 12), at most 16.')
+    num_steps: int | None = doc_field(
+        None, "Steps per environment per rollout; None = the task's max_steps, so a "
+        'rollout holds whole episodes (values bootstrap the rest).')
+    update_epochs: int = doc_field(
+        8, 'Epochs over each rollout; each minibatch steps the actor and the critic.')
+    num_minibatches: int = doc_field(
+        2, 'Minibatches per epoch (2 learned as fast as 4 per episode, at less wall time).')
+    clip_coef: float = doc_field(0.2, 'epsilon of the clipped surrogate (eq. 13).')
+    norm_adv: bool = doc_field(True, 'Normalise advantages per minibatch (zero mean, unit std).')
+    ent_coef: float = doc_field(0.01, 'Entropy bonus coefficient of the actor loss.')
+    vf_coef: float = doc_field(0.5, 'Scale of the critic loss 0.5 * (G - V)^2.')
+    clip_vloss: bool = doc_field(
+        False, 'Clip the value update around the rollout values (PPO2 style).')
+    max_grad_norm: float = doc_field(0.5, 'Global gradient-norm clip per network (<= 0 disables).')
+    target_kl: float | None = doc_field(
+        None, 'Stop the actor epochs of an update when approx_kl exceeds this (None = never).')
+    mask_actions: bool = doc_field(
+        True, "Mask the actions the rules refuse (env info['action_mask'], "
+        'ocm_core.markov); arm_init is one action.')
+    value_norm: bool = doc_field(
+        True, 'Critic learns returns normalised by a running mean / std of the targets.')
+    hidden_size: int = doc_field(64, 'Width H of the token encoder, heads and critic.')
+    encoder: str = doc_field(
+        'deepsets', "'deepsets' (shared token MLP, mean + max pooling) or 'attention' (plus "
+        'one residual self-attention layer over the tokens).',
+        choices=('deepsets', 'attention'))
+    activation: str = doc_field(
+        'relu', "Hidden activation: 'tanh' or 'relu'.", choices=('tanh', 'relu'))
+    eval_interval: int = doc_field(
+        25, 'Greedy evaluation every this many training episodes (0 = never; then the '
+        'final weights are the final checkpoint).')
+    eval_episodes: int = doc_field(
+        100, 'Seeded episodes of each greedy evaluation (batched abstract env).')
+    eval_seed: int = doc_field(
+        10_000, 'Seed of evaluation episode 0 (episode k: eval_seed + k, as `ocm evaluate`).')
+    stop_success: float | None = doc_field(
+        None, 'Stop training once a greedy evaluation reaches this success rate '
+        '(None = train the whole budget).')
+    total_episodes: int | None = doc_field(
+        None, "Episode budget; None = the task's default budget.")
+    total_timesteps: int | None = doc_field(
+        None, 'Optional extra budget in environment steps (stop at whichever comes first).')
+    checkpoint_interval: int = doc_field(
+        10, 'Write checkpoints/latest.pt every this many updates (and at the end / on Ctrl-C).')
+    torch_threads: int = doc_field(
+        1, 'torch.set_num_threads for the run (the machines are shared).')
+    backend: str = doc_field(
+        'abstract', "Training environment: 'abstract' (virtual env) or 'physics'.",
+        choices=('abstract', 'physics'))
+    vectorization: str = doc_field(
+        'batched', "'batched' (numpy-batched abstract env, fast) or 'sync' (gymnasium "
+        'SyncVectorEnv over ManipulationEnv; any backend).', choices=('batched', 'sync'))
+
+
+CONFIGS = {'ocppo': OCPPOConfig, 'mappo': MAPPOConfig, 'ppo': PPOConfig, 'a3c': A3CConfig}
+
+#: The algorithm `ocm train` uses when none is given; 'mappo' is the paper configuration.
+DEFAULT_ALGO = 'ocppo'
+PAPER_ALGO = 'mappo'
 
 
 def describe(cls) -> dict[str, str]:
@@ -215,6 +297,7 @@ def config_from_dict(algo: str, data: dict):
 
 
 __all__ = [
-    'A3CConfig', 'CONFIGS', 'MAPPOConfig', 'PAPER_EPISODES', 'PPOConfig', 'config_from_dict',
-    'config_to_dict', 'describe', 'make_config', 'paper_episodes',
+    'A3CConfig', 'CONFIGS', 'DEFAULT_ALGO', 'MAPPOConfig', 'OCPPOConfig', 'PAPER_ALGO',
+    'PAPER_EPISODES', 'PPOConfig', 'config_from_dict', 'config_to_dict',
+    'describe', 'make_config', 'paper_episodes',
 ]

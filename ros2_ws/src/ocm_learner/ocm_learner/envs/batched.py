@@ -29,33 +29,43 @@ from ocm_core.markov import (
 from ocm_core.reward import make_reward_fn
 from ocm_core.scene import observations
 from ocm_core.task import load_task
+from ocm_core.tokens import task_token_observations, task_types
 
-from .manipulation_env import observation_space
+from .manipulation_env import make_observation_space, OBSERVATIONS
+
+#: Array attributes that make up the state of the batched env (besides the generators).
+_STATE_ARRAYS = ('pos', 'quat', 'ee', 'eeq', 'closed', 'held', 'steps', 'target')
 
 
 class BatchedAbstractEnv(gym.vector.VectorEnv):
     """B abstract envs in arrays. ``flat=True`` takes Discrete(4 N) actions.
 
-    observations (B, 7 N + 8) float32; actions (B, 2) (skill, object) or (B,) flat;
+    observations (B, 7 N + 8) float32 (``observation='tokens'``: (B, N * TOKEN_DIM +
+    GLOBAL_DIM), ``ocm_core.tokens``); actions (B, 2) (skill, object) or (B,) flat;
     infos: the ``markov.step_result`` keys as arrays (+ ``_key`` masks), ``action_mask``
     (B, 4, N) (flat: (B, 4 N)), and on autoreset ``final_obs`` / ``final_info``.
     """
 
     metadata = {'autoreset_mode': gym.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(self, task='a', num_envs=1, reward='ocm', flat=False, max_steps=None):
+    def __init__(self, task='a', num_envs=1, reward='ocm', flat=False, max_steps=None,
+                 observation='paper'):
         task = load_task(task)
         if max_steps is not None:
             from dataclasses import replace
             task = replace(task, max_steps=int(max_steps))
         if reward not in ('ocm', 'linear'):
             raise ValueError(f"reward must be 'ocm' or 'linear', got {reward!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f'observation must be one of {OBSERVATIONS}, got {observation!r}')
         self.task = task
+        self.observation_kind = observation
+        self.types = task_types(task)
         self.reward_kind = reward
         self.flat = bool(flat)
         self.num_envs = int(num_envs)
         n = self.n_objects = task.n_objects
-        self.single_observation_space = observation_space(n)
+        self.single_observation_space = make_observation_space(n, observation)
         self.observation_space = gym.vector.utils.batch_space(
             self.single_observation_space, self.num_envs)
         if self.flat:
@@ -108,7 +118,11 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
 
     # -- model ----------------------------------------------------------------------------
     def _obs(self):
-        """(B, 7 N + 8) float32: scene.observations, the one encoding."""
+        """(B, 7 N + 8) float32: scene.observations, the one encoding; or the tokens of
+        ocm_core.tokens (the one object-centric encoding)."""
+        if self.observation_kind == 'tokens':
+            return task_token_observations(self.task, self.pos, self.quat, self.ee, self.eeq,
+                                           self.closed, self.held, self.target)
         return observations(self.pos, self.quat, self.ee, self.eeq, self.closed)
 
     def _table(self):
@@ -124,6 +138,38 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
 
     def action_masks(self):
         return self._shape_mask(self._mask())
+
+    def close(self, **kwargs):
+        """Nothing to release (arrays only). Overrides VectorEnv.close, whose ``closed``
+        flag this env's gripper array (``self.closed``) shadows."""
+
+    # -- state ----------------------------------------------------------------------------
+    def get_state(self) -> dict:
+        """Everything needed to resume exactly, as plain python (lists, ints, floats, str,
+        dicts): the arrays and each sub-env's generator state."""
+        from .manipulation_env import _json_state
+
+        arrays = {k: getattr(self, k).tolist() for k in _STATE_ARRAYS}
+        return {'task': self.task.name, 'reward': self.reward_kind, **arrays,
+                'rngs': [_json_state(r.bit_generator.state) for r in self.rngs]}
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state` output (same task, reward and num_envs)."""
+        if state['task'] != self.task.name or state['reward'] != self.reward_kind:
+            raise ValueError(f'state of {state["task"]}/{state["reward"]} does not fit this '
+                             f'env ({self.task.name}/{self.reward_kind})')
+        for k in _STATE_ARRAYS:
+            value = np.asarray(state[k], dtype=getattr(self, k).dtype)
+            if value.shape != getattr(self, k).shape:
+                raise ValueError(f'state {k} of shape {value.shape} does not fit '
+                                 f'{getattr(self, k).shape}')
+            setattr(self, k, value)
+        rngs = []
+        for rng_state in state['rngs']:
+            bitgen = getattr(np.random, rng_state['bit_generator'])()
+            bitgen.state = rng_state
+            rngs.append(np.random.Generator(bitgen))
+        self.rngs = rngs
 
     # -- stepping -------------------------------------------------------------------------
     def step(self, actions):

@@ -20,7 +20,7 @@ import gymnasium as gym
 from gymnasium import spaces
 import numpy as np
 
-from ocm_core import markov
+from ocm_core import markov, tokens
 from ocm_core.backend import make_backend, SkillBackend
 from ocm_core.reward import make_reward_fn
 from ocm_core.scene import Scene
@@ -39,6 +39,27 @@ def observation_space(n_objects: int) -> spaces.Box:
     low.append(0.0)
     high.append(1.0)
     return spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
+
+
+#: Observation encodings of the env: the paper's raw poses, or object tokens.
+OBSERVATIONS = ('paper', 'tokens')
+#: Bound of the token columns that are not flags (m, quaternion parts and differences).
+TOKEN_LIMIT = 8.0
+
+
+def token_observation_space(n_objects: int) -> spaces.Box:
+    """Box (N * TOKEN_DIM + GLOBAL_DIM,) float32 of ``ocm_core.tokens`` observations."""
+    size = tokens.observation_size(n_objects)
+    return spaces.Box(-TOKEN_LIMIT, TOKEN_LIMIT, (size,), dtype=np.float32)
+
+
+def make_observation_space(n_objects: int, observation: str = 'paper') -> spaces.Box:
+    """The Box of an observation encoding: ``'paper'`` (7 N + 8) or ``'tokens'``."""
+    if observation not in OBSERVATIONS:
+        raise ValueError(f'observation must be one of {OBSERVATIONS}, got {observation!r}')
+    if observation == 'tokens':
+        return token_observation_space(n_objects)
+    return observation_space(n_objects)
 
 
 def _json_state(obj):
@@ -83,7 +104,8 @@ class ManipulationEnv(gym.Env):
     """Pick-and-place skills of one task as a gymnasium env, over a skill backend.
 
     observation: Box (7 N + 8,) float32 (``Scene.observation`` of the backend's perceived
-    scene).
+    scene), or with ``observation='tokens'`` the object tokens of ``ocm_core.tokens``
+    (N * TOKEN_DIM + GLOBAL_DIM,) of the perceived scene and the episode's target.
     action: MultiDiscrete([4, N]) = (skill index of ``markov.SKILLS``, object index).
     info (reset and step): ``action_mask`` bool (4, N), plus after a step the
     ``markov.step_result`` entries, ``skill``, ``object``, ``message`` and ``sim_time``
@@ -106,6 +128,8 @@ class ManipulationEnv(gym.Env):
         'rgb_array' needs a backend with ``render_rgb()`` (physics).
     time_budget : float | None
         Robot seconds per skill before TIMEOUT (None: the backend's default).
+    observation : str
+        ``'paper'`` (default: the paper's raw poses) or ``'tokens'`` (object-centric).
     **backend_options
         Passed to the backend factory of a named backend (physics: ``pose_noise_std``,
         ``yaw_noise_std``, ``skill_config``, ``camera_scale``).
@@ -115,13 +139,15 @@ class ManipulationEnv(gym.Env):
     metadata = {'render_modes': ['ansi', 'rgb_array'], 'render_fps': 1}
 
     def __init__(self, task='a', backend='abstract', reward='ocm', max_steps=None,
-                 render_mode=None, time_budget=None, **backend_options):
+                 render_mode=None, time_budget=None, observation='paper', **backend_options):
         super().__init__()
         task = load_task(task)
         if max_steps is not None:
             task = replace(task, max_steps=int(max_steps))
         if reward not in ('ocm', 'linear'):
             raise ValueError(f"reward must be 'ocm' or 'linear', got {reward!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f'observation must be one of {OBSERVATIONS}, got {observation!r}')
         if render_mode is not None and render_mode not in self.metadata['render_modes']:
             raise ValueError(f'unsupported render_mode {render_mode!r}')
         if isinstance(backend, str):
@@ -142,7 +168,8 @@ class ManipulationEnv(gym.Env):
         self.render_mode = render_mode
         self.time_budget = time_budget
         self.n_objects = task.n_objects
-        self.observation_space = observation_space(self.n_objects)
+        self.observation_kind = observation
+        self.observation_space = make_observation_space(self.n_objects, observation)
         self.action_space = spaces.MultiDiscrete([len(markov.SKILLS), self.n_objects])
         self.target = None
         self.reward_fn = None
@@ -178,7 +205,7 @@ class ManipulationEnv(gym.Env):
         self.last_result = None
         info = {'action_mask': self.action_mask(), 'success': False, 'is_success': False}
         self.last_info = info
-        return self.scene.observation(), info
+        return self.observe(), info
 
     def step(self, action):
         """Execute (skill, object) on the backend: (obs, reward, terminated, truncated,
@@ -198,7 +225,13 @@ class ManipulationEnv(gym.Env):
         # Wall time stays out of info (gymnasium's determinism check): see last_result.
         self.last_info = info
         self.last_result = result
-        return self.scene.observation(), float(reward), terminated, truncated, info
+        return self.observe(), float(reward), terminated, truncated, info
+
+    def observe(self) -> np.ndarray:
+        """The observation of the perceived scene in this env's encoding."""
+        if self.observation_kind == 'tokens':
+            return tokens.scene_token_observation(self.task, self.scene, self.target)
+        return self.scene.observation()
 
     def render(self):
         """A text summary of the true scene (ansi) or the camera image (rgb_array)."""

@@ -1,0 +1,128 @@
+"""Learning bars of issue 12: episodes until the greedy policy reaches 95% success.
+
+Trains the default learner (`ocppo`) on a task for several seeds. Every `--eval-every`
+training episodes (at the next update boundary) the greedy policy is evaluated on 100
+seeded episodes (seeds 10000..10099, the batched abstract env); the script prints, per
+seed and as the median, the episode count at which that success first reached
+`--target` (95%), the final greedy success (of the best checkpoint and of the last
+weights), and the wall time split into env steps, forward passes while acting, the update
+(forward + backward over the minibatches) and the evaluations.
+
+    source scripts/env.sh
+    python bench/bench_learning_bars.py --task b --seeds 0 1 2 [--episodes 400] \\
+        [--eval-every 10] [--set key=value ...] [--until-target]
+
+Bars (issue 12): episodes to 95% <= 22 (a), 124 (b), 774 (c), 1844 (d); d in <= 60 s.
+"""
+
+import argparse
+import statistics
+import tempfile
+import time
+
+
+class _NullLogger:
+    def episode(self, row):
+        pass
+
+    def update(self, row):
+        pass
+
+
+def _timed(obj, name, bucket):
+    raw = getattr(obj, name)
+
+    def wrapper(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return raw(*args, **kwargs)
+        finally:
+            bucket[0] += time.perf_counter() - t
+    setattr(obj, name, wrapper)
+
+
+def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
+    import torch
+
+    from ocm_learner.algos.ocppo import greedy_success, ObjectCentricPPO
+    from ocm_learner.algos.onpolicy import OnPolicyRunner
+    from ocm_learner.seeding import seed_everything
+    from ocm_learner.train import _make_vec_env, resolve_config
+
+    torch.set_num_threads(1)
+    cfg = resolve_config(task, 'ocppo', 'ocm', episodes, overrides)
+    seed_everything(seed)
+    vec = _make_vec_env(task, cfg.num_envs, seed, 'ocm', False, cfg.backend,
+                        vectorization=cfg.vectorization, observation='tokens')
+    n_objects = int(vec.single_action_space.nvec[1])
+    learner = ObjectCentricPPO(n_objects, cfg)
+    t_env, t_fwd, t_upd, t_eval = [0.0], [0.0], [0.0], [0.0]
+    _timed(vec, 'step', t_env)
+    _timed(learner, 'act', t_fwd)
+    _timed(learner, 'value', t_fwd)
+    _timed(learner, 'update', t_upd)
+    runner = OnPolicyRunner(learner, vec, cfg, _NullLogger(), seed, cfg.total_episodes)
+    runner.reset()
+    curve, reached, best = [], None, -1.0
+    state = {'next': eval_every}
+
+    def on_update(r):
+        nonlocal reached, best
+        if r.episodes < state['next'] and not r.finished():
+            return
+        while state['next'] <= r.episodes:
+            state['next'] += eval_every
+        t = time.perf_counter()
+        s = greedy_success(learner.actor, task, mask_actions=cfg.mask_actions)
+        t_eval[0] += time.perf_counter() - t
+        curve.append((r.episodes, s))
+        best = max(best, s)
+        if reached is None and s >= target:
+            reached = r.episodes
+
+    t0 = time.perf_counter()
+    runner.run(lambda: until_target and reached is not None, on_update)
+    wall = time.perf_counter() - t0
+    final = greedy_success(learner.actor, task, mask_actions=cfg.mask_actions)
+    vec.close()
+    return {'seed': seed, 'reached': reached, 'best': best, 'final': final,
+            'episodes': runner.episodes, 'wall': wall, 'env': t_env[0], 'forward': t_fwd[0],
+            'update': t_upd[0], 'eval': t_eval[0], 'curve': curve}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--task', default='b')
+    parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2])
+    parser.add_argument('--episodes', type=int, default=None,
+                        help="training budget (default: the learner's for the task)")
+    parser.add_argument('--eval-every', type=int, default=10)
+    parser.add_argument('--target', type=float, default=0.95)
+    parser.add_argument('--until-target', action='store_true',
+                        help='stop a seed once the greedy policy reaches the target')
+    parser.add_argument('--set', dest='sets', action='append', default=[],
+                        metavar='KEY=VALUE')
+    args = parser.parse_args(argv)
+    overrides = dict(s.split('=', 1) for s in args.sets)
+    rows = []
+    with tempfile.TemporaryDirectory():
+        for seed in args.seeds:
+            r = run_seed(args.task, seed, args.episodes, args.eval_every, args.target,
+                         overrides, args.until_target)
+            rows.append(r)
+            other = r['wall'] - r['env'] - r['forward'] - r['update'] - r['eval']
+            print(f"task {args.task} seed {seed}: episodes to {args.target:.0%} "
+                  f"{r['reached']}; greedy success best {r['best']:.2f} last "
+                  f"{r['final']:.2f} after {r['episodes']} episodes; wall {r['wall']:.1f} s "
+                  f"(env {r['env']:.1f}, forward {r['forward']:.1f}, update "
+                  f"{r['update']:.1f}, eval {r['eval']:.1f}, other {other:.1f})", flush=True)
+            print('   curve: ' + ' '.join(f'{e}:{s:.2f}' for e, s in r['curve']), flush=True)
+    reached = [r['reached'] if r['reached'] is not None else float('inf') for r in rows]
+    print(f"median over {len(rows)} seeds: episodes to {args.target:.0%} "
+          f"{statistics.median(reached)}, best greedy success "
+          f"{statistics.median(r['best'] for r in rows):.2f}, wall "
+          f"{statistics.median(r['wall'] for r in rows):.1f} s")
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,201 @@
+"""The default learner (issue 12): object tokens, a permutation-equivariant joint actor,
+masks that are the rules, learning task b, and the paper configuration left as it was."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ocm_core import markov, tokens
+from ocm_core.task import load_task
+from ocm_learner.algos.config import DEFAULT_ALGO, make_config, MAPPOConfig, OCPPOConfig
+from ocm_learner.algos.object_centric import (
+    env_to_joint,
+    joint_mask,
+    joint_to_env,
+    JointActor,
+    TokenCritic,
+)
+from ocm_learner.envs import BatchedAbstractEnv, make_env
+from ocm_learner.policy import Policy
+from ocm_learner.train import evaluate_checkpoint, load_policy, resolve_config, run_training
+
+
+def random_states(task, n_envs=16, steps=12, seed=0):
+    """(obs, masks, env) snapshots of a batched token env under random masked actions."""
+    env = BatchedAbstractEnv(task, n_envs, observation='tokens')
+    obs, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(steps):
+        mask = info['action_mask']
+        out.append((obs.copy(), mask.copy(), env.pos.copy(), env.held.copy(),
+                    env.closed.copy()))
+        actions = np.array([np.argwhere(m)[rng.integers(m.sum())] for m in mask])
+        obs, _, _, _, info = env.step(actions)
+    return out, env
+
+
+def permute_objects(obs, n, perm):
+    """The flat token observation with its object tokens reordered by `perm`."""
+    tok, glob = tokens.split_tokens(obs, n)
+    return torch.cat([tok[:, perm].reshape(len(obs), -1), glob], dim=-1)
+
+
+@pytest.mark.parametrize('encoder', ['deepsets', 'attention'])
+def test_shuffling_objects_shuffles_the_object_logits(encoder):
+    torch.manual_seed(0)
+    task = load_task('c')
+    n = task.n_objects
+    states, _ = random_states(task)
+    obs = torch.as_tensor(np.concatenate([s[0] for s in states]))
+    actor = JointActor(n, 32, encoder == 'attention')
+    critic = TokenCritic(32, encoder == 'attention')
+    perm = torch.as_tensor(np.random.default_rng(1).permutation(n))
+    with torch.no_grad():
+        base = actor.logits(obs)
+        shuffled = actor.logits(permute_objects(obs, n, perm))
+        v, v_shuffled = critic(obs), critic(permute_objects(obs, n, perm))
+    torch.testing.assert_close(shuffled[:, 0], base[:, 0], rtol=1e-5, atol=1e-5)  # arm_init
+    per_skill = base[:, 1:].reshape(-1, 3, n)
+    per_skill_shuffled = shuffled[:, 1:].reshape(-1, 3, n)
+    torch.testing.assert_close(per_skill_shuffled, per_skill[:, :, perm], rtol=1e-5,
+                               atol=1e-5)
+    torch.testing.assert_close(v_shuffled, v, rtol=1e-5, atol=1e-5)
+    # The logits differ between objects at all (the test can fail).
+    assert per_skill.std(-1).max() > 1e-6
+
+
+def test_one_network_serves_any_number_of_objects():
+    """The same weights act on 3 objects (task a) and on 8 (task c)."""
+    torch.manual_seed(0)
+    actor = JointActor(3, 32)
+    for name in ('a', 'c'):
+        task = load_task(name)
+        obs, info = make_env(name, observation='tokens').reset(seed=0)
+        logits = actor.logits(torch.as_tensor(obs)[None])
+        assert logits.shape == (1, 1 + 3 * task.n_objects)
+
+
+def test_joint_index_round_trip():
+    n = 5
+    j = np.arange(1 + 3 * n)
+    skill, obj = joint_to_env(j, n).T
+    assert skill[0] == markov.ARM_INIT and obj[0] == 0
+    assert np.array_equal(env_to_joint(skill, obj, n), j)
+    assert set(map(tuple, joint_to_env(j[1:], n).tolist())) == {
+        (k, o) for k in (1, 2, 3) for o in range(n)}
+
+
+@pytest.mark.parametrize('task', ['b', 'c', 'd'])
+def test_masks_exclude_every_action_the_abstract_model_refuses(task):
+    """Every joint action the mask allows is SUCCESS in the abstract model; every
+    (skill, object) it refuses is masked; arm_init is one action."""
+    task = load_task(task)
+    n = task.n_objects
+    states, env = random_states(task, steps=15, seed=3)
+    torch.manual_seed(0)
+    actor = JointActor(n, 16)
+    refused_seen = 0
+    for obs, mask, pos, held, closed in states:
+        jm = joint_mask(torch.as_tensor(mask)).numpy()
+        table = markov.precondition_table(pos, task.sizes, task.hole_sides, held, closed)
+        for b in range(len(obs)):
+            for j in range(1 + 3 * n):
+                k, o = joint_to_env(j, n)
+                outcome = markov.transition_outcomes(table[b:b + 1], task.hole_sides,
+                                                     np.array([k]), np.array([o]))[0]
+                if outcome != markov.Outcome.SUCCESS:
+                    refused_seen += 1
+                    assert not jm[b, j], (j, markov.Outcome(outcome).name)
+                else:
+                    assert jm[b, j]
+        # Sampling from the masked actor only ever gives allowed actions.
+        with torch.no_grad():
+            actions, _ = actor.act(torch.as_tensor(obs), torch.as_tensor(mask))
+        env_actions = actor.env_actions(actions)
+        outcomes = markov.transition_outcomes(table, task.hole_sides, env_actions[:, 0],
+                                              env_actions[:, 1])
+        assert np.all(outcomes == markov.Outcome.SUCCESS)
+    assert refused_seen > 0
+
+
+def test_tokens_say_type_held_in_place_and_residual():
+    """Task b after pick(yellow) then place(red): the tokens say it."""
+    task = load_task('b')
+    env = make_env('b', observation='tokens')
+    obs, _ = env.reset(seed=0)
+    n = task.n_objects
+    red, yellow = task.object_ids.index('red_cube'), task.object_ids.index('yellow_cube')
+    c = tokens.TOKEN_COLUMNS
+    tok, _ = tokens.split_tokens(obs, n)
+    assert np.all(tok[:, c['type']] == [1, 0, 0])
+    assert tok[yellow, c['in_place']][0] == 0 and np.abs(tok[yellow, c['residual']]).max() > 0
+    obs, *_ = env.step(np.array([markov.PICK, yellow]))
+    tok, glob = tokens.split_tokens(obs, n)
+    assert tok[yellow, c['held']][0] == 1 and glob[tokens.GLOBAL_COLUMNS['held_has_target']]
+    # Placing onto red puts yellow on top of red: red's offset to yellow's target is
+    # (0, 0, -h/2 - h/2) = straight down by one block.
+    np.testing.assert_allclose(tok[red, c['to_held_target']], [0, 0, -0.05], atol=1e-6)
+    obs, _, term, _, info = env.step(np.array([markov.PLACE, red]))
+    tok, _ = tokens.split_tokens(obs, n)
+    assert info['success'] and term
+    assert tok[yellow, c['in_place']][0] == 1
+    np.testing.assert_allclose(tok[yellow, c['residual']], 0, atol=1e-6)
+
+
+def test_default_algo_is_ocppo_and_mappo_is_the_paper_configuration():
+    assert DEFAULT_ALGO == 'ocppo'
+    assert isinstance(resolve_config('b', None, 'ocm'), OCPPOConfig)
+    paper = make_config('mappo')
+    assert paper == MAPPOConfig()
+    assert (paper.advantage, paper.mask_actions, paper.num_steps, paper.num_envs) == (
+        'paper_mc', False, 32, 4)
+    for f in dataclasses.fields(OCPPOConfig):
+        assert f.metadata.get('doc'), f.name
+
+
+def test_default_learner_learns_task_b(tmp_path):
+    """The usual "it learns" test: >= 90% greedy success on 100 seeded episodes within
+    a small budget; the final checkpoint holds the best greedy weights."""
+    run = run_training('b', None, 'ocm', 0, tmp_path / 'run', episodes=200, progress=False)
+    evals = (run / 'evals.csv').read_text().splitlines()
+    assert evals[0] == 'episode,global_step,greedy_success' and len(evals) > 2
+    best = max(float(line.split(',')[2]) for line in evals[1:])
+    result = evaluate_checkpoint(run / 'checkpoints' / 'final.pt', episodes=100)
+    assert result.success_rate >= 0.9
+    assert result.success_rate == pytest.approx(best)
+    actor, ckpt = load_policy(run)
+    policy = Policy.from_checkpoint(actor, ckpt)
+    assert ckpt['algo'] == 'ocppo' and policy.observation == 'tokens'
+
+
+def test_default_learner_resumes_on_the_same_curve(tmp_path):
+    over = {'eval_interval': 10, 'eval_episodes': 20}
+    whole = run_training('b', None, 'ocm', 1, tmp_path / 'a', episodes=40, overrides=over,
+                         progress=False)
+    calls = {'n': 0}
+
+    def stop():
+        calls['n'] += 1
+        return calls['n'] > 3
+    with pytest.raises(KeyboardInterrupt):
+        run_training('b', None, 'ocm', 1, tmp_path / 'b', episodes=40, overrides=over,
+                     progress=False, should_stop=stop)
+    resumed = run_training('b', None, 'ocm', 1, tmp_path / 'b', episodes=40, overrides=over,
+                           progress=False)
+
+    def rows(path):
+        return [r.rsplit(',', 1)[0] for r in (path / 'metrics.csv').read_text().splitlines()]
+    assert rows(whole) == rows(resumed)
+    assert (whole / 'evals.csv').read_text() == (resumed / 'evals.csv').read_text()
+
+
+def test_paper_configuration_reproduces_its_fingerprint():
+    """Same seed, same curve as before issue 12 (the recorded b/mappo fingerprint)."""
+    from fingerprint.fingerprint import REFERENCE, training_fingerprint
+
+    ref = json.loads(REFERENCE.read_text())['trainings']['b/mappo']
+    assert training_fingerprint('b', 'mappo', ref['episodes']) == ref
