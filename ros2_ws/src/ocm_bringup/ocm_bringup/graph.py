@@ -203,9 +203,10 @@ def graph_nodes(config: GraphConfig) -> list[NodeSpec]:
         {'task': config.task, 'reward': config.reward},
         services=('/ocm/compute_reward', '/ocm/set_task')))
     if config.mode != 'idle':
-        params = {'mode': config.mode, 'task': config.task, 'algo': config.algo,
-                  'reward': config.reward, 'seed': config.seed, 'episodes': config.episodes}
+        params = {'mode': config.mode, 'task': config.task, 'reward': config.reward,
+                  'seed': config.seed, 'episodes': config.episodes}
         if config.mode == 'train':
+            params['algo'] = config.algo  # deploy: the checkpoint says which learner
             params['run_dir'] = config.run_dir
             if config.overrides:
                 params['overrides'] = config.overrides
@@ -782,7 +783,9 @@ def _demo_main(argv: list[str]) -> int:
         'on the simulated UR5 through the whole ROS graph (sim, perception, skills, '
         'reward, learner node).')
     parser.add_argument('--task', default='b', help='task a..d (default b: stack yellow on red)')
-    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo'))
+    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo', 'ocppo'),
+                        help="learner trained in-process: the paper's manipulation-set PPO "
+                        "(mappo, default), plain ppo, or ocppo (the object-centric learner)")
     parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
     parser.add_argument('--seed', type=int, default=0, help='training seed')
     parser.add_argument('--episodes', type=int, default=None,

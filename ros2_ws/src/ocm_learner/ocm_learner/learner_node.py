@@ -510,13 +510,14 @@ class LearnerNode(Node):
             raise PeerWaitStopped('stop requested while waiting for the peers')
 
     # -- work -----------------------------------------------------------------------------
-    def make_env(self, task, reward, on_episode) -> RosManipulationEnv:
+    def make_env(self, task, reward, on_episode,
+                 observation: str = 'paper') -> RosManipulationEnv:
         from ocm_ros.ros_backend import RosBackend
 
         return RosManipulationEnv(task, RosBackend(task, self.skills), self.skills,
                                   reward=reward, on_episode=on_episode, recover=self.recover,
                                   max_lost_in_a_row=self.config.max_lost_in_a_row,
-                                  on_step=self.report_step)
+                                  on_step=self.report_step, observation=observation)
 
     def report_step(self, report: dict) -> None:
         """Publish one step as JSON on ocm/learner/steps (the demo prints them)."""
@@ -583,7 +584,8 @@ class LearnerNode(Node):
         if ckpt['task'] != self.task.name and load_task(ckpt['task']).name != self.task.name:
             raise ValueError(f'the checkpoint is of task {ckpt["task"]}, not {self.task.name}')
         policy = Policy.from_checkpoint(actor, ckpt)
-        env = self.make_env(self.task, ckpt['reward'], None)
+        # The observation encoding the checkpoint's actor reads (ocppo: object tokens).
+        env = self.make_env(self.task, ckpt['reward'], None, observation=policy.observation)
         episodes = self.config.episodes or 10
         torch.manual_seed(self.config.seed)
         rewards, successes = [], []
