@@ -33,53 +33,65 @@ def _run_demo(ros_env, args, timeout_s):
     return proc.returncode, out
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(900)
 def test_demo_trains_and_deploys_through_the_learner_node_on_the_simulated_ur5(ros_env,
                                                                               tmp_path):
-    """The full design: train in-process, then sim -> perception -> skills -> reward ->
-    learner on the PyBullet UR5, the learner node deploying the policy (mode deploy)."""
-    code, out = _run_demo(ros_env, ['--task', 'a', '--run-dir', str(tmp_path / 'runs'),
-                                    '--test-episodes', '2'], timeout_s=560)
+    """The full design (issue 10's "done when"): train task b in-process in the test, then
+    sim -> perception -> skills -> reward -> learner on the PyBullet UR5, the learner node
+    deploying the checkpoint (mode deploy) for 10 seeded episodes: >= 90% solved."""
+    code, out = _run_demo(ros_env, ['--task', 'b', '--run-dir', str(tmp_path / 'runs'),
+                                    '--test-episodes', '10'], timeout_s=840)
     assert code == 0, out[-4000:]
     assert ('ocm graph up (sim_node, perception_node, skill_server, reward_node, '
-            'learner_node; task task_a, physics backend, mode deploy)') in out, out[-3000:]
-    assert '[3/3] deploying the policy through the learner node for 2 episodes' in out
-    # Every skill call with its outcome, time and reward, from the goals the learner sent.
-    steps = re.findall(r'step\s+\d+\s+.*\s(ok|[A-Z_]+)\s+\d+\.\d\d s\s+reward\s+[-+]\d', out)
-    assert steps and 'ok' in steps, out[-3000:]
+            'learner_node; task task_b, physics backend, mode deploy)') in out, out[-3000:]
+    assert '[3/3] deploying the policy through the learner node for 10 episodes' in out
+    # Every skill call with its skill, object, outcome, time and reward.
+    steps = re.findall(r'step\s+\d+\s+(arm_init|move|pick|place)\s.*\s(ok|[A-Z_]+)\s+'
+                       r'\d+\.\d\d s\s+reward\s+[-+]\d', out)
+    assert steps and ('pick', 'ok') in steps and ('place', 'ok') in steps, out[-3000:]
     assert re.search(r'episode 1 \(world seed 20000\)', out), out[-3000:]
     assert 'task complete' in out
-    assert 'deployed 2 episodes: success rate 100%' in out, out[-3000:]
-    assert 'done: 2/2 episodes solved (100%) in physics over ROS' in out, out[-3000:]
-    logs = tmp_path / 'runs' / 'task_a_mappo_ocm_s0' / 'node_logs'
+    solved = re.search(r'done: (\d+)/10 episodes solved \(\d+%\) in physics over ROS', out)
+    assert solved and int(solved.group(1)) >= 9, out[-3000:]
+    logs = tmp_path / 'runs' / 'task_b_mappo_ocm_s0' / 'node_logs'
     assert f'node logs in {logs}' in out
     for node in ('sim_node', 'perception_node', 'skill_server', 'reward_node',
                  'learner_node'):
         assert (logs / f'{node}.log').stat().st_size > 0, node
-    assert 'deployed 2 episodes' in (logs / 'learner_node.log').read_text()
-    _check_recording(tmp_path / 'runs' / 'task_a_mappo_ocm_s0' / 'demo.mcap', out)
+    assert 'deployed 10 episodes' in (logs / 'learner_node.log').read_text()
+    _check_recording(tmp_path / 'runs' / 'task_b_mappo_ocm_s0' / 'demo.mcap', out)
 
 
 def _check_recording(path, out) -> None:
-    """The demo's MCAP file holds every step of its episodes: result, scene and reward,
-    in order (goals too once the learner reports its steps), and decodes with Foxglove's
-    ROS 2 library."""
+    """The demo's MCAP file holds every step of its episodes: the goal, the result with
+    its scene, and the learner's step report with the reward node's reward; it decodes
+    with Foxglove's ROS 2 library."""
+    import json
+
     from mcap_ros2.reader import read_ros2_messages
 
     assert f'recording (open in Foxglove) {path}' in out
     messages = list(read_ros2_messages(str(path)))
     topics = [m.channel.topic for m in messages]
+    assert topics[0] == '/ocm/scene'
     results = [m.ros_msg for m in messages if m.channel.topic == '/ocm/execute_skill/result']
-    steps = re.findall(r'step\s+(\d+)', out)
-    assert results and topics[0] == '/ocm/scene'
-    assert len(results) >= len(steps)  # repeated steps are printed once
+    goals = [m.ros_msg for m in messages if m.channel.topic == '/ocm/execute_skill/goal']
+    steps = [json.loads(m.ros_msg.data) for m in messages
+             if m.channel.topic == '/ocm/learner/steps']
+    episodes = [json.loads(m.ros_msg.data) for m in messages
+                if m.channel.topic == '/ocm/learner/episodes']
+    printed = re.findall(r'step\s+(\d+)', out)
+    # One goal and one result per step (repeated steps are printed once).
+    assert len(results) == len(goals) == len(steps) >= len(printed) > 0
+    assert [(g.skill, g.object_id) for g in goals] == [(s['skill'], s['object_id'])
+                                                        for s in steps]
+    assert [r.success for r in results] == [s['outcome'] == 'SUCCESS' for s in steps]
+    assert sum(s['success'] for s in steps) == sum(e.get('success', False) for e in episodes
+                                                   if not e.get('summary'))
     for i, topic in enumerate(topics):
         if topic == '/ocm/execute_skill/result':
-            assert topics[i + 1:i + 3] == ['/ocm/scene', '/ocm/compute_reward/response']
-    rewards = [m.ros_msg for m in messages if m.channel.topic == '/ocm/compute_reward/response']
-    assert len(rewards) == len(results) and any(r.task_complete for r in rewards)
-    # Task a: the arm's TCP ends over the blue cube in a successful result.
-    assert any(r.success for r in results)
+            assert topics[i + 1] == '/ocm/scene'
+
 
 
 def test_demo_keeps_the_node_logs_in_its_run_folder(ros_env, tmp_path):

@@ -475,17 +475,17 @@ def print_deploy_report(report: dict, out=print) -> None:
 
 class SkillResultTap:
     """Watches the skill server's ExecuteSkill goals from outside (the learner node sends
-    them): each finished goal's result (from the action's get_result service, asked as
-    soon as the goal shows in the status topic) and the reward node's value for its scene.
+    them): each finished goal's result, from the action's get_result service, asked as
+    soon as the goal shows in the status topic.
 
-    ``pop()`` gives ``(result, reward response)`` pairs in goal order, for printing and
-    for the MCAP recording. Goals themselves cross no topic, so the skill names printed
-    come from the learner's step reports when it publishes them (``ocm/learner/steps``).
+    ``pop()`` gives the results in goal order, for the MCAP recording. It never calls the
+    reward node: a ComputeReward of an earlier episode's scene would move the reward
+    node's anchor under the learner. Rewards come from the learner's step reports.
     """
 
     def __init__(self, session, namespace: str = '/ocm') -> None:
         from action_msgs.msg import GoalStatusArray
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.qos import qos_profile_action_status_default
 
         from ocm_interfaces.action import ExecuteSkill
 
@@ -496,12 +496,10 @@ class SkillResultTap:
         self.client = session.node.create_client(
             ExecuteSkill.Impl.GetResultService, f'{namespace}/execute_skill/_action/get_result',
             callback_group=session.callback_group)
-        # rclpy's action status profile: reliable, transient local.
-        status_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        # The status topic's own profile, as rclpy's action clients subscribe to it.
         session.node.create_subscription(
             GoalStatusArray, f'{namespace}/execute_skill/_action/status', self._on_status,
-            status_qos, callback_group=session.callback_group)
+            qos_profile_action_status_default, callback_group=session.callback_group)
 
     def _on_status(self, msg) -> None:
         from ocm_interfaces.action import ExecuteSkill
@@ -518,8 +516,8 @@ class SkillResultTap:
             future.add_done_callback(
                 lambda f, stamp=stamp: self.results.put((stamp, f.result())))
 
-    def pop(self, skills) -> list[tuple]:
-        """Finished goals as ``(stamp_ns, result, reward response or None)``."""
+    def pop(self) -> list:
+        """Finished goals' results, oldest goal first."""
         ready = []
         while True:
             try:
@@ -528,27 +526,18 @@ class SkillResultTap:
                 break
             if response is None or response.status == 0:  # unknown: retention passed
                 continue
-            result = response.result
-            try:
-                scored = skills.compute_reward(result.scene)
-            except RuntimeError:
-                scored = None
-            ready.append((stamp, result, scored))
-        return sorted(ready, key=lambda item: item[0])
+            ready.append((stamp, response.result))
+        return [result for _stamp, result in sorted(ready, key=lambda item: item[0])]
 
 
-def format_step(number: int, result, scored, step: dict | None = None) -> str:
-    """``step  1  pick     yellow_cube      ok      3.97 s sim  reward   -0.529``."""
-    from ocm_core.markov import Outcome
-
-    outcome = 'ok' if result.success else Outcome(result.error_code).name
-    held = result.scene.held_object_id
-    what = (f'{step["skill"]:8s} {step["object_id"]:16s} ' if step else
-            f'holding {held or "nothing":16s} ')
-    reward = '   (no reward)' if scored is None or not scored.success else \
-        f'reward {scored.reward:+8.3f}'
-    done = '  task complete' if scored is not None and scored.task_complete else ''
-    return f'  step {number:2d}  {what}{outcome:18s} {result.duration_s:5.2f} s  {reward}{done}'
+def format_step(number: int, step: dict) -> str:
+    """``step  1  pick     yellow_cube      ok      3.97 s  reward   -0.529`` from one of
+    the learner's step reports (``ocm/learner/steps``)."""
+    outcome = 'ok' if step.get('outcome') == 'SUCCESS' else str(step.get('outcome', '?'))
+    done = '  task complete' if step.get('success') else ''
+    return (f'  step {number:2d}  {step.get("skill", "?"):8s} {step.get("object_id", ""):16s} '
+            f'{outcome:18s} {float(step.get("duration_s", 0.0)):5.2f} s  reward '
+            f'{float(step.get("reward", 0.0)):+8.3f}{done}')
 
 
 # -- commands ---------------------------------------------------------------------------
@@ -660,24 +649,26 @@ def _idle(config: GraphConfig) -> int:
 
 class DemoDeployment:
     """The demo's view of the deployment: prints every skill call (outcome, time, reward)
-    and every episode, records scenes, goals, results and rewards to MCAP."""
+    and every episode from the learner node's step and episode reports, and records the
+    episodes' scenes, goals, results and rewards to MCAP.
+
+    Printing and recording take the learner's reports as they are: nothing is paired by
+    arrival order, and the demo never calls the reward node itself (see SkillResultTap).
+    """
 
     def __init__(self, recorder, first_seed: int) -> None:
         self.recorder = recorder
         self.first_seed = first_seed
         self.tap = None
-        self.skills = None
         self.steps_queue: queue.Queue = queue.Queue()
-        self.step_number = 0
-        self.pending_results: list = []
-        self.pending_steps: list[dict] = []
+        self.scene_queue: queue.Queue = queue.Queue()
         self.pending_reports: list[dict] = []
+        self.steps_printed: dict[int, int] = {}  # episode seed -> steps printed
+        self.current_seed: int | None = None
         self.last_line, self.repeats = '', 0
-        self.episode_number = 0
         self.resets_recorded: set = set()
         self.episodes: dict[int, dict] = {}
         self.summary: dict | None = None
-        self.last_episode_seen = None
 
     def _print_step(self, line: str) -> None:
         """Print a step line; the same line again (but its number) is counted instead."""
@@ -698,73 +689,60 @@ class DemoDeployment:
         from std_msgs.msg import String
 
         from ocm_interfaces.msg import SceneState
-        from ocm_ros.client import SkillClient
         from ocm_ros.qos import EPISODE_REPORT_QOS, LATCHED_STATE_QOS
 
-        self.skills = SkillClient(session, processes=graph.processes, timeout_s=10.0)
         self.tap = SkillResultTap(session)
-        self.scene_queue: queue.Queue = queue.Queue()
         session.node.create_subscription(SceneState, '/ocm/scene', self.scene_queue.put,
                                          LATCHED_STATE_QOS,
                                          callback_group=session.callback_group)
-        # Per-step reports of the learner node, when it publishes them.
-        session.node.create_subscription(
-            String, '/ocm/learner/steps', lambda m: self.steps_queue.put(json.loads(m.data)),
-            EPISODE_REPORT_QOS, callback_group=session.callback_group)
+        session.node.create_subscription(String, '/ocm/learner/steps', self.steps_queue.put,
+                                         EPISODE_REPORT_QOS,
+                                         callback_group=session.callback_group)
 
     def on_tick(self, graph, session, reports: list[dict], final: bool = False) -> None:
         """Print and record what happened since the last tick; ``final``: flush all."""
+        from ocm_interfaces.action import ExecuteSkill
+
         while not self.scene_queue.empty():
             scene = self.scene_queue.get_nowait()
             key = (scene.world_id, scene.episode)
             if key not in self.resets_recorded:  # a reset: the episode's first scene
                 self.resets_recorded.add(key)
                 self.recorder.write('/ocm/scene', scene)
-        self.pending_results.extend(self.tap.pop(self.skills))
+        for result in self.tap.pop():
+            self.recorder.write('/ocm/execute_skill/result', result)
+            self.recorder.write('/ocm/scene', result.scene)
         while not self.steps_queue.empty():
-            self.pending_steps.append(self.steps_queue.get_nowait())
-        # With the learner's step reports, each result waits for its report (the learner
-        # publishes it after the result): results and reports pair up in order.
-        steps_live = session.node.count_publishers('/ocm/learner/steps') > 0
-        while self.pending_results and (self.pending_steps or not steps_live or final):
-            self._show_result(*self.pending_results.pop(0)[1:],
-                              self.pending_steps.pop(0) if self.pending_steps else None)
+            msg = self.steps_queue.get_nowait()
+            step = json.loads(msg.data)
+            self.recorder.write('/ocm/execute_skill/goal', ExecuteSkill.Goal(
+                skill=str(step.get('skill', '')), object_id=str(step.get('object_id', ''))))
+            self.recorder.write('/ocm/learner/steps', msg)  # the reward node's reward
+            self._show_step(step)
         self.pending_reports.extend(reports)
         while self.pending_reports and (final or self._episode_shown(self.pending_reports[0])):
             self._show_report(self.pending_reports.pop(0))
 
+    def _show_step(self, step: dict) -> None:
+        seed = int(step.get('seed', -1))
+        if seed != self.current_seed:
+            self.current_seed = seed
+            self._flush_repeats()
+            print(f' episode {seed - self.first_seed + 1} (world seed {seed})', flush=True)
+        self.steps_printed[seed] = self.steps_printed.get(seed, 0) + 1
+        self._print_step(format_step(self.steps_printed[seed], step))
+
     def _episode_shown(self, report: dict) -> bool:
         """Every step of the report's episode has been printed."""
-        episode = episode_number(report)
-        if episode is None or report.get('summary'):
-            return not self.pending_results
-        return (self.episode_number > episode or (self.episode_number == episode
-                                                  and self.step_number >= report['steps']))
-
-    def _show_result(self, result, scored, step: dict | None) -> None:
-        from ocm_interfaces.action import ExecuteSkill
-
-        if step is not None:
-            self.recorder.write('/ocm/execute_skill/goal', ExecuteSkill.Goal(
-                skill=str(step.get('skill', '')), object_id=str(step.get('object_id', ''))))
-        # A result's scene names its episode: the world and its reset counter.
-        key = (result.scene.world_id, result.scene.episode)
-        if key != self.last_episode_seen:
-            self.last_episode_seen = key
-            self.step_number = 0
-            self.episode_number += 1
-            self._flush_repeats()
-            print(f' episode {self.episode_number} (world seed '
-                  f'{self.first_seed + self.episode_number - 1})', flush=True)
-        self.step_number += 1
-        self._print_step(format_step(self.step_number, result, scored, step))
-        self.recorder.write('/ocm/execute_skill/result', result)
-        self.recorder.write('/ocm/scene', result.scene)
-        if scored is not None:
-            self.recorder.write('/ocm/compute_reward/response', scored)
+        if report.get('summary') or 'seed' not in report:
+            return True
+        return self.steps_printed.get(int(report['seed']), 0) >= int(report.get('steps', 0))
 
     def _show_report(self, report: dict) -> None:
+        from std_msgs.msg import String
+
         self._flush_repeats()
+        self.recorder.write('/ocm/learner/episodes', String(data=json.dumps(report)))
         episode = episode_number(report)
         if report.get('summary') or episode is None:
             print_deploy_report(report, lambda text: print(text, flush=True))
@@ -775,6 +753,9 @@ class DemoDeployment:
             self.summary = report
         elif episode is not None:
             self.episodes[episode] = report
+        if report.get('lost') and 'seed' in report:  # the episode runs again, from step 1
+            self.steps_printed[int(report['seed'])] = 0
+            self.current_seed = None
 
 
 def _demo_main(argv: list[str]) -> int:

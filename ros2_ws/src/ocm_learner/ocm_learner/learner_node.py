@@ -20,7 +20,8 @@ Modes (parameter ``mode``):
 Episode reports: ``ocm/learner/episodes`` (std_msgs/String, one JSON object per finished
 episode: mode, episode, seed, reward, success, steps; deploy ends with a summary object),
 ``ocm/learner/steps`` (one JSON object per step: mode, episode, seed, step, skill,
-object_id, outcome, message, reward, success), and the log.
+object_id, outcome, message, duration_s (robot time), reward (the reward node's, with the
+penalty), success), and the log.
 
 Episode seeds: the skill server places a scene only from a ResetWorld seed, so every
 episode is reset with one: the first with the sub-env's seed, each next one with the
@@ -164,6 +165,7 @@ class EpisodeSeededEnv(ManipulationEnv):
                           'step': int(info['step']), 'skill': skill,
                           'object_id': object_id or '', 'outcome': info['outcome_name'],
                           'message': clip_text(info.get('message', '')),
+                          'duration_s': float(info.get('sim_time', 0.0)),
                           'reward': float(reward), 'success': bool(info['success'])})
         if (terminated or truncated) and self.on_episode is not None:
             self.episodes_done += 1
