@@ -197,7 +197,20 @@ def _spin_node(make_node, name: str, args) -> None:
         # and fail with a traceback if a SIGTERM had shut the context down meanwhile.
         executor = SingleThreadedExecutor()
         node = make_node()
-        rclpy.spin(node, executor)
+        executor.add_node(node)
+        # After the start-up, an exception is a failed callback (one bad message), not a
+        # bad parameter: log it and keep serving, as run_node does.
+        while executor.context.ok():
+            try:
+                executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+            except ExternalShutdownException:
+                break
+            except Exception as err:  # noqa: BLE001 - one failed callback ends no node
+                if not executor.context.ok():
+                    break
+                node.get_logger().error(loggable(
+                    f'a callback raised {type(err).__name__}: {clip_text(err, 200)}\n'
+                    f'{traceback.format_exc(limit=8)[-4000:]}'))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as err:  # noqa: BLE001 - sorted below; anything else is re-raised
