@@ -8,7 +8,8 @@ It starts the same nodes with the same parameters as ``./ocm graph``: both build
 one table, `ocm_bringup.graph.graph_nodes`. What ``./ocm graph`` adds and this file does
 not: waiting for the first scene, the progress bar, and the supervisor's bounded
 restarts with backoff (here ``respawn`` restarts a node that dies, with a fixed delay,
-and the node that finishes, the learner, ends the launch).
+and the learner's exit, whether it finished or crashed, ends the launch: launch cannot
+tell the two apart, so a killed learner is not restarted here as ``./ocm graph`` does).
 
 Untested on the development machines: they have no ``ros2 launch`` (pip wheels only);
 tests/ros/test_graph_runner.py only compiles this file and checks its table.
@@ -21,9 +22,14 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from ocm_bringup.graph import GRAPH_ARGUMENTS, graph_config_from_strings, graph_nodes
+from ocm_bringup.supervisor import RestartPolicy
 
-#: Seconds before ``respawn`` starts a node that died again.
-RESPAWN_DELAY_S = 2.0
+#: Seconds before ``respawn`` starts a node that died again: the supervisor's first delay,
+#: which outlasts the DDS participant lease of ocm's Fast DDS profile (2 s), so the dead
+#: node has left the graph before its successor joins under the same names. With Fast
+#: DDS's default lease (20 s) use the profile (FASTRTPS_DEFAULT_PROFILES_FILE) or a
+#: longer delay, or clients of the dead node wait out their whole timeout.
+RESPAWN_DELAY_S = RestartPolicy().backoff_initial_s
 
 
 def _nodes(context):

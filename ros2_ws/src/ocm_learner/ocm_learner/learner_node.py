@@ -592,6 +592,7 @@ class LearnerNode(Node):
         torch.manual_seed(self.config.seed)
         rewards, successes = [], []
         k = 0
+        reruns = 0  # of episode k: a seed that loses a step every time fails the run
         while k < episodes and not self.stop_requested.is_set():
             seed = self.config.seed + k
             try:
@@ -608,8 +609,13 @@ class LearnerNode(Node):
                 self.report({'episode': None, 'seed': seed, 'reward': total,
                              'success': False, 'steps': int(info['step']),
                              'truncated': True, 'lost': info[STEP_LOST_KEY]})
+                reruns += 1
+                if reruns > self.config.max_lost_in_a_row:
+                    raise RuntimeError(f'episode seed {seed} lost a step {reruns} times in a '
+                                       f'row: {info[STEP_LOST_KEY]}')
                 continue
             k += 1
+            reruns = 0
             rewards.append(total)
             successes.append(bool(info['success']))
             self.report({'episode': k, 'seed': seed, 'reward': total,
@@ -645,6 +651,7 @@ def main(args=None) -> None:
     executor = None
     spinner = None
     code = 0
+    working = False
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = LearnerNode()
@@ -662,17 +669,20 @@ def main(args=None) -> None:
         executor.add_node(node)
         spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
         spinner.start()
+        working = True
         code = node.run()
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except Exception as err:  # noqa: BLE001 - sorted below
         from ocm_learner.train import ConfigError
 
-        if node is None or isinstance(err, (ValueError, FileNotFoundError,
-                                            ParameterException, ConfigError)):
+        # Exit code 2 (the supervisor never restarts it) only for what the start refused:
+        # an error of the work itself (e.g. an odd scene) is a failure (1).
+        if not working and (node is None or isinstance(
+                err, (ValueError, FileNotFoundError, ParameterException, ConfigError))):
             print(f'learner_node: {clip_text(err, 2000)}', file=sys.stderr)
             code = 2
-        elif isinstance(err, RuntimeError):  # RosCallError, WorldChangedError, a reward
+        elif working:  # RosCallError, WorldChangedError, a reward, an odd scene
             node.get_logger().error(f'the graph failed: {clip_text(err, 2000)}')
             code = 1
         else:

@@ -23,6 +23,7 @@ import time
 from typing import Any, Callable, Mapping
 import uuid
 
+from action_msgs.msg import GoalStatus
 import rclpy
 from rclpy.action import ActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -448,10 +449,15 @@ class SkillClient:
         """
         action = self._types['ExecuteSkill']
         goal = action.Goal(skill=skill, object_id=object_id, timeout_s=float(timeout_s))
-        _status, result = self.session.send_goal(
+        status, result = self.session.send_goal(
             action, f'{self.ns}/execute_skill', goal, timeout_s=self.timeout_s,
             feedback=feedback, process_alive=self._alive('skill_server'),
             via_services=self.goals_via_services)
+        if status == GoalStatus.STATUS_UNKNOWN:
+            # The server does not know the goal (it restarted, or its result expired):
+            # the result is rclpy's empty default, not an answer.
+            raise RosCallError(f"result of '{self.ns}/execute_skill': the server does not "
+                               'know the goal (restarted, or its result expired)')
         return result
 
     def run_skill(self, skill: str, object_id: str = '', timeout_s: float = 0.0) -> Any:
