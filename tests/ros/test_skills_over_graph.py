@@ -368,3 +368,35 @@ def test_ros_arm_without_a_sim_fails_fast_with_a_reason(ros_domain):
     finally:
         arm.close()
         context.try_shutdown()
+
+
+def test_after_a_silent_sim_no_skill_runs_on_the_old_scene_until_a_reset(graph, ros_session):
+    """Regression (review of issue 10): a sim node that falls silent mid-skill (SIGSTOP:
+    alive, but no arm state for longer than sim_timeout_s) gives INTERNAL_ERROR. The skill
+    server used to keep its old scene and lockstep count, so the next skill planned on a
+    stale scene and took an arm state from before its own command; now every skill is
+    refused until a reset, and after the reset skills run again."""
+    import os
+
+    from ocm_core.markov import Outcome
+    from ocm_core.task import load_task
+
+    _start_sim, processes, _scenes = graph
+    task = load_task(TASK)
+    skills = SkillClient(ros_session, timeout_s=120.0)
+    assert skills.reset_world(5).success
+    pick = Goal(ros_session, 'pick', task.object_ids[1])
+    assert wait_until(lambda: pick.feedback, 30.0)
+    sim_pid = processes['sim'].popen.pid
+    os.kill(sim_pid, signal.SIGSTOP)
+    try:
+        result = pick.result(60.0)
+    finally:
+        os.kill(sim_pid, signal.SIGCONT)
+    assert result.error_code == Outcome.INTERNAL_ERROR, result.error_msg
+    later = skills.run_skill('arm_init', '')
+    assert later.error_code == Outcome.INTERNAL_ERROR, later.error_msg
+    assert 'reset' in later.error_msg
+    assert wait_until(lambda: skills.reset_world(6).success, 30.0, period_s=1.0)
+    again = skills.run_skill('arm_init', '')
+    assert again.success, again.error_msg

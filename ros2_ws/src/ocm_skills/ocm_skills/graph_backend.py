@@ -195,7 +195,11 @@ class GraphBackend:
             result = self.executor.execute(skill, oid, self.scene, cancel=cancel,
                                            time_budget=time_budget or None, feedback=feedback)
         except (ArmConnectionError, ArmCommandError) as err:
-            # The world is unknown now: no scene to read; the next reset says more.
+            # The world is unknown now: forget the scene and the lockstep count, so that
+            # no later skill plans on the old scene or takes an arm state from before
+            # its command; only a reset (which re-reads both) serves skills again.
+            self.scene = self.scene_msg = None
+            self.arm.forget_state()
             return SkillResult(skill, oid, Outcome.INTERNAL_ERROR,
                                f'{skill}: arm interface failed: {err}', 0.0,
                                time.perf_counter() - wall0)

@@ -291,6 +291,12 @@ class RosArm(ArmInterface):
         self._sync('reset_world', new_world=True)
         return response
 
+    def forget_state(self) -> None:
+        """After a failed command the world is unknown: drop the lockstep state, so that
+        every command until the next `reset_world` fails with a clear message."""
+        self.state = None
+        self._expected = None
+
     @property
     def world_key(self) -> tuple | None:
         """(world_id, episode, commands_done) of the lockstep state, None before a reset."""
@@ -435,12 +441,15 @@ class RosArm(ArmInterface):
             if newest is not None and newest.world_id != world_id:
                 why = f'the sim node restarted (world {clip_text(newest.world_id)})'
             if why and not done.is_set():
+                # Ask the sim to stop the motion too: a sim that is only slow would
+                # otherwise finish a trajectory nobody counts (commands_done one ahead).
+                handle.cancel_goal_async()
                 result_future.cancel()
                 raise ArmConnectionError(f'the sim node stopped answering during a '
                                          f'trajectory: {why}')
             if self._closed:
+                handle.cancel_goal_async()
                 raise ArmConnectionError('the arm interface was closed during a trajectory')
-            # interrupt(): the owner's cancel flag stops the goal; its result still comes.
         response = result_future.result()
         if response is None:
             raise ArmConnectionError('the trajectory result was lost')
