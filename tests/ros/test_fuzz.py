@@ -274,6 +274,8 @@ def describe(msg) -> str:
             shown = repr(value) if len(value) <= 40 else f'{value[:20]!r}...({len(value)} chars)'
         elif hasattr(value, 'objects'):
             shown = f'<scene: {len(value.objects)} objects>'
+        elif hasattr(value, '__len__') and len(value) > 12:  # arrays (test_fuzz_graph)
+            shown = f'<{len(value)} items: {repr(list(value[:3]))[:80]}...>'
         else:
             shown = repr(value)
         parts.append(f'{name}={shown}')
@@ -316,9 +318,10 @@ def _check_answer(stream: Stream, request, response) -> None:
                        f'({response.error_msg[:120]!r}...) for {describe(request)}')
 
 
-def _run_stream(stream: Stream, make_request, call, process) -> None:
+def _run_stream(stream: Stream, make_request, call, process,
+                requests: int | None = None) -> None:
     unanswered_in_a_row = 0
-    for _ in range(REQUESTS_PER_INTERFACE):
+    for _ in range(REQUESTS_PER_INTERFACE if requests is None else requests):
         if not process.alive():
             stream.counts['not_sent_node_dead'] += 1
             continue

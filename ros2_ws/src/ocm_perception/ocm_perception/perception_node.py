@@ -21,12 +21,12 @@ The logic is `ocm_perception.detections.SceneTracker`; this node only moves mess
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 import time
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.time import Time
 
 from ocm_core.fields import doc_field
 from ocm_core.frames import BASE_FRAME, CAMERA_FRAME, kinect_in_base
@@ -82,6 +82,26 @@ class PerceptionNodeConfig:
 
 def _stamp_s(stamp) -> float:
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+#: Largest stamp a builtin_interfaces/Time holds (sec is an int32).
+MAX_STAMP_S = float(2**31 - 1)
+
+
+def _stamp_msg(seconds: float):
+    """builtin_interfaces/Time of ``seconds``, clamped to [0, MAX_STAMP_S].
+
+    The input stamps are anybody's: sec is an int32 (negative ones exist) and nanosec may
+    exceed 1e9. rclpy's Time refused negative nanoseconds with a ValueError that escaped
+    the callback and ended the node (issue 10, test_fuzz_graph); a sec beyond the int32
+    range wrapped to a negative stamp when the scene was serialised.
+    """
+    from builtin_interfaces.msg import Time as TimeMsg
+
+    if not math.isfinite(seconds):
+        seconds = 0.0
+    nanoseconds = int(round(min(max(seconds, 0.0), MAX_STAMP_S) * 1e9))
+    return TimeMsg(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
 class PerceptionNode(Node):
@@ -155,7 +175,7 @@ class PerceptionNode(Node):
         self._report(status)
         if perception is None:
             return
-        stamp = Time(nanoseconds=int(round(perception.stamp_s * 1e9))).to_msg()
+        stamp = _stamp_msg(perception.stamp_s)
         msg = scene_to_msg(perception.scene, self._shapes, self._colors, BASE_FRAME, stamp,
                            perception.episode, perception.world_id,
                            commands_done=perception.commands_done)
