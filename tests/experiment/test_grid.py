@@ -43,3 +43,36 @@ def test_paper_constants():
         o, li = grid.PAPER_TABLE1[(task, 'mappo', 'ocm')][0], grid.PAPER_TABLE1[(task, 'mappo',
                                                                             'linear')][0]
         assert 100 * (li - o) / li == pytest.approx(pct, abs=0.01)
+
+
+def test_ocppo_improvement_rows_beside_unchanged_paper_rows():
+    paper = grid.build_grid()
+    specs = grid.build_grid(improvements=True)
+    # the paper rows are the same runs, with or without the improvement rows
+    assert [s for s in specs if s.group == 'paper'] == paper
+    rows = [s for s in specs if s.algo == 'ocppo']
+    assert sorted({s.method for s in rows}) == [f'{t}/ocppo-ocm' for t in 'abcd']
+    assert all(s.group == 'improvement' and not s.variant and not s.overrides for s in rows)
+    assert len(rows) == 4 * grid.PAPER_RUNS
+    # the default learner's own budget: 1,000 episodes per target member besides the
+    # reference (ocm_core.task.default_episodes, as `ocm train --algo ocppo`)
+    from ocm_core.task import default_episodes
+    eps = {s.method: s.episodes for s in rows}
+    assert eps == {f'{t}/ocppo-ocm': default_episodes(t) for t in 'abcd'}
+    assert (eps['b/ocppo-ocm'], eps['c/ocppo-ocm'], eps['d/ocppo-ocm']) == (1000, 5000, 3000)
+    assert grid.paper_value('c/ocppo-ocm') is None
+    assert not [s for s in grid.build_grid(peers=True) if s.algo == 'ocppo']
+
+
+def test_peers_get_the_default_learners_budget_and_overrides():
+    specs = grid.build_grid(tasks=['b', 'd'], seeds=1, peers=True, improvements=True,
+                            only=['*/ocppo-ocm', '*/sb3_*-ocm'], peer_overrides={'n_steps': 256})
+    eps = {s.method: s.episodes for s in specs}
+    assert eps == {'b/ocppo-ocm': 1000, 'd/ocppo-ocm': 3000, 'b/sb3_ppo-ocm': 1000,
+                   'b/sb3_maskppo-ocm': 1000, 'd/sb3_ppo-ocm': 3000,
+                   'd/sb3_maskppo-ocm': 3000}
+    assert all(s.overrides_dict == {'n_steps': 256} for s in specs if s.group == 'peer')
+    assert all(not s.overrides for s in specs if s.group != 'peer')
+    half = grid.build_grid(tasks=['d'], seeds=1, budget_scale=0.5, improvements=True,
+                           only=['d/ocppo-ocm', 'd/mappo-ocm'])
+    assert {s.method: s.episodes for s in half} == {'d/mappo-ocm': 5000, 'd/ocppo-ocm': 1500}

@@ -79,3 +79,16 @@ def test_read_metrics_csv_sorted_and_dedup(tmp_path):
     assert cols['episode'].tolist() == [1, 2]
     assert cols['episode_reward'].tolist() == [-2.0, -1.0]
     assert cols['success'].tolist() == [0.0, 1.0]
+
+
+def test_greedy_episodes_to_target_and_evals_csv(tmp_path):
+    from ocm_experiment.metrics import greedy_episodes_to, read_evals_csv
+    p = tmp_path / 'evals.csv'
+    p.write_text('episode,global_step,greedy_success\n25,80,0.5\n50,150,0.95\n75,200,1.0\n')
+    episodes, success = read_evals_csv(p)
+    assert episodes.tolist() == [25, 50, 75] and success.tolist() == [0.5, 0.95, 1.0]
+    assert greedy_episodes_to(episodes, success) == 50
+    assert greedy_episodes_to(episodes, success, target=0.99) == 75
+    assert greedy_episodes_to(episodes, [0.1, 0.9, 0.94]) is None
+    e, s = read_evals_csv(tmp_path / 'missing.csv')
+    assert e.size == 0 and greedy_episodes_to(e, s) is None

@@ -91,3 +91,32 @@ def test_peer_stop_and_resume(tmp_path):
     peers.train_peer(cfg, tmp_path)
     eps = [int(r['episode']) for r in _rows(tmp_path / 'metrics.csv')]
     assert eps == list(range(1, 151)) and (tmp_path / 'DONE').exists()
+
+
+@pytest.mark.timeout(300)
+def test_peer_greedy_evaluations_during_training(tmp_path):
+    pytest.importorskip('ocm_learner.envs')
+    cfg = peers.PeerConfig(algo='sb3_maskppo', task='b', reward='ocm', seed=0, episodes=30,
+                           eval_interval=10, eval_episodes=4, n_steps=64)
+    peers.train_peer(cfg, tmp_path)
+    rows = _rows(tmp_path / 'evals.csv')
+    assert [int(r['episode']) for r in rows] == [10, 20, 30]
+    assert all(0.0 <= float(r['greedy_success']) <= 1.0 for r in rows)
+    import yaml
+    assert yaml.safe_load((tmp_path / 'config.yaml').read_text())['n_steps'] == 64
+
+
+@pytest.mark.timeout(300)
+def test_greedy_evaluator_matches_one_by_one_evaluation(tmp_path):
+    pytest.importorskip('ocm_learner.envs')
+    cfg = peers.PeerConfig(algo='sb3_maskppo', task='b', reward='ocm', seed=1, episodes=5,
+                           n_steps=64)
+    peers.train_peer(cfg, tmp_path)
+    from sb3_contrib import MaskablePPO
+    model = MaskablePPO.load(tmp_path / 'checkpoints' / 'final.zip', device='cpu')
+    ev = peers.GreedyEvaluator('b', 'ocm', masked=True, episodes=6, seed=40)
+    batched = ev.success(model)
+    assert ev.success(model) == batched  # seeded: the same episodes every time
+    ev.close()
+    single = peers.evaluate_peer(cfg, tmp_path, episodes=6, seed=40)['success_rate']
+    assert batched == single

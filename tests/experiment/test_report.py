@@ -57,3 +57,49 @@ def test_degenerate_policy_warning():
     assert '| 1.0 ± 0.0 |' in md
     runs[0].metrics['success_rate'] = 0.5
     assert 'degenerate' not in report.table_markdown(report.summarise(runs))
+
+
+def _greedy_run(task, algo, seed, episodes, to_target, best=1.0):
+    spec = RunSpec(task, algo, 'ocm', seed, episodes)
+    m = dict(_run('mappo', 'ocm', 0, episodes, 5, 6).metrics,
+             greedy_to_target=to_target, greedy_best=best)
+    return report.RunResult(spec, m, np.zeros(episodes))
+
+
+def test_ocppo_rows_apart_and_peer_ratios():
+    runs = [_run('mappo', 'ocm', s, 30, 10, 12) for s in range(2)]
+    runs[0].spec = runs[1].spec = RunSpec('b', 'mappo', 'ocm', 0, 30)
+    runs[1].spec = RunSpec('b', 'mappo', 'ocm', 1, 30)
+    runs += [_greedy_run('b', 'ocppo', s, 1000, v) for s, v in enumerate((50, 75, 100))]
+    runs += [_greedy_run('b', 'sb3_maskppo', s, 1000, v, 0.97) for s, v in
+             enumerate((200, 300, None))]
+    runs += [_greedy_run('b', 'sb3_ppo', s, 1000, None, 0.4) for s in range(3)]
+    runs += [_greedy_run('d', 'ocppo', s, 3000, None, 0.9) for s in range(3)]
+    runs += [_greedy_run('d', 'sb3_ppo', s, 3000, 400) for s in range(3)]
+    summaries = report.summarise(runs)
+    assert summaries['b/ocppo-ocm'].group == 'improvement'
+    md = report.table_markdown(summaries)
+    paper = md.index('## Paper setting')
+    learner = md.index('## Improvement rows: the default learner ocppo')
+    peer = md.index('## Peers')
+    assert paper < learner < peer and '## Our improvements' not in md
+    assert md[learner:peer].count('| b | ocppo |') == 1 and '| b | ocppo |' not in md[:learner]
+    assert '| b | `b/ocppo-ocm` | 1000 | 3 | 50, 75, 100 | 75 | 3/3 |' in md
+    assert '| b | `b/sb3_maskppo-ocm` | 1000 | 3 | 200, 300, - | 300 | 2/3 |' in md
+    ratios = {(r['learner'], r['peer']): r for r in report.peer_ratios(summaries)}
+    assert set(ratios) == {('b/ocppo-ocm', 'b/sb3_maskppo-ocm'), ('b/ocppo-ocm', 'b/sb3_ppo-ocm'),
+                           ('d/ocppo-ocm', 'd/sb3_ppo-ocm')}
+    mask = ratios[('b/ocppo-ocm', 'b/sb3_maskppo-ocm')]
+    assert mask['ratio'] == 0.25 and mask['bar'] == 'met'
+    # a peer that never reached 95%: the ratio is only bounded by the budget
+    ppo = ratios[('b/ocppo-ocm', 'b/sb3_ppo-ocm')]
+    assert ppo['ratio_cell'] == '< 0.07' and ppo['peer_cell'] == '> 1000' and ppo['bar'] == 'met'
+    assert ratios[('d/ocppo-ocm', 'd/sb3_ppo-ocm')]['bar'] == 'not met'
+    assert '| b | `b/ocppo-ocm` | `b/sb3_maskppo-ocm` | 75 | 300 | 0.25 | met |' in md
+
+
+def test_greedy_progress_reads_evals_csv(tmp_path):
+    assert report.greedy_progress(tmp_path) == {'greedy_to_target': None, 'greedy_best': None}
+    (tmp_path / 'evals.csv').write_text(
+        'episode,global_step,greedy_success\n25,90,0.40\n50,170,0.96\n75,230,0.93\n')
+    assert report.greedy_progress(tmp_path) == {'greedy_to_target': 50, 'greedy_best': 0.96}

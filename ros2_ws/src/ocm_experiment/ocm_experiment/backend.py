@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .grid import PEERS, RunSpec
+from .grid import GREEDY_EVAL_INTERVAL, PEERS, RunSpec
 
 
 def _one_thread() -> None:
@@ -31,8 +31,10 @@ def cores(spec: RunSpec) -> int:
 def _peer_config(spec: RunSpec):
     """PeerConfig of a peer spec."""
     from .peers import PeerConfig
+    ov = spec.overrides_dict
     return PeerConfig(algo=spec.algo, task=spec.task, reward=spec.reward, seed=spec.seed,
-                      episodes=spec.episodes)
+                      episodes=spec.episodes, n_steps=ov.get('n_steps'),
+                      eval_interval=int(ov.get('eval_interval', GREEDY_EVAL_INTERVAL)))
 
 
 def train(spec: RunSpec, run_dir: Path, progress: bool = False, should_stop=None) -> None:

@@ -36,8 +36,14 @@ def build_parser(prog: str = 'ocm experiment') -> argparse.ArgumentParser:
                    help='use this episode budget for every run (overrides --budget-scale)')
     p.add_argument('--peers', action='store_true',
                    help='add stable-baselines3 PPO and sb3-contrib MaskablePPO rows')
+    p.add_argument('--peer-n-steps', type=int, default=None,
+                   help="rollout length of the peers (default: the libraries' 2048)")
+    p.add_argument('--peer-eval-every', type=int, default=None,
+                   help='greedy evaluation of the peers every this many training episodes '
+                        f'(default: {grid.GREEDY_EVAL_INTERVAL}, as ocppo; 0 = never)')
     p.add_argument('--improvements', action='store_true',
-                   help='add our improvement rows (action masking, GAE, combined) for MAPPO+OCM')
+                   help='add our improvement rows: MAPPO+OCM with masking, GAE, combined, '
+                        'tuned, and the default learner ocppo+OCM on every task')
     p.add_argument('--workers', type=int, default=None,
                    help=f'core budget (default: min(2, os.cpu_count()) = {core_budget()})')
     p.add_argument('--eval-episodes', type=int, default=EVAL_EPISODES,
@@ -58,6 +64,16 @@ def _split(s: str) -> list[str]:
     return [x.strip() for x in s.split(',') if x.strip()]
 
 
+def _peer_overrides(args) -> dict | None:
+    """sb3 settings of the peer rows from ``--peer-n-steps`` / ``--peer-eval-every``."""
+    ov = {}
+    if args.peer_n_steps is not None:
+        ov['n_steps'] = args.peer_n_steps
+    if args.peer_eval_every is not None:
+        ov['eval_interval'] = args.peer_eval_every
+    return ov or None
+
+
 def experiment_main(argv: list[str] | None = None) -> int:
     """Run the experiment; returns 0 (all runs complete), 1 (failures) or 130 (interrupted)."""
     args = build_parser().parse_args(argv)
@@ -66,7 +82,8 @@ def experiment_main(argv: list[str] | None = None) -> int:
     specs = grid.build_grid(
         tasks=_split(args.tasks), seeds=args.seeds, seed_base=args.seed_base,
         budget_scale=args.budget_scale, episodes=args.episodes, only=_split(args.only) or None,
-        peers=args.peers, improvements=args.improvements)
+        peers=args.peers, improvements=args.improvements,
+        peer_overrides=_peer_overrides(args))
     if not specs:
         print('no runs match the filters', file=sys.stderr)
         return 2

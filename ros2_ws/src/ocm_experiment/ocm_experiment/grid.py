@@ -2,7 +2,8 @@
 
 A run is one (task, algorithm, reward, variant, seed). Its *method key* (everything but the
 seed) names a table row: ``'<task>/<algo>-<reward>'`` for the paper's setting,
-``'<task>/<algo>-<reward>+<variant>'`` for an improvement row, and ``'<task>/sb3_ppo-<reward>'``
+``'<task>/<algo>-<reward>+<variant>'`` for a MAPPO improvement row, ``'<task>/ocppo-ocm'``
+for the default learner's improvement row (issue 12), and ``'<task>/sb3_ppo-<reward>'``
 / ``'<task>/sb3_maskppo-<reward>'`` for the stable-baselines3 peers.
 """
 
@@ -68,6 +69,15 @@ that our A3C, which updates every 10 steps, learns task a fastest (docs/experime
 IMPROVEMENT_ALGOS = ('mappo',)
 """Algorithms that get improvement rows."""
 
+LEARNER_ROWS = {'ocppo': ('ocm',)}
+"""New learners (not in the paper) -> rewards: one improvement row per task with the
+learner's own defaults (``ocm_learner.algos.config``), e.g. ``'c/ocppo-ocm'``. They are
+improvement rows, never paper rows; their budget is :func:`default_budget`."""
+
+GREEDY_EVAL_INTERVAL = 25
+"""Training episodes between greedy evaluations (``evals.csv``) of ocppo (its
+``eval_interval`` default) and of the peers; the resolution of "episodes to 95%"."""
+
 IMPROVEMENT_REWARDS = ('ocm',)
 """Rewards that get improvement rows (the paper's recommended OCM)."""
 
@@ -96,7 +106,7 @@ class RunSpec:
         """'paper', 'improvement' or 'peer'."""
         if self.algo in PEERS:
             return 'peer'
-        return 'improvement' if self.variant else 'paper'
+        return 'improvement' if self.variant or self.algo in LEARNER_ROWS else 'paper'
 
     @property
     def method(self) -> str:
@@ -115,13 +125,25 @@ class RunSpec:
         return dict(self.overrides)
 
 
-def budget(task: str, algo: str, scale: float = 1.0, episodes: int | None = None) -> int:
-    """Episodes for (task, algo): ``episodes`` if given, else the paper's budget x ``scale``.
+def default_budget(task: str) -> int:
+    """The default learner's budget of a task: ``ocm_core.task.default_episodes`` (1,000
+    episodes per target member besides the reference: a and b 1,000, c 5,000, d 3,000),
+    the budget ``ocm train --algo ocppo`` uses (``ocm_learner.train.default_episodes``)."""
+    from ocm_core.task import default_episodes
+    return int(default_episodes(task))
 
-    Peers and improvement rows use MAPPO's budget of the task.
+
+def budget(task: str, algo: str, scale: float = 1.0, episodes: int | None = None) -> int:
+    """Episodes for (task, algo): ``episodes`` if given, else the budget x ``scale``.
+
+    The paper's algorithms and their improvement rows (``algo='mappo'``) use the paper's
+    budget; the new learners (``LEARNER_ROWS``) and the peers, which are compared with
+    them, use :func:`default_budget`.
     """
     if episodes is not None:
         return max(1, int(episodes))
+    if algo in LEARNER_ROWS or algo in PEERS:
+        return max(1, int(round(default_budget(task) * scale)))
     per_task = PAPER_BUDGETS.get(task, {'mappo': 1000})
     base = per_task.get(algo, per_task['mappo'])
     return max(1, int(round(base * scale)))
@@ -137,17 +159,21 @@ def _matches(method: str, only: list[str] | None) -> bool:
 def build_grid(tasks=TASKS, seeds: int = PAPER_RUNS, seed_base: int = 0,
                budget_scale: float = 1.0, episodes: int | None = None,
                only: list[str] | None = None, peers: bool = False,
-               improvements: bool = False) -> list[RunSpec]:
+               improvements: bool = False,
+               peer_overrides: dict | None = None) -> list[RunSpec]:
     """All runs of the experiment, in a stable order (paper rows, improvements, peers).
 
-    ``only`` is a list of fnmatch patterns on the method key (``'a/*'``, ``'*-ocm'``,
-    ``'b/mappo-linear'``); a run is kept if any pattern matches.
+    ``improvements`` adds the MAPPO improvement rows and the new learners' rows
+    (``LEARNER_ROWS``). ``only`` is a list of fnmatch patterns on the method key
+    (``'a/*'``, ``'*-ocm'``, ``'b/mappo-linear'``); a run is kept if any pattern matches.
+    ``peer_overrides``: sb3 constructor settings of the peers (e.g. ``{'n_steps': 256}``);
+    none = the libraries' defaults.
     """
     specs: list[RunSpec] = []
     seed_list = range(seed_base, seed_base + seeds)
 
     def add(task, algo, reward, variant='', overrides=None):
-        method_eps = budget(task, algo if not variant else 'mappo', budget_scale, episodes)
+        method_eps = budget(task, 'mappo' if variant else algo, budget_scale, episodes)
         for s in seed_list:
             spec = RunSpec(task, algo, reward, s, method_eps, variant,
                            tuple(sorted((overrides or {}).items())))
@@ -166,11 +192,15 @@ def build_grid(tasks=TASKS, seeds: int = PAPER_RUNS, seed_base: int = 0,
                 for reward in IMPROVEMENT_REWARDS:
                     for name, ov in IMPROVEMENTS.items():
                         add(task, algo, reward, name, ov)
+        for task in tasks:
+            for algo, rewards in LEARNER_ROWS.items():
+                for reward in rewards:
+                    add(task, algo, reward)
     if peers:
         for task in tasks:
             for algo in PEERS:
                 for reward in REWARDS:
-                    add(task, algo, reward)
+                    add(task, algo, reward, overrides=peer_overrides)
     return specs
 
 

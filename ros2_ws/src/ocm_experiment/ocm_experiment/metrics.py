@@ -35,6 +35,13 @@ EVAL_EPISODES = 100
 EVAL_SEED = 1_000_000
 """Seed of the first evaluation episode; the same episodes for every run (paired)."""
 
+GREEDY_EVAL_SEED = 10_000
+"""Seed of episode 0 of the greedy evaluations *during* training (``evals.csv``): the
+scenes of ocppo's ``greedy_success`` (``OCPPOConfig.eval_seed``), also used for the peers."""
+
+GREEDY_TARGET = 0.95
+"""Greedy success that counts as "learned" for the episodes-to-target metric (issue 12)."""
+
 RANDOM_EPISODES = 100
 """Seeded episodes of the uniformly random policy for the absolute learning time."""
 
@@ -182,3 +189,24 @@ def run_metrics(rewards, success=None, wall_time=None, random_return: float | No
         abs_learning_time=abs_t, average_reward=average_reward(r),
         final_reward=float(tail.mean()), train_success=succ,
         success_rate=success_rate, wall_time=wt)
+
+
+def read_evals_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(episodes, greedy success) of a run's ``evals.csv`` (``episode,global_step,
+    greedy_success``); empty arrays if the file does not exist."""
+    path = Path(path)
+    if not path.exists():
+        return np.zeros(0, dtype=int), np.zeros(0)
+    with open(path, newline='') as f:
+        rows = [r for r in csv.DictReader(f) if r.get('episode')]
+    return (np.array([int(r['episode']) for r in rows], dtype=int),
+            np.array([float(r['greedy_success']) for r in rows]))
+
+
+def greedy_episodes_to(episodes, success, target: float = GREEDY_TARGET) -> int | None:
+    """Training episodes at the first greedy evaluation with success ``>= target``, else
+    ``None`` (not reached within the budget). The resolution is the evaluation interval."""
+    e = np.asarray(episodes, dtype=int).ravel()
+    s = np.asarray(success, dtype=float).ravel()
+    hits = np.nonzero(s >= target - 1e-9)[0]
+    return int(e[hits[0]]) if hits.size else None

@@ -21,7 +21,7 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from .metrics import METRICS_COLUMNS
+from .metrics import GREEDY_EVAL_SEED, METRICS_COLUMNS
 
 PEER_CLASSES = {'sb3_ppo': 'stable_baselines3:PPO', 'sb3_maskppo': 'sb3_contrib:MaskablePPO'}
 """Peer name -> 'module:Class'."""
@@ -45,6 +45,15 @@ class PeerConfig:
     """Write checkpoints/latest.zip every this many rollouts."""
     deterministic_eval: bool = True
     """Greedy actions in the success-rate evaluation."""
+    eval_interval: int = 0
+    """Greedy evaluation every this many training episodes into ``evals.csv`` (0 = never);
+    the same seeded episodes and file format as ocppo's (``ocm_learner.train``)."""
+    eval_episodes: int = 100
+    """Seeded episodes of each greedy evaluation."""
+    eval_seed: int = GREEDY_EVAL_SEED
+    """Seed of evaluation episode 0 (episode k: eval_seed + k)."""
+    n_steps: int | None = None
+    """Rollout length of the sb3 algorithm; None = the library's default (2048)."""
 
 
 class EpisodeLogger(gym.Wrapper):
@@ -131,6 +140,58 @@ def _truncate_metrics(path: Path, episodes: int) -> tuple[int, float]:
     return int(body[-1][1]), float(body[-1][5])
 
 
+class GreedyEvaluator:
+    """Greedy success of an sb3 model on ``episodes`` seeded flat envs stepped in lockstep.
+
+    Episode k is ``reset(seed=seed + k)``, the scenes of ``ocm_learner.algos.ocppo.
+    greedy_success``; one batched ``predict`` per step (masks for MaskablePPO). The envs
+    have their own generators, so an evaluation consumes none of the training's RNG.
+    """
+
+    def __init__(self, task: str, reward: str, masked: bool, episodes: int = 100,
+                 seed: int = GREEDY_EVAL_SEED):
+        """Build ``episodes`` flat envs of (task, reward)."""
+        self.envs = [_make_flat_env(task, reward) for _ in range(int(episodes))]
+        self.masked, self.seed = masked, int(seed)
+
+    def success(self, model) -> float:
+        """Fraction of the seeded episodes the greedy policy of ``model`` completes."""
+        n = len(self.envs)
+        obs = [e.reset(seed=self.seed + k)[0] for k, e in enumerate(self.envs)]
+        active = list(range(n))
+        success = np.zeros(n, dtype=bool)
+        while active:
+            kw = {}
+            if self.masked:
+                kw['action_masks'] = np.stack([np.asarray(
+                    self.envs[k].get_wrapper_attr('action_masks')(), bool) for k in active])
+            actions, _ = model.predict(np.stack([obs[k] for k in active]),
+                                       deterministic=True, **kw)
+            still = []
+            for k, a in zip(active, np.asarray(actions).reshape(-1)):
+                obs[k], _, term, trunc, info = self.envs[k].step(int(a))
+                if term or trunc:
+                    success[k] = bool(info.get('success', False))
+                else:
+                    still.append(k)
+            active = still
+        return float(success.mean())
+
+    def close(self) -> None:
+        """Close the envs."""
+        for e in self.envs:
+            e.close()
+
+
+def _truncate_evals(path: Path, episodes: int) -> None:
+    """Keep the header and the evaluations at or before ``episodes`` (resume)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines()
+    keep = lines[:1] + [ln for ln in lines[1:] if ln and int(ln.split(',')[0]) <= episodes]
+    path.write_text('\n'.join(keep) + '\n')
+
+
 def train_peer(cfg: PeerConfig, run_dir: Path, progress: bool = False,
                should_stop=None) -> Path:
     """Train one peer run into ``run_dir`` (resumes; no-op if DONE exists).
@@ -150,25 +211,45 @@ def train_peer(cfg: PeerConfig, run_dir: Path, progress: bool = False,
     ckdir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'config.yaml').write_text(yaml.safe_dump(
         {'task': cfg.task, 'algo': cfg.algo, 'reward': cfg.reward, 'seed': cfg.seed,
-         'episodes': cfg.episodes, 'library_defaults': True, 'peer': PEER_CLASSES[cfg.algo]},
+         'episodes': cfg.episodes, 'library_defaults': cfg.n_steps is None,
+         'n_steps': cfg.n_steps, 'eval_interval': cfg.eval_interval,
+         'peer': PEER_CLASSES[cfg.algo]},
         sort_keys=False))
     metrics = run_dir / 'metrics.csv'
     cls = _peer_class(cfg.algo)
+    evals = run_dir / 'evals.csv'
     latest, latest_meta = ckdir / 'latest.zip', ckdir / 'latest.json'
+    next_eval = cfg.eval_interval
     if latest.exists() and latest_meta.exists():
         meta = json.loads(latest_meta.read_text())
         step, wall = _truncate_metrics(metrics, meta['episodes'])
+        _truncate_evals(evals, meta['episodes'])
+        if cfg.eval_interval > 0:
+            next_eval = (meta['episodes'] // cfg.eval_interval + 1) * cfg.eval_interval
         env = EpisodeLogger(_make_flat_env(cfg.task, cfg.reward), metrics, meta['episodes'],
                             step, wall)
         model = cls.load(latest, env=env, device='cpu')
         model.set_random_seed(cfg.seed + 7919 * int(meta['episodes']))
         reset = False
     else:
-        if metrics.exists():
-            metrics.unlink()
+        for stale in (metrics, evals):
+            if stale.exists():
+                stale.unlink()
         env = EpisodeLogger(_make_flat_env(cfg.task, cfg.reward), metrics)
-        model = cls('MlpPolicy', env, seed=cfg.seed, device='cpu', verbose=0)
+        kwargs = {} if cfg.n_steps is None else {'n_steps': int(cfg.n_steps)}
+        model = cls('MlpPolicy', env, seed=cfg.seed, device='cpu', verbose=0, **kwargs)
         reset = True
+    evaluator = (GreedyEvaluator(cfg.task, cfg.reward, cfg.algo == 'sb3_maskppo',
+                                 cfg.eval_episodes, cfg.eval_seed)
+                 if cfg.eval_interval > 0 else None)
+
+    def evaluate_now():
+        new = not evals.exists()
+        success = evaluator.success(model)
+        with open(evals, 'a') as fh:
+            if new:
+                fh.write('episode,global_step,greedy_success\n')
+            fh.write(f'{env.episode},{env.global_step},{success:.4f}\n')
 
     def save_latest():
         tmp = ckdir / 'latest.tmp.zip'
@@ -186,8 +267,13 @@ def train_peer(cfg: PeerConfig, run_dir: Path, progress: bool = False,
             self.rollouts = 0
 
         def _on_step(self) -> bool:
+            nonlocal next_eval
             if should_stop is not None and should_stop():
                 raise KeyboardInterrupt
+            if evaluator is not None and env.episode >= next_eval:
+                while next_eval <= env.episode:
+                    next_eval += cfg.eval_interval
+                evaluate_now()
             return env.episode < cfg.episodes
 
         def _on_rollout_end(self) -> None:
@@ -202,6 +288,11 @@ def train_peer(cfg: PeerConfig, run_dir: Path, progress: bool = False,
     except KeyboardInterrupt:
         env.close()
         raise
+    if evaluator is not None:
+        last = evals.read_text().splitlines()[-1].split(',')[0] if evals.exists() else ''
+        if last != str(env.episode):
+            evaluate_now()  # the final weights, as ocppo's last evaluation
+        evaluator.close()
     tmp = ckdir / 'final.tmp.zip'
     model.save(tmp)
     os.replace(tmp, ckdir / 'final.zip')

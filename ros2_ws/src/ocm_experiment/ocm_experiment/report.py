@@ -19,7 +19,10 @@ from . import grid
 from .grid import RunSpec
 from .metrics import (
     EVAL_EPISODES,
+    greedy_episodes_to,
+    GREEDY_TARGET,
     paper_learning_time,
+    read_evals_csv,
     read_metrics_csv,
     run_metrics,
     SMOOTHING_WINDOW,
@@ -99,13 +102,26 @@ def collect(results: Path, specs: list[RunSpec]) -> list[RunResult]:
             ev['success_rate'] if ev else None)
         md = m.as_dict()
         md['eval_steps'] = float(ev['mean_steps']) if ev and 'mean_steps' in ev else None
+        md.update(greedy_progress(rd))
         out.append(RunResult(s, md, cols['episode_reward'], ref, ev))
     return out
 
 
+def greedy_progress(run_dir: Path) -> dict:
+    """From a run's ``evals.csv`` (greedy evaluations during training; ocppo and peers):
+    ``greedy_to_target`` = training episodes at the first evaluation with success >=
+    ``GREEDY_TARGET`` (None: not reached, or no evaluations) and ``greedy_best`` = the best
+    greedy success (None without evaluations)."""
+    episodes, success = read_evals_csv(Path(run_dir) / 'evals.csv')
+    if episodes.size == 0:
+        return {'greedy_to_target': None, 'greedy_best': None}
+    return {'greedy_to_target': greedy_episodes_to(episodes, success, GREEDY_TARGET),
+            'greedy_best': float(success.max())}
+
+
 METRIC_NAMES = ('learning_time', 'abs_learning_time', 'average_reward', 'success_rate',
                 'eval_steps',
-                'final_reward', 'wall_time')
+                'final_reward', 'wall_time', 'greedy_to_target', 'greedy_best')
 """Metrics aggregated per method."""
 
 
@@ -120,7 +136,7 @@ def summarise(runs: list[RunResult]) -> dict[str, MethodSummary]:
         ms.n += 1
         ms.curves.append(r.rewards)
         for k in METRIC_NAMES:
-            ms.values[k].append(r.metrics[k])
+            ms.values[k].append(r.metrics.get(k))
     return out
 
 
@@ -183,19 +199,117 @@ def table_markdown(summaries: dict[str, MethodSummary], command: str = '',
         'See docs/metrics.md.', '']
     sections = [('paper', '## Paper setting (Table 1)'),
                 ('improvement', '## Our improvements (extra rows, not in the paper)'),
-                ('peer', '## Peers: stable-baselines3 on the same env (default hyperparameters,'
-                 ' flat action)')]
+                ('learner', '## Improvement rows: the default learner ocppo (issue 12; not in '
+                 'the paper, its own budget)'),
+                ('peer', '## Peers: stable-baselines3 on the same env (flat action)')]
     sep = '|' + '---|' * TABLE_HEADER.count(' | ') + '---|'
-    for group, title in sections:
-        rows = [ms for ms in summaries.values() if ms.group == group]
+    for section, title in sections:
+        rows = [ms for ms in summaries.values() if _section(ms) == section]
         if not rows:
             continue
         lines += [title, '', TABLE_HEADER, sep]
         lines += [_row(ms) for ms in rows]
         lines.append('')
+    lines += greedy_markdown(summaries)
     lines += _leaders(summaries)
     lines += _degenerate(summaries)
     return '\n'.join(lines) + '\n'
+
+
+def _section(ms: MethodSummary) -> str:
+    """Table section of a row: its group, with the new learners' rows apart."""
+    return 'learner' if ms.group == 'improvement' and ms.algo in grid.LEARNER_ROWS else ms.group
+
+
+PEER_RATIO_BAR = 0.5
+"""Issue 12's bar: the default learner needs at most this fraction of the peers' episodes
+to 95% greedy success."""
+
+
+def _censored_median(ms: MethodSummary) -> tuple[float, bool]:
+    """Median episodes to the greedy target over the seeds, a seed that never reached it
+    counting as +inf (censored at its budget); and whether that median is censored."""
+    vals = [math.inf if v is None else float(v) for v in ms.values.get('greedy_to_target', [])]
+    if not vals:
+        return math.nan, False
+    med = float(np.median(vals))
+    return med, not np.isfinite(med)
+
+
+def _episodes_cell(ms: MethodSummary) -> str:
+    """Median episodes to the target, or '> budget' when most seeds never reached it."""
+    med, censored = _censored_median(ms)
+    if censored:
+        return f'> {ms.episodes}'
+    return '-' if not np.isfinite(med) else f'{med:g}'
+
+
+def greedy_markdown(summaries: dict[str, MethodSummary]) -> list[str]:
+    """Greedy episodes to ``GREEDY_TARGET`` of the rows with greedy evaluations during
+    training (``evals.csv``: ocppo and the peers), and per task the ratio of the default
+    learner's median to each peer's (issue 12's bar: <= ``PEER_RATIO_BAR``)."""
+    rows = [ms for ms in summaries.values() if ms.count('greedy_best')]
+    if not rows:
+        return []
+    lines = [f'## Greedy episodes to {GREEDY_TARGET:.0%} success', '',
+             'Greedy (argmax, masked where the learner takes masks) evaluation on 100 seeded '
+             'episodes (seeds 10000..10099) every few training episodes (`evals.csv`); the '
+             'cell is the training episodes at the first evaluation reaching '
+             f'{GREEDY_TARGET:.0%}, per seed, and their median ("> budget": a seed that '
+             'never reached it counts as infinite).', '',
+             '| Task | Row | Episodes | Runs | Episodes to target, per seed | Median | Reached '
+             '| Best greedy success |', '|---|---|---|---|---|---|---|---|']
+    for ms in rows:
+        per_seed = ', '.join('-' if v is None else str(v) for v in ms.values['greedy_to_target'])
+        bm, bs = ms.stat('greedy_best')
+        lines.append(f'| {ms.task} | `{ms.method}` | {ms.episodes} | {ms.n} | {per_seed} | '
+                     f'{_episodes_cell(ms)} | {ms.count("greedy_to_target")}/{ms.n} | '
+                     f'{100 * bm:.0f}% ± {100 * bs:.0f}% |')
+    lines.append('')
+    ratios = peer_ratios(summaries)
+    if ratios:
+        lines += [f'### The default learner against the peers (bar: ratio <= {PEER_RATIO_BAR})',
+                  '', '| Task | Learner | Peer | Learner median | Peer median | Ratio | Bar |',
+                  '|---|---|---|---|---|---|---|']
+        for r in ratios:
+            lines.append(f"| {r['task']} | `{r['learner']}` | `{r['peer']}` | "
+                         f"{r['learner_cell']} | {r['peer_cell']} | {r['ratio_cell']} | "
+                         f"{r['bar']} |")
+        lines.append('')
+    return lines
+
+
+def peer_ratios(summaries: dict[str, MethodSummary]) -> list[dict]:
+    """Per (task, reward, learner row, peer row): medians of the greedy episodes to target
+    and their ratio learner / peer. A peer that never reached it (censored at its budget B)
+    gives an upper bound ``< learner / B``; a learner that never reached it gives no
+    ratio. ``bar``: 'met', 'not met' or 'unknown'."""
+    out = []
+    learners = [ms for ms in summaries.values() if _section(ms) == 'learner'
+                and ms.count('greedy_best')]
+    for lm in learners:
+        for pm in summaries.values():
+            if (pm.group != 'peer' or pm.task != lm.task or pm.reward != lm.reward
+                    or not pm.count('greedy_best')):
+                continue
+            lmed, lcens = _censored_median(lm)
+            pmed, pcens = _censored_median(pm)
+            if lcens or not np.isfinite(lmed):
+                ratio, cell, bar = math.nan, '-', 'not met' if not pcens else 'unknown'
+            elif pcens:
+                ratio = lmed / pm.episodes
+                cell = f'< {ratio:.2f}'
+                bar = 'met' if ratio <= PEER_RATIO_BAR else 'unknown'
+            else:
+                ratio = lmed / pmed
+                cell = f'{ratio:.2f}'
+                bar = 'met' if ratio <= PEER_RATIO_BAR else 'not met'
+            out.append({'task': lm.task, 'reward': lm.reward, 'learner': lm.method,
+                        'peer': pm.method, 'learner_median': lmed, 'peer_median': pmed,
+                        'peer_censored': pcens, 'ratio': ratio, 'learner_cell':
+                        _episodes_cell(lm), 'peer_cell': _episodes_cell(pm), 'ratio_cell': cell,
+                        'bar': bar})
+    return out
 
 
 def _leaders(summaries: dict[str, MethodSummary]) -> list[str]:

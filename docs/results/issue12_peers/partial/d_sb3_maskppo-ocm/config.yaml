@@ -1,0 +1,9 @@
+task: d
+algo: sb3_maskppo
+reward: ocm
+seed: 0
+episodes: 3000
+library_defaults: false
+n_steps: 256
+eval_interval: 100
+peer: sb3_contrib:MaskablePPO

@@ -1,0 +1,9 @@
+task: d
+algo: sb3_ppo
+reward: ocm
+seed: 0
+episodes: 3000
+library_defaults: false
+n_steps: 256
+eval_interval: 100
+peer: stable_baselines3:PPO
