@@ -21,9 +21,15 @@ import tempfile
 import time
 
 
-class _NullLogger:
+class _RewardLogger:
+    """Keeps the training episodes' rewards (for the paper-style learning time)."""
+
+    def __init__(self):
+        self.rewards, self.success = [], []
+
     def episode(self, row):
-        pass
+        self.rewards.append(float(row['episode_reward']))
+        self.success.append(bool(row['success']))
 
     def update(self, row):
         pass
@@ -61,7 +67,8 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
     _timed(learner, 'act', t_fwd)
     _timed(learner, 'value', t_fwd)
     _timed(learner, 'update', t_upd)
-    runner = OnPolicyRunner(learner, vec, cfg, _NullLogger(), seed, cfg.total_episodes)
+    log = _RewardLogger()
+    runner = OnPolicyRunner(learner, vec, cfg, log, seed, cfg.total_episodes)
     runner.reset()
     curve, reached, best = [], None, -1.0
     state = {'next': eval_every}
@@ -85,7 +92,16 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
     wall = time.perf_counter() - t0
     final = greedy_success(learner.actor, task, mask_actions=cfg.mask_actions)
     vec.close()
-    return {'seed': seed, 'reached': reached, 'best': best, 'final': final,
+    try:  # docs/metrics.md; the learning time is relative to the run's own curve
+        from ocm_experiment.metrics import paper_learning_time
+        learning_time = int(paper_learning_time(log.rewards)) if log.rewards else None
+    except ImportError:
+        learning_time = None
+    return {'seed': seed, 'task': task, 'num_envs': cfg.num_envs,
+            'num_steps': cfg.num_steps, 'learning_time': learning_time,
+            'train_success_last100': (sum(log.success[-100:]) / len(log.success[-100:])
+                                      if log.success else None),
+            'reached': reached, 'best': best, 'final': final,
             'episodes': runner.episodes, 'wall': wall, 'env': t_env[0], 'forward': t_fwd[0],
             'update': t_upd[0], 'eval': t_eval[0], 'curve': curve}
 
@@ -100,6 +116,8 @@ def main(argv=None):
     parser.add_argument('--target', type=float, default=0.95)
     parser.add_argument('--until-target', action='store_true',
                         help='stop a seed once the greedy policy reaches the target')
+    parser.add_argument('--json', default=None, metavar='PATH',
+                        help='also write the per-seed rows and the summary as JSON')
     parser.add_argument('--set', dest='sets', action='append', default=[],
                         metavar='KEY=VALUE')
     args = parser.parse_args(argv)
@@ -111,17 +129,46 @@ def main(argv=None):
                          overrides, args.until_target)
             rows.append(r)
             other = r['wall'] - r['env'] - r['forward'] - r['update'] - r['eval']
-            print(f"task {args.task} seed {seed}: episodes to {args.target:.0%} "
-                  f"{r['reached']}; greedy success best {r['best']:.2f} last "
+            print(f"task {args.task} seed {seed} (num_envs {r['num_envs']}, num_steps "
+                  f"{r['num_steps']}): episodes to {args.target:.0%} "
+                  f"{r['reached']}; paper-style learning time {r['learning_time']}; greedy "
+                  f"success best {r['best']:.2f} last "
                   f"{r['final']:.2f} after {r['episodes']} episodes; wall {r['wall']:.1f} s "
                   f"(env {r['env']:.1f}, forward {r['forward']:.1f}, update "
                   f"{r['update']:.1f}, eval {r['eval']:.1f}, other {other:.1f})", flush=True)
             print('   curve: ' + ' '.join(f'{e}:{s:.2f}' for e, s in r['curve']), flush=True)
     reached = [r['reached'] if r['reached'] is not None else float('inf') for r in rows]
+    learn = [r['learning_time'] for r in rows if r['learning_time'] is not None]
+    walls = [r['wall'] for r in rows]
+    summary = {
+        'task': args.task, 'seeds': args.seeds, 'overrides': overrides,
+        'reached_median': statistics.median(reached),
+        'reached_min': min(reached), 'reached_max': max(reached),
+        'learning_time_median': statistics.median(learn) if learn else None,
+        'learning_time_min': min(learn) if learn else None,
+        'learning_time_max': max(learn) if learn else None,
+        'best_median': statistics.median(r['best'] for r in rows),
+        'final_median': statistics.median(r['final'] for r in rows),
+        'wall_median': statistics.median(walls), 'wall_min': min(walls),
+        'wall_max': max(walls),
+    }
     print(f"median over {len(rows)} seeds: episodes to {args.target:.0%} "
-          f"{statistics.median(reached)}, best greedy success "
-          f"{statistics.median(r['best'] for r in rows):.2f}, wall "
-          f"{statistics.median(r['wall'] for r in rows):.1f} s")
+          f"{summary['reached_median']} (min {summary['reached_min']}, max "
+          f"{summary['reached_max']}); paper-style learning time "
+          f"{summary['learning_time_median']} (min {summary['learning_time_min']}, max "
+          f"{summary['learning_time_max']}); best greedy success {summary['best_median']:.2f},"
+          f" last {summary['final_median']:.2f}; wall {summary['wall_median']:.1f} s (min "
+          f"{min(walls):.1f}, max {max(walls):.1f})")
+    if args.json:
+        import json
+
+        def finite(v):
+            return None if v == float('inf') else v
+        summary = {k: finite(v) for k, v in summary.items()}
+        for r in rows:
+            r['reached'] = finite(r['reached'])
+        with open(args.json, 'w') as fh:
+            json.dump({'summary': summary, 'runs': rows}, fh, indent=1)
 
 
 if __name__ == '__main__':

@@ -65,7 +65,7 @@ def test_real_backend_ctrl_c_checkpoints_and_resumes(tmp_path):
     cmd = [sys.executable, '-m', 'ocm_experiment', '--results', str(tmp_path),
            '--tasks', 'c', '--seeds', '1', '--episodes', '3000', '--peers', '--only',
            'c/mappo-ocm,c/sb3_ppo-ocm', '--no-plots', '--eval-episodes', '3',
-           '--random-episodes', '2']
+           '--random-episodes', '2', '--peer-eval-every', '0']  # no greedy evals: speed
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     ours = tmp_path / 'runs' / 'c' / 'mappo-ocm' / 'seed0'

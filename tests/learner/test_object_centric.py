@@ -199,3 +199,15 @@ def test_paper_configuration_reproduces_its_fingerprint():
 
     ref = json.loads(REFERENCE.read_text())['trainings']['b/mappo']
     assert training_fingerprint('b', 'mappo', ref['episodes']) == ref
+
+
+def test_rollouts_hold_whole_episodes_unless_the_task_keeps_running_after_success():
+    """Task a runs its 40 steps whatever happens (no termination on success): half-episode
+    rollouts give it more updates per episode; tasks that end on success keep whole
+    episodes (half-episode rollouts made d much worse, docs/learners.md)."""
+    from ocm_learner.train import resolve_config
+
+    assert resolve_config('a', None, 'ocm').num_steps == 20
+    for task, steps in (('b', 20), ('c', 40), ('d', 40)):
+        assert resolve_config(task, None, 'ocm').num_steps == steps
+    assert resolve_config('a', None, 'ocm', overrides={'num_steps': 40}).num_steps == 40

@@ -35,6 +35,7 @@ from .algos.config import (
     config_from_dict,
     config_to_dict,
     DEFAULT_ALGO,
+    default_rollout_steps,
     make_config,
     paper_episodes,
 )
@@ -150,7 +151,7 @@ def resolve_config(task: str, algo: str | None, reward: str, episodes=None, over
 
         loaded = load_task(task)
         if config.num_steps is None:
-            config.num_steps = int(loaded.max_steps)  # rollouts of whole episodes
+            config.num_steps = default_rollout_steps(loaded)  # whole episodes, see there
         if config.num_envs is None:
             config.num_envs = default_num_envs(loaded)
     return config

@@ -158,8 +158,9 @@ class OCPPOConfig:
         None, 'Parallel episodes of the (batched) vector env used for rollouts; None = 4 per '
         'object the target places relative to another (task b: 4, c and d: 12), at most 16.')
     num_steps: int | None = doc_field(
-        None, "Steps per environment per rollout; None = the task's max_steps, so a "
-        'rollout holds whole episodes (values bootstrap the rest).')
+        None, "Steps per environment per rollout; None = `default_rollout_steps(task)`: the "
+        "task's max_steps when episodes end on success (whole episodes), half of it when "
+        'they do not (task a); values bootstrap the rest.')
     update_epochs: int = doc_field(
         8, 'Epochs over each rollout; each minibatch steps the actor and the critic.')
     num_minibatches: int = doc_field(
@@ -209,6 +210,30 @@ class OCPPOConfig:
     vectorization: str = doc_field(
         'batched', "'batched' (numpy-batched abstract env, fast) or 'sync' (gymnasium "
         'SyncVectorEnv over ManipulationEnv; any backend).', choices=('batched', 'sync'))
+
+
+def default_rollout_steps(task) -> int:
+    """Steps per environment per rollout of the default learner for a loaded task
+    (`ocm_core.task` model with `max_steps` and `terminate_on_success`).
+
+    The rule is about how often the learner updates per training episode. When episodes end
+    on success (b, c, d), a rollout of `max_steps` steps holds whole episodes, so the early
+    steps' returns come from rewards actually received rather than from a critic that has
+    not learned yet, and as the policy improves its episodes get shorter and the same
+    rollout holds several of them: updates per episode grow by themselves. When episodes do
+    not end on success (task a: reach the pose and hold it, earning r_final each step) every
+    episode runs to `max_steps` however good the policy is, and once it is learned the rest
+    of the episode is the same hold step again; whole-episode rollouts would leave it one
+    update per `num_envs` episodes forever. Its rollouts are half an episode (values
+    bootstrap the rest): twice the updates per episode (task a, 3 seeds: median 12 episodes
+    to 95% greedy against 28 with whole episodes). Half-episode rollouts on a terminating
+    task (d) learned much slower, which is why the rule depends on termination and not on
+    the task's length.
+    """
+    steps = int(task.max_steps)
+    if getattr(task, 'terminate_on_success', True):
+        return steps
+    return max(1, steps // 2)
 
 
 CONFIGS = {'ocppo': OCPPOConfig, 'mappo': MAPPOConfig, 'ppo': PPOConfig, 'a3c': A3CConfig}
@@ -299,5 +324,5 @@ def config_from_dict(algo: str, data: dict):
 __all__ = [
     'A3CConfig', 'CONFIGS', 'DEFAULT_ALGO', 'MAPPOConfig', 'OCPPOConfig', 'PAPER_ALGO',
     'PAPER_EPISODES', 'PPOConfig', 'config_from_dict', 'config_to_dict',
-    'describe', 'make_config', 'paper_episodes',
+    'default_rollout_steps', 'describe', 'make_config', 'paper_episodes',
 ]
