@@ -7,6 +7,7 @@
   <maintainer email="dev@example.com">ocm developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>ocm_core</exec_depend>
   <exec_depend>ocm_learner</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

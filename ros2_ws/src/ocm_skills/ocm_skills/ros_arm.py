@@ -443,12 +443,13 @@ class RosArm(ArmInterface):
             if why and not done.is_set():
                 # Ask the sim to stop the motion too: a sim that is only slow would
                 # otherwise finish a trajectory nobody counts (commands_done one ahead).
-                handle.cancel_goal_async()
+                # Not once closing: the client is being destroyed (an unretrieved error).
+                if not self._closed and not self.stopping_reason():
+                    handle.cancel_goal_async()
                 result_future.cancel()
                 raise ArmConnectionError(f'the sim node stopped answering during a '
                                          f'trajectory: {why}')
             if self._closed:
-                handle.cancel_goal_async()
                 raise ArmConnectionError('the arm interface was closed during a trajectory')
         response = result_future.result()
         if response is None:

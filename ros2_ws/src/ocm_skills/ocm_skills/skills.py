@@ -244,7 +244,9 @@ class SkillExecutor:
         traj = time_path(waypoints, v, a, tcp_points=tcp_points,
                          max_tcp_speed=self.config.line_speed if line else None)
         self._phases.append(what)
-        run = self.arm.execute_guarded if guarded else self.arm.execute_trajectory
+        # An arm without execute_guarded (a duck-typed driver) runs guarded moves as plain ones.
+        run = (getattr(self.arm, 'execute_guarded', self.arm.execute_trajectory) if guarded
+               else self.arm.execute_trajectory)
         res = run(traj, deadline=self._deadline, cancel=self._cancel)
         if res.ok or not fail_on_abort:
             return
