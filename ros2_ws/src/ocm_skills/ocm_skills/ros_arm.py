@@ -47,6 +47,7 @@ from ocm_interfaces.msg import ArmState
 from ocm_interfaces.srv import ResetWorld, SetSuction
 from ocm_ros.client import _ActionClient, RosCallError, ServerWatch, wait_future
 from ocm_ros.msg_conversions import pose_to_arrays
+from ocm_ros.node_runtime import wait_for_dispatched_callbacks
 from ocm_ros.qos import SENSOR_DATA_QOS
 from ocm_sim import ur5_description as ur5
 from ocm_skills.arm_interface import ArmInterface, ExecutionResult, ExecutionStatus
@@ -466,6 +467,9 @@ class RosArm(ArmInterface):
             self._cond.notify_all()
         self._stopping.set()
         self._thread.join(timeout=5.0)
+        # Callbacks handed to the executor's threads may still run: destroying the node
+        # under them fails them on a destroyed handle ("exception was never retrieved").
+        wait_for_dispatched_callbacks(self._executor, 2.0)
         self._executor.shutdown(timeout_sec=1.0)
         try:
             self._trajectory.destroy()
