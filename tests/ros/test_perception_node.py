@@ -210,6 +210,9 @@ def test_missing_objects_are_listed_with_their_last_pose_and_stale_data_flagged(
     assert scenes.received.index(stale) >= silent - 1
     np.testing.assert_allclose(_poses(stale)[0], positions, atol=1e-12)
     assert list(stale.missing_object_ids) == [lost]
+    # Stay silent for two more keep-alive scenes: a node that warned per scene would warn
+    # three times in this one stale period.
+    scenes.wait(lambda m: m.stale and m.seq >= stale.seq + 2, 10.0, 'more stale scenes')
     # Fresh data clears it, and the object is back.
     with sim.lock:
         sim.visible = list(task.object_ids)
@@ -219,7 +222,12 @@ def test_missing_objects_are_listed_with_their_last_pose_and_stale_data_flagged(
     np.testing.assert_allclose(_poses(fresh)[0], sim.scene.positions, atol=1e-6)
     out = proc.output()
     assert out.count('objects missing from the detections') == 1, out
-    assert out.count('detections stale') == 1, out
+    # One warning per stale period. Count up to the end of the silent period only: on a
+    # loaded machine the fake camera's thread can stall past 0.5 s again afterwards, and
+    # that later, real stale period is warned about too (CI on b7171fe).
+    silent_period = out.index('detections stale')
+    silent_period = out[:out.index('detections fresh again', silent_period)]
+    assert silent_period.count('detections stale') == 1, out
 
 
 @pytest.mark.parametrize('param,phrase', [
