@@ -571,8 +571,10 @@ def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
         if on_up is not None:
             on_up(graph, session)
         progress = TrainingProgress(budget) if config.mode == 'train' else None
-        while not graph.supervisor.finished:
-            graph.check()
+
+        def follow_reports(final: bool = False) -> None:
+            """Hand the learner's new episode reports on: to the progress bar (train), the
+            deploy lines (deploy without on_tick), and on_tick."""
             new = reports.drain() if reports is not None else []
             for report in new:
                 if progress is not None:
@@ -580,18 +582,15 @@ def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
                 elif config.mode == 'deploy' and on_tick is None:
                     print_deploy_report(report, out)
             if on_tick is not None:
-                on_tick(graph, session, new)
+                on_tick(graph, session, new, final=final)
+
+        while not graph.supervisor.finished:
+            graph.check()
+            follow_reports()
             time.sleep(0.1)
         # The learner's last reports may still be in flight.
         time.sleep(0.3)
-        new = reports.drain() if reports is not None else []
-        for report in new:
-            if progress is not None:
-                progress.update(report)
-            elif config.mode == 'deploy' and on_tick is None:
-                print_deploy_report(report, out)
-        if on_tick is not None:
-            on_tick(graph, session, new, final=True)
+        follow_reports(final=True)
         out(f'learner finished; {graph.supervisor.summary()}')
     if config.mode == 'train' and not (Path(config.run_dir) / 'DONE').exists():
         raise RuntimeError(f'the learner exited without finishing {config.run_dir}')

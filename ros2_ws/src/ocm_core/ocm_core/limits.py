@@ -72,6 +72,9 @@ QUATERNION_NORM_RANGE = (0.5, 2.0)
 MAX_POSE_NOISE_STD_M = 0.1
 #: Smallest default skill time budget (s) a skill server accepts (the range is (0, max]).
 MIN_TIMEOUT_S = 0.001
+#: SceneState.episode is a uint32: the reset counters (sim node, skill server) wrap here
+#: instead of overflowing.
+EPISODE_MODULUS = 2**32
 
 
 def clip_message(text: str, limit: int = MAX_ERROR_CHARS) -> str:

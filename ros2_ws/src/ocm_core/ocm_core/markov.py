@@ -161,14 +161,22 @@ def retreat_heights(centres_z, heights, hover_height=cell.HOVER_HEIGHT) -> np.nd
     return (np.asarray(centres_z, dtype=np.float64) + 0.5 * np.asarray(heights)) + hover_height
 
 
+def hole_side_needed(widths) -> np.ndarray:
+    """Least hole side (m) an object of xy extent ``widths`` (m, arrays broadcast) goes
+    into: the extent plus HOLE_CLEARANCE on each side (the threshold of :func:`fits_table`,
+    which the planner's refusals quote)."""
+    return np.asarray(widths, dtype=np.float64) + 2 * HOLE_CLEARANCE
+
+
 def fits_table(sizes, hole_sides) -> np.ndarray:
     """Which object goes into which hole: the one fits-into rule. bool (N, N) [obj, target]:
-    target has a through-hole and obj's xy size plus HOLE_CLEARANCE on each side is no
-    wider than the hole side (a cylinder in a holed cube). sizes (N, 3), hole_sides (N,).
+    target has a through-hole and obj's xy size plus HOLE_CLEARANCE on each side
+    (:func:`hole_side_needed`) is no wider than the hole side (a cylinder in a holed cube).
+    sizes (N, 3), hole_sides (N,).
     """
     sizes = np.asarray(sizes, dtype=np.float64)
     hole = np.asarray(hole_sides, dtype=np.float64)
-    wide_enough = sizes[:, None, :2] + 2 * HOLE_CLEARANCE <= hole[None, :, None]
+    wide_enough = hole_side_needed(sizes[:, None, :2]) <= hole[None, :, None]
     return (hole[None, :] > 0.0) & np.all(wide_enough, axis=-1)
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import cell, markov
 from .reward import ocm_reward
-from .task import EE_ID, HOLE_CLEARANCE, load_task
+from .task import EE_ID, load_task
 
 
 class UnproducibleTargetError(ValueError):
@@ -65,7 +65,8 @@ def _fit_reason(task, obj: str, base: str) -> str:
         return f'{base} has no hole'
     width = task.spec(obj).half_extent_xy * 2.0
     return (f'{obj} is {width:.4g} m wide and needs a hole of at least '
-            f'{width + 2 * HOLE_CLEARANCE:.4g} m; the hole of {base} is {hole:.4g} m')
+            f'{float(markov.hole_side_needed(width)):.4g} m; the hole of {base} is '
+            f'{hole:.4g} m')
 
 
 def _object_member(task, m, fits, bases) -> str | None:
@@ -143,12 +144,13 @@ def _ee_member(task, m) -> tuple:
 
 
 def _check_reach(task, members, steps) -> None:
-    """Every place / move hover pose of the plan is within reach wherever the sampler
-    puts the stack's bottom: checked at the far corner of the placement region, where
-    the reach ceiling is lowest (cell.reach_ceiling)."""
+    """Every place / move hover pose of the plan (markov.hover_positions, over the
+    target configuration) is within reach (cell.reachable, the rule markov applies)
+    wherever the sampler puts the stack's bottom: checked at the far corner of the
+    placement region, where the reach ceiling is lowest (cell.reach_ceiling)."""
     p = task.placement
-    radius = max(math.hypot(x, y) for x in p.x for y in p.y)
-    ceiling = float(cell.reach_ceiling(radius))
+    corner = max(((x, y) for x in p.x for y in p.y), key=lambda c: math.hypot(*c))
+    radius = math.hypot(*corner)
     centre_z = {}
 
     def centre(mid):        # target centre height above the table, bottoms on the table
@@ -159,18 +161,23 @@ def _check_reach(task, members, steps) -> None:
                              else 0.5 * task.spec(mid).height)
         return centre_z[mid]
 
+    # Every object at the corner, at its target height: a stack's pose there.
+    positions = np.empty((task.n_objects, 3))
+    positions[:, :2] = corner
+    positions[:, 2] = [cell.TABLE_Z + centre(oid) for oid in task.object_ids]
     for mid, (skill, obj) in steps:
         if skill not in (markov.PLACE, markov.MOVE):
             continue
-        base = task.object_ids[obj]
-        z = (cell.TABLE_Z + centre(base) + 0.5 * task.spec(base).height + cell.HOVER_HEIGHT
-             + (task.spec(mid).height if skill == markov.PLACE else 0.0))
-        if z > ceiling:
+        held = task.index(mid) if skill == markov.PLACE else -1
+        hover = markov.hover_positions(positions, task.sizes, held)[obj]
+        if not cell.reachable(hover):
+            base = task.object_ids[obj]
             what = f'place({base}) holding {mid}' if skill == markov.PLACE else f'move({base})'
             raise UnproducibleTargetError(
                 task.name, mid, f'too tall to build everywhere in the placement region: '
-                f'{what} needs the EE at z = {z:.3f} m, above the reach of the UR5 there '
-                f'({ceiling:.3f} m at {radius:.3f} m from the base, the far corner)')
+                f'{what} needs the EE at z = {hover[2]:.3f} m, above the reach of the UR5 '
+                f'there ({float(cell.reach_ceiling(radius)):.3f} m at {radius:.3f} m from '
+                'the base, the far corner)')
 
 
 def _replay(task, steps) -> None:

@@ -78,7 +78,7 @@ from ocm_core.scene import Scene
 from ocm_core.task import load_task
 from ocm_learner.algos.onpolicy import STEP_LOST_KEY
 from ocm_learner.envs import FlatActionWrapper, ManipulationEnv
-from ocm_learner.envs.manipulation_env import _json_state, decode_action
+from ocm_learner.envs.manipulation_env import decode_action, json_state
 from ocm_learner.envs.vector import sync_vec_env
 from ocm_ros.client import NodeSession, RosCallError, SkillClient
 from ocm_ros.node_config import declare_config, shutdown_context
@@ -189,7 +189,7 @@ class EpisodeSeededEnv(ManipulationEnv):
         return {
             'task': self.task.name, 'reward': self.reward_kind, 'steps': int(self.steps),
             'scene': None if self.scene is None else self.scene.to_dict(),
-            'np_random': _json_state(self.np_random.bit_generator.state), **extra,
+            'np_random': json_state(self.np_random.bit_generator.state), **extra,
         }
 
     def set_state(self, state: dict) -> None:

@@ -24,8 +24,8 @@ from ocm_core.scene import Scene
 from ocm_core.task import load_task
 
 #: Largest difference (m) between the scene the caller sampled and the one a noise-free
-#: skill server reports after placing it from the same seed (same sampler; the physics
-#: reads the poses back within 0.1 mm).
+#: skill server (or, for ocm_skills.graph_backend, the sim node) reports after placing it
+#: from the same seed (same sampler; the physics reads the poses back within 0.1 mm).
 SAME_SCENE_TOLERANCE_M = 1e-3
 
 #: The skill server's node, whose ``pose_noise_std`` parameter says whether its scenes

@@ -63,7 +63,7 @@ from rclpy.node import Node
 
 from ocm_core import frames
 from ocm_core.fields import doc_field
-from ocm_core.limits import clip_text, MAX_SEED
+from ocm_core.limits import clip_text, EPISODE_MODULUS, MAX_SEED
 from ocm_core.task import load_task
 from ocm_interfaces.action import FollowJointTrajectory
 from ocm_interfaces.msg import ArmState, ObjectDetections
@@ -109,8 +109,8 @@ RESET_SETTLE_S = 0.1
 #: Sim seconds between two feedback messages of a running trajectory.
 FEEDBACK_PERIOD_S = 0.05
 
-#: Wrapping counters: ``episode`` is a uint32, seq and commands_done uint64.
-EPISODE_MODULUS = 2**32
+#: Wrapping counters: seq and commands_done are uint64 (``episode`` wraps at
+#: ocm_core.limits.EPISODE_MODULUS).
 COUNTER_MODULUS = 2**64
 #: Seconds a finished goal's result stays available (see the skill server).
 RESULT_TIMEOUT_S = 2.0

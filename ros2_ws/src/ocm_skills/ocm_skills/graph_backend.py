@@ -41,13 +41,16 @@ from ocm_core.task import load_task
 from ocm_interfaces.msg import SceneState
 from ocm_ros.msg_conversions import msg_to_scene, pose_to_arrays
 from ocm_ros.qos import LATCHED_STATE_QOS
+from ocm_ros.ros_backend import SAME_SCENE_TOLERANCE_M
 from ocm_skills.ik import IKSolver
-from ocm_skills.ros_arm import ArmCommandError, ArmConnectionError, RosArm
+from ocm_skills.ros_arm import (
+    ArmCommandError,
+    ArmConnectionError,
+    HEARTBEAT_TIMEOUT_S,
+    RosArm,
+)
 from ocm_skills.skills import SkillConfig, SkillExecutor
 
-#: Largest difference (m) between the scene asked for and the one the sim placed (same
-#: sampler, same seed: the physics reads the poses back within 0.1 mm after settling).
-SAME_SCENE_TOLERANCE_M = 1e-3
 #: The perception scene's TCP must be the arm state's of the same command within this (m).
 SAME_TCP_TOLERANCE_M = 1e-4
 #: Seconds to wait for the perception scene that reflects the last command.
@@ -77,7 +80,8 @@ class GraphBackend:
     name = 'graph'
 
     def __init__(self, task='b', context=None, namespace: str = '',
-                 skill_config: SkillConfig | None = None, heartbeat_timeout_s: float = 3.0,
+                 skill_config: SkillConfig | None = None,
+                 heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
                  scene_timeout_s: float = SCENE_TIMEOUT_S) -> None:
         self.task = load_task(task)
         self.scene_timeout_s = float(scene_timeout_s)

@@ -81,6 +81,7 @@ from ocm_core.backend import (
 from ocm_core.fields import doc_field
 from ocm_core.limits import (
     clip_text,
+    EPISODE_MODULUS,
     MAX_ECHO_CHARS,
     MAX_NAME_CHARS,
     MAX_POSE_NOISE_STD_M,
@@ -101,6 +102,7 @@ from ocm_ros.node_config import (
 )
 from ocm_ros.node_runtime import GoalCancel, loggable, reset_seed, run_node, STOP_TIMEOUT_S
 from ocm_ros.qos import LATCHED_STATE_QOS
+from ocm_skills.ros_arm import HEARTBEAT_TIMEOUT_S
 
 #: Backends of the ``backend`` parameter: the installed entry points of
 #: ``ocm.skill_backends`` (abstract, physics).
@@ -118,9 +120,6 @@ RESULT_TIMEOUT_S = 2.0
 #: Seconds between two attempts of the graph backend's first reset (sim or perception
 #: node not up yet).
 GRAPH_RETRY_S = 1.0
-
-#: SceneState.episode is a uint32: the reset counter wraps instead of overflowing.
-EPISODE_MODULUS = 2**32
 
 #: A ROS frame name: words of letters, digits and underscores, joined by '/'.
 FRAME_ID_PATTERN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
@@ -152,8 +151,8 @@ class SkillServerConfig:
         RESULT_TIMEOUT_S, 'Seconds a finished goal keeps its result for a late client.',
         low=1.0, high=900.0, read_only=True)
     sim_timeout_s: float = doc_field(
-        3.0, 'Graph backend: seconds without an arm state from the sim node before it '
-        'counts as gone.', low=0.5, high=60.0, read_only=True)
+        HEARTBEAT_TIMEOUT_S, 'Graph backend: seconds without an arm state from the sim node '
+        'before it counts as gone.', low=0.5, high=60.0, read_only=True)
 
 
 def check_frame_id(frame_id: str) -> str | None:

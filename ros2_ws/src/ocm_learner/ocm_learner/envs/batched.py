@@ -147,11 +147,11 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
     def get_state(self) -> dict:
         """Everything needed to resume exactly, as plain python (lists, ints, floats, str,
         dicts): the arrays and each sub-env's generator state."""
-        from .manipulation_env import _json_state
+        from .manipulation_env import json_state
 
         arrays = {k: getattr(self, k).tolist() for k in _STATE_ARRAYS}
         return {'task': self.task.name, 'reward': self.reward_kind, **arrays,
-                'rngs': [_json_state(r.bit_generator.state) for r in self.rngs]}
+                'rngs': [json_state(r.bit_generator.state) for r in self.rngs]}
 
     def set_state(self, state: dict) -> None:
         """Restore :meth:`get_state` output (same task, reward and num_envs)."""

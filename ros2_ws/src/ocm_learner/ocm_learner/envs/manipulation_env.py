@@ -62,10 +62,14 @@ def make_observation_space(n_objects: int, observation: str = 'paper') -> spaces
     return observation_space(n_objects)
 
 
-def _json_state(obj):
-    """Bit-generator state -> plain python (ints stay ints, dicts stay dicts)."""
+def json_state(obj):
+    """A numpy bit-generator state (``rng.bit_generator.state``) as plain python, for the
+    envs' ``get_state`` (JSON and ``torch.load(weights_only=True)`` safe): dicts keep
+    their structure with str keys, numpy integers become ints, arrays lists; anything
+    else is returned as is. ``rng.bit_generator.state = json_state(...)`` restores it.
+    """
     if isinstance(obj, dict):
-        return {str(k): _json_state(v) for k, v in obj.items()}
+        return {str(k): json_state(v) for k, v in obj.items()}
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, np.ndarray):
@@ -263,7 +267,7 @@ class ManipulationEnv(gym.Env):
             'scene': None if self.scene is None else self.scene.to_dict(),
             'target_ids': None if self.target is None else list(self.target.member_ids),
             'target': None if self.target is None else self.target.poses.tolist(),
-            'np_random': _json_state(self.np_random.bit_generator.state),
+            'np_random': json_state(self.np_random.bit_generator.state),
         }
 
     def set_state(self, state: dict) -> None:
