@@ -5,7 +5,8 @@ on the method, so the verdicts are predictable: OCM is faster than linear and MA
 A3C. Environment variables drive the failure modes the tests need:
 
 - ``FAKE_FAIL_AT=<episode>``: a training crashes at that episode (after a checkpoint);
-- ``FAKE_EPISODE_SLEEP=<seconds>``: sleep per episode (to interrupt a run).
+- ``FAKE_EPISODE_SLEEP=<seconds>``: sleep per episode (to interrupt a run);
+- ``FAKE_IGNORE_TERM=1``: a training ignores SIGTERM (a job slow to checkpoint and stop).
 
 Every train call appends ``<run_id> start=<episode>`` to ``<results>/calls.log``.
 """
@@ -14,6 +15,7 @@ import csv
 import json
 import os
 from pathlib import Path
+import signal
 import time
 
 import numpy as np
@@ -59,6 +61,8 @@ def train(spec, run_dir, progress=False):
     if start and metrics.exists():
         with open(metrics) as f:
             rows = [r for r in list(csv.reader(f))[1:] if int(r[0]) <= start]
+    if os.environ.get('FAKE_IGNORE_TERM') == '1':
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     fail_at = int(os.environ.get('FAKE_FAIL_AT', '0'))
     sleep = float(os.environ.get('FAKE_EPISODE_SLEEP', '0'))
     (run_dir / 'config.yaml').write_text(f'task: {spec.task}\nalgo: {spec.algo}\n')

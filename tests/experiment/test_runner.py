@@ -112,3 +112,44 @@ def test_ctrl_c_stops_workers_and_rerun_resumes(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     starts = [c for c in _calls(tmp_path) if c.startswith('b/mappo-ocm/seed0')]
     assert len(starts) == 2 and starts[1] != 'b/mappo-ocm/seed0 start=0'
+
+
+@pytest.mark.timeout(120)
+def test_a_second_ctrl_c_kills_jobs_that_are_slow_to_stop_without_a_traceback(tmp_path):
+    """The first SIGINT asks the jobs to checkpoint and stop (up to STOP_GRACE_S); a second
+    one, while they have not, kills them at once: exit 130, no traceback, no child left."""
+    env = dict(os.environ, FAKE_EPISODE_SLEEP='0.05', FAKE_IGNORE_TERM='1',
+               PYTHONPATH=os.pathsep.join(sys.path))
+    cmd = [sys.executable, '-m', 'ocm_experiment', '--results', str(tmp_path),
+           '--tasks', 'b', '--seeds', '1', '--episodes', '2000', '--backend', BACKEND,
+           '--no-plots']
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    lines = []
+    try:
+        ck = tmp_path / 'runs' / 'b' / 'mappo-ocm' / 'seed0' / 'checkpoints' / 'latest.pt'
+        deadline = time.time() + 60
+        while not ck.exists() and time.time() < deadline:
+            time.sleep(0.2)
+        assert ck.exists()
+        kids = _children(proc.pid)
+        assert kids
+        proc.send_signal(signal.SIGINT)
+        for line in proc.stdout:  # the runner says it is stopping before it waits
+            lines.append(line)
+            if 'interrupted' in line:
+                break
+        assert all(_alive(k) for k in kids)  # they ignore SIGTERM: still running
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)  # well before STOP_GRACE_S
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    out = ''.join(lines) + out
+    assert proc.returncode == 130, out
+    assert 'interrupted again: killing' in out and 'Traceback' not in out, out
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.1)
+    assert not any(_alive(k) for k in kids)
+    assert runner.STOP_GRACE_S > 30

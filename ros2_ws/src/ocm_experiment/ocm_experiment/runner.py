@@ -291,7 +291,17 @@ def run_grid(specs: list[RunSpec], results: Path, workers: int | None = None,
         summary.interrupted = True
         log(f'interrupted: stopping {len(running)} running job(s) '
             '(they resume from their checkpoints on the next invocation)')
-        _stop_children([p for p, _, _ in running.values()], log)
+        procs = [p for p, _, _ in running.values()]
+        try:
+            _stop_children(procs, log)
+        except KeyboardInterrupt:
+            # A second Ctrl-C (or SIGTERM) while the jobs checkpoint: do not wait for them.
+            if in_main:
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            log(f'interrupted again: killing {sum(p.is_alive() for p in procs)} job(s) now '
+                '(they resume from their last checkpoint)')
+            _kill_children(procs)
     finally:
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
@@ -318,5 +328,13 @@ def _stop_children(procs, log) -> None:
         p.join(max(0.0, deadline - time.time()))
         if p.is_alive():
             log(f'killing {p.name} (pid {p.pid})')
+            _kill_children([p])
+
+
+def _kill_children(procs) -> None:
+    """SIGKILL each of our children still alive and reap it."""
+    for p in procs:
+        if p.is_alive():
             p.kill()
-            p.join(5.0)
+    for p in procs:
+        p.join(5.0)
