@@ -433,3 +433,26 @@ def test_camera_images_with_camera_info_when_asked(sim, ros_session):
     assert 0.85 < float(np.median(values)) < 1.05
     calibration = info.wait_for(lambda m: True, 30.0)
     assert np.allclose(np.reshape(calibration.k, (3, 3)), k.matrix())
+
+
+def test_every_command_publishes_the_state_after_it_at_once_and_counts_never_go_back(
+        sim, ros_session):
+    """The end of a command publishes the arm state and the detections of that command
+    itself, not at the next tick: at 0.5 Hz ticks, five quick suction switches still
+    show every count 1..5, in order, on both topics (a lockstep client waits for them)."""
+    sim('detection_rate_hz:=0.5')
+    arm = arm_recorder(ros_session)
+    detections = detections_recorder(ros_session)
+    first = reset(ros_session, 3)
+    assert first.success, first.error_msg
+    base = first.scene.commands_done
+    arm.wait_for(lambda m: m.commands_done == base and m.episode == first.scene.episode)
+    for k in range(5):
+        answer = set_suction(ros_session, on=k % 2 == 0)
+        assert answer.success, answer.error_msg
+    for recorder in (arm, detections):
+        recorder.wait_for(lambda m: m.commands_done == base + 5)
+        counts = [m.commands_done for m in recorder.snapshot()
+                  if m.episode == first.scene.episode]
+        assert counts == sorted(counts), counts  # never backwards
+        assert set(range(base + 1, base + 6)) <= set(counts), counts

@@ -175,6 +175,7 @@ class WorldSnapshot:
     ee_quaternion: np.ndarray  # (4,) wxyz
     suction_on: bool
     held_object_id: str | None
+    read_no: int = 0  # reads of the world before this one: orders the snapshots
 
 
 class WorldClosedError(RuntimeError):
@@ -360,6 +361,9 @@ class SimNode(Node):
         self._seed = int(self.config.seed)
         self._detection_seq = 0
         self._arm_seq = 0
+        self._reads = 0  # world reads (WorldSnapshot.read_no), under the world lock
+        self._publish_lock = threading.Lock()  # the state publishers and their seq counters
+        self._last_published_read = -1
         self._camera = None
         if self.config.publish_images:
             from ocm_sim.camera import overhead_kinect
@@ -413,13 +417,15 @@ class SimNode(Node):
         w = self.world
         poses = w.object_poses()
         ee_position, ee_quaternion = w.tcp_pose()
+        self._reads += 1
         return WorldSnapshot(
             sim_time=self.sim_time(), episode=self._episode,
             commands_done=self._commands_done,
             positions=np.array([poses[i][0] for i in self.object_ids]).reshape(-1, 3),
             quaternions=np.array([poses[i][1] for i in self.object_ids]).reshape(-1, 4),
             joints=w.joint_positions(), ee_position=ee_position, ee_quaternion=ee_quaternion,
-            suction_on=bool(w.gripper.vacuum), held_object_id=w.held_object_id)
+            suction_on=bool(w.gripper.vacuum), held_object_id=w.held_object_id,
+            read_no=self._reads)
 
     def _step(self) -> None:
         """One physics step under the world lock, then serve queued reads."""
@@ -443,10 +449,12 @@ class SimNode(Node):
         return False
 
     def _command_done(self) -> WorldSnapshot:
-        """Count a finished arm command and publish the world after it."""
+        """Count a finished arm command and publish the world after it: at once, not at
+        the next tick (a client waits in lockstep for the state of this command)."""
         with self._world_lock:
             self._commands_done = (self._commands_done + 1) % COUNTER_MODULUS
             self._latest = snapshot = self._read_world()
+        self._publish_state(snapshot)
         self._publish_markers(snapshot)
         return snapshot
 
@@ -509,6 +517,16 @@ class SimNode(Node):
             self._publish_state(snapshot)
 
     def _publish_state(self, snapshot: WorldSnapshot) -> None:
+        """Publish the detections, the arm state and /clock of ``snapshot``, unless a
+        later reading went out already (the tick and a command's end both publish: an
+        older reading after a newer one would make commands_done run backwards)."""
+        with self._publish_lock:
+            if snapshot.read_no < self._last_published_read:
+                return
+            self._last_published_read = snapshot.read_no
+            self._publish_state_locked(snapshot)
+
+    def _publish_state_locked(self, snapshot: WorldSnapshot) -> None:
         stamp = to_time_msg(snapshot.sim_time)
         detections = ObjectDetections()
         detections.header.stamp = stamp
@@ -792,6 +810,7 @@ class SimNode(Node):
                 self._latest = snapshot = self._read_world()
         finally:
             self._arm_lock.release()
+        self._publish_state(snapshot)
         self._publish_markers(snapshot)
         response.success = True
         response.seed = self._seed
