@@ -17,14 +17,16 @@ free DDS domain with the loopback-only profile, and measures through
 
 It prints the issue's bars next to the numbers (round trips p50 <= 2 ms and p99 <= 5 ms;
 graph step <= in-process step + 3 ms; RSS growth < 5 %) and exits 1 when one is missed.
-``--executor`` chooses the client session's executor ('single' or 'multi'), to see what
-it costs; ``--server-param`` passes skill-server parameters (e.g. ``result_timeout_s:=1.0``:
-every goal-status message lists every goal whose result the server still keeps, and the
-client converts each such message to Python, about 18 µs per goal listed). The client's
-CPU time per call is printed next to the wall-clock times.
+``--executor`` chooses the client session's executor ('single', 'multi' or 'events':
+rclpy's experimental EventsExecutor), to see what it costs; ``--server-param`` passes
+skill-server parameters (e.g. ``result_timeout_s:=1.0``: every goal-status message lists
+every goal whose result the server still keeps, and the client converts each such
+message to Python, about 18 µs per goal listed). The client's CPU time per call is
+printed next to the wall-clock times.
 
     source scripts/env.sh && python bench/bench_graph.py [--calls 1000] \\
-        [--reward-calls 10000] [--executor single|multi] [--server-param NAME:=VALUE]
+        [--reward-calls 10000] [--executor single|multi|events] \\
+        [--server-param NAME:=VALUE]
 """
 from __future__ import annotations
 
@@ -134,7 +136,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--calls', type=int, default=1000)
     parser.add_argument('--reward-calls', type=int, default=10000)
-    parser.add_argument('--executor', choices=('single', 'multi'), default='single')
+    parser.add_argument('--executor', choices=('single', 'multi', 'events'), default='single')
     parser.add_argument('--server-param', action='append', default=[],
                         help='extra skill-server parameter, e.g. result_timeout_s:=1.0')
     args = parser.parse_args(argv)

@@ -1,7 +1,8 @@
 """Client helpers that hide the rclpy goal/result plumbing (as nav2_simple_commander does).
 
 `RosSession` owns an rclpy context, one node (no parameter services) and an executor
-(multi- or single-threaded) spinning in a background thread. A call waits on a
+(rclpy's EventsExecutor by default; multi- or single-threaded on request) spinning in a
+background thread. A call waits on a
 `threading.Event` set by its future's done-callback, in slices of `POLL_S`; between
 slices it checks that the server is still there (still in the ROS graph
 and, when the caller started it and says so, its process still running). A server that
@@ -18,6 +19,7 @@ action on top.
 """
 from __future__ import annotations
 
+import atexit
 import threading
 import time
 from typing import Any, Callable, Mapping
@@ -42,10 +44,23 @@ POLL_S = 0.1
 GONE_CONFIRM_S = 0.5
 
 
+def _events_executor(context: Context) -> Any:
+    """rclpy's experimental EventsExecutor (C++): about a third less client CPU per call.
+
+    Only ever spun by `spin_once` with a timeout: its ``spin()`` busy-loops when idle in
+    rclpy 7.1, and a process that exits while a thread is inside it aborts, so the session
+    stops and joins its thread before the executor and the context go.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor(context=context)
+
+
 #: Executors a `RosSession` can spin with, by name: factory(context).
 EXECUTORS = {
     'multi': lambda context: MultiThreadedExecutor(num_threads=2, context=context),
     'single': lambda context: SingleThreadedExecutor(context=context),
+    'events': _events_executor,
 }
 
 
@@ -161,6 +176,28 @@ def _type_name(interface: Any) -> str:
     return f'{module[0]}/{module[1].lstrip("_")}/{interface.__name__}'
 
 
+#: Sessions not closed yet: closed at interpreter exit (see `_close_open_sessions`).
+_OPEN_SESSIONS: set = set()
+_OPEN_SESSIONS_LOCK = threading.Lock()
+
+
+@atexit.register
+def _close_open_sessions() -> None:
+    """Close every session still open when the interpreter exits.
+
+    Its spin thread is a daemon; one still inside the (C++) EventsExecutor when the
+    interpreter finalises aborts the process ("terminate called without an active
+    exception", exit code -6). atexit hooks run before that, once the other threads ended.
+    """
+    with _OPEN_SESSIONS_LOCK:
+        sessions = list(_OPEN_SESSIONS)
+    for session in sessions:
+        try:
+            session.close()
+        except Exception:  # noqa: BLE001 - exiting anyway; close the others
+            pass
+
+
 class RosSession:
     """An rclpy context with one node spun by an executor in a background thread.
 
@@ -168,13 +205,15 @@ class RosSession:
         node_name: name of the session's node.
         domain_id: DDS domain; None uses ROS_DOMAIN_ID from the environment.
         args: ROS command-line arguments (``--ros-args ...``).
-        executor: ``'multi'`` (a MultiThreadedExecutor with 2 threads) or ``'single'``
-            (a SingleThreadedExecutor); the session's callbacks only complete futures, so
-            one thread serves them (``bench/bench_graph.py`` compares the two).
+        executor: ``'events'`` (rclpy's experimental EventsExecutor, `_events_executor`:
+            about a third less client CPU per call than the others), ``'multi'`` (a
+            MultiThreadedExecutor with 2 threads) or ``'single'`` (a
+            SingleThreadedExecutor); the session's callbacks only complete futures, so one
+            thread serves them (``bench/bench_graph.py --executor`` compares them).
     """
 
     def __init__(self, node_name: str = 'ocm_client', domain_id: int | None = None,
-                 args: list[str] | None = None, executor: str = 'multi') -> None:
+                 args: list[str] | None = None, executor: str = 'events') -> None:
         if executor not in EXECUTORS:
             raise ValueError(f'executor must be one of {sorted(EXECUTORS)}, got {executor!r}')
         self.context = Context()
@@ -194,6 +233,8 @@ class RosSession:
         self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._spin, name=f'{node_name}_spin',
                                         daemon=True)
+        with _OPEN_SESSIONS_LOCK:
+            _OPEN_SESSIONS.add(self)
         self._thread.start()
 
     def _spin(self) -> None:
@@ -361,6 +402,8 @@ class RosSession:
 
     def close(self) -> None:
         """Stop spinning and shut the context down (idempotent)."""
+        with _OPEN_SESSIONS_LOCK:
+            _OPEN_SESSIONS.discard(self)
         self._stopping.set()
         self._thread.join(timeout=5.0)
         self.executor.shutdown(timeout_sec=2.0)

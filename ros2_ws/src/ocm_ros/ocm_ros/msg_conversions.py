@@ -15,6 +15,7 @@ from ocm_core.limits import (
     check_name,
     clip_text,
     MAX_ABS_POSITION_M,
+    MAX_NAME_CHARS,
     MAX_OBJECT_SIZE_M,
     MAX_OBJECTS,
     QUATERNION_NORM_RANGE,
@@ -107,6 +108,10 @@ def msg_to_scene(msg) -> Scene:
     task sizes) or all in (0, MAX_OBJECT_SIZE_M]; hole sides in [0, MAX_OBJECT_SIZE_M];
     quaternions all zero (identity) or of a norm in QUATERNION_NORM_RANGE (normalised);
     a held object that is one of the objects. Echoed values are clipped.
+
+    Every number is read once into one array and checked in a few vectorised tests (the
+    reward node converts a scene per request); only a scene that fails one of them goes
+    through the per-field checks (`_explained_scene`), which name the first bad field.
     """
     objects = msg.objects
     if not objects:
@@ -114,6 +119,65 @@ def msg_to_scene(msg) -> Scene:
     if len(objects) > MAX_OBJECTS:
         raise SceneConversionError(f'scene has {len(objects)} objects; the limit is '
                                    f'{MAX_OBJECTS}')
+    ids = [obj.id for obj in objects]
+    if (len(set(ids)) != len(ids) or not all(ids)
+            or any(len(i) > MAX_NAME_CHARS or '\0' in i for i in ids)):
+        _check_ids(objects)  # raises, naming the first bad id
+    held = None
+    if msg.held_object_id:
+        if msg.held_object_id not in ids:
+            raise SceneConversionError(
+                f'held_object_id {clip_text(msg.held_object_id)} is not one of the objects '
+                f'{clip_text(ids, 200)}')
+        held = ids.index(msg.held_object_id)
+    # (N + 1, 11): x y z, w qx qy qz, size x y z, hole side; the last row is the ee pose.
+    values = np.array([_object_row(obj) for obj in objects] + [_pose_row(msg.ee_pose)],
+                      dtype=np.float64)
+    poses, sizes, hole_sides = values[:, :7], values[:-1, 7:10], values[:-1, 10]
+    norms = np.sqrt(np.einsum('ij,ij->i', poses[:, 3:], poses[:, 3:]))
+    low, high = QUATERNION_NORM_RANGE
+    sized = bool(sizes.any())  # all zero: the task sizes
+    if not (np.isfinite(values).all()
+            and (np.abs(poses[:, :3]) <= MAX_ABS_POSITION_M).all()
+            and ((norms == 0.0) | ((norms >= low) & (norms <= high))).all()
+            and (not sized or ((sizes > 0.0) & (sizes <= MAX_OBJECT_SIZE_M)).all())
+            and ((hole_sides >= 0.0) & (hole_sides <= MAX_OBJECT_SIZE_M)).all()):
+        return _explained_scene(msg, ids, held)
+    quaternions = np.ascontiguousarray(poses[:, 3:])
+    for k, q in enumerate(quaternions):
+        # The norm as np.linalg.norm of one quaternion has it (the same bits).
+        norm = math.sqrt(q.dot(q))
+        if norm == 0.0:
+            quaternions[k] = (1.0, 0.0, 0.0, 0.0)
+        else:
+            quaternions[k] = q / norm
+    # Scene copies every array (contiguous): no view of ``values`` is kept.
+    return _scene(ids, poses[:-1, :3], quaternions[:-1], poses[-1, :3], quaternions[-1],
+                  msg, held, sizes if sized else None, hole_sides)
+
+
+def _pose_row(pose) -> tuple:
+    p, q = pose.position, pose.orientation
+    return p.x, p.y, p.z, q.w, q.x, q.y, q.z, 0.0, 0.0, 0.0, 0.0
+
+
+def _object_row(obj) -> tuple:
+    p, q, size = obj.pose.position, obj.pose.orientation, obj.size
+    return p.x, p.y, p.z, q.w, q.x, q.y, q.z, size.x, size.y, size.z, obj.hole_side
+
+
+def _scene(ids, positions, quaternions, ee_position, ee_quaternion, msg, held, sizes,
+           hole_sides) -> Scene:
+    try:
+        scene = Scene(tuple(ids), positions, quaternions, ee_position, ee_quaternion,
+                      bool(msg.gripper_closed), held, sizes, hole_sides)
+        return scene.validate()
+    except ValueError as err:
+        raise SceneConversionError(str(err)) from err
+
+
+def _check_ids(objects) -> list:
+    """The ids of the objects; SceneConversionError naming the first bad one."""
     ids = []
     for i, obj in enumerate(objects):
         reason = check_name(obj.id, f'objects[{i}].id')
@@ -124,13 +188,13 @@ def msg_to_scene(msg) -> Scene:
         if reason is not None:
             raise SceneConversionError(reason)
         ids.append(obj.id)
-    held = None
-    if msg.held_object_id:
-        if msg.held_object_id not in ids:
-            raise SceneConversionError(
-                f'held_object_id {clip_text(msg.held_object_id)} is not one of the objects '
-                f'{clip_text(ids, 200)}')
-        held = ids.index(msg.held_object_id)
+    return ids
+
+
+def _explained_scene(msg, ids, held) -> Scene:
+    """`msg_to_scene`'s checks field by field, in message order: the error names the
+    first bad field (and a scene that passes them is converted the same way)."""
+    objects = msg.objects
     positions, quaternions = [], []
     for i, obj in enumerate(objects):
         p, q = pose_to_arrays(obj.pose)
@@ -162,9 +226,5 @@ def msg_to_scene(msg) -> Scene:
         reason = check_finite(float(side), what, 0.0, MAX_OBJECT_SIZE_M)
         if reason is not None:
             raise SceneConversionError(f'{reason} m')
-    try:
-        scene = Scene(tuple(ids), np.array(positions), np.array(quaternions), ee_position,
-                      ee_quaternion, bool(msg.gripper_closed), held, sizes_arg, hole_sides)
-        return scene.validate()
-    except ValueError as err:
-        raise SceneConversionError(str(err)) from err
+    return _scene(ids, np.array(positions), np.array(quaternions), ee_position,
+                  ee_quaternion, msg, held, sizes_arg, hole_sides)
