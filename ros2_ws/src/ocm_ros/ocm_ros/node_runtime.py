@@ -14,6 +14,14 @@ skill server, the sim node):
   hears CANCELED), let the node close what it owns once no callback can touch it, let
   every dispatched callback return, then destroy the node and shut the context down.
 
+``run_node(..., inline=predicate)`` runs the callbacks of the entities the predicate
+accepts (the quick ones: an action server's goal, cancel and result requests, parameter
+services) in the spin thread itself, and hands only the others (a skill, a reset, a task
+such as an action's execute callback) to the thread pool (`quick_inline_executor`): each
+hand-off costs the spin thread two more wake-ups, each rebuilding the wait set in Python
+(0.2 ms for the skill server's 9 services and 5 waitables), and a thread switch
+(``bench/profile_skill_server.py``).
+
 ``run_spinning_node(make_node, name)`` is the ``main()`` of a node with short callbacks
 only (the reward node, the perception node).
 
@@ -22,11 +30,13 @@ running one), ``idle`` (no callback of its own runs), ``stop()`` and ``wait_idle
 """
 from __future__ import annotations
 
+import functools
 import signal
 import sys
 import threading
 import time
 import traceback
+from typing import Callable
 
 from ocm_core.backend import CancelFlag
 from ocm_core.limits import clip_message, clip_text, MAX_SEED
@@ -37,6 +47,26 @@ STOP_TIMEOUT_S = 1.0
 SIGNAL_POLL_S = 0.1
 #: Spin this long after the last callback so that rclpy sends the answers it queued (s).
 SEND_FLUSH_S = 0.1
+
+
+def log_at(logger, severity, text: str) -> None:
+    """Log ``text`` as ``logger.log(text, severity)`` does, without its cost.
+
+    rclpy's ``log`` finds its caller with ``inspect`` (five ``getframeinfo`` calls, file
+    system look-ups included): about 0.4 ms per line, which a log line per skill pays per
+    call. This takes the caller's frame directly and hands the line to the same C
+    function (same logger, severity, text and caller fields: the console, the log file
+    and /rosout get the same line). No logging filters (once, throttle, skip_first).
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.logging import LoggingSeverity
+
+    if not logger.is_enabled_for(severity):
+        return
+    frame = sys._getframe(1)
+    _rclpy.rclpy_logging_rcutils_log(LoggingSeverity(severity), logger.name, text,
+                                     frame.f_code.co_name, frame.f_code.co_filename,
+                                     frame.f_lineno)
 
 
 def loggable(text: str) -> str:
@@ -114,10 +144,66 @@ def spin_until_answered(executor, node, timeout_s: float = STOP_TIMEOUT_S) -> No
         executor.spin_once(timeout_sec=SEND_FLUSH_S / 4)
 
 
-def run_node(make_node, name: str, args=None, num_threads: int = 3) -> None:
+def quick_inline_executor(num_threads: int, context=None):
+    """A MultiThreadedExecutor that runs quick callbacks in the spin thread.
+
+    Its ``inline`` attribute, ``inline(entity) -> bool``, says whether an entity's
+    callbacks are quick (never wait for long); they run at once in the spin thread, as a
+    SingleThreadedExecutor runs them. Every other callback, and every task
+    (``create_task``, e.g. an action's execute callback, which has no entity), goes to
+    the thread pool as before, so a long one never holds up the quick ones. Until
+    ``inline`` is set every callback goes to the pool.
+    """
+    return _quick_inline_class()(num_threads=num_threads, context=context)
+
+
+@functools.lru_cache(maxsize=None)
+def _quick_inline_class():
+    from rclpy.executors import (
+        ConditionReachedException,
+        ExternalShutdownException,
+        MultiThreadedExecutor,
+        ShutdownException,
+        TimeoutException,
+    )
+
+    class QuickInlineExecutor(MultiThreadedExecutor):
+        __doc__ = quick_inline_executor.__doc__
+        inline: Callable = staticmethod(lambda _entity: False)
+
+        def _spin_once_impl(self, timeout_sec=None, wait_condition=lambda: False) -> None:
+            try:
+                handler, entity, _node = self.wait_for_ready_callbacks(
+                    timeout_sec, None, wait_condition)
+            except (ExternalShutdownException, ShutdownException, TimeoutException,
+                    ConditionReachedException):
+                return  # as MultiThreadedExecutor: run_node checks the context
+            if entity is not None and self.inline(entity):
+                handler()
+                if handler.exception() is not None:
+                    raise handler.exception()
+                return
+            # MultiThreadedExecutor's own hand-off.
+            self._executor.submit(handler)
+            self._futures.append(handler)
+            for future in self._futures[:]:
+                if future.done():
+                    self._futures.remove(future)
+                    future.result()  # raise any exceptions
+
+    return QuickInlineExecutor
+
+
+def run_node(make_node, name: str, args=None, num_threads: int = 3,
+             inline: Callable | None = None) -> None:
     """Create the node with ``make_node()``, spin it on a multi-threaded executor until
     SIGINT or SIGTERM, and stop it in order (module docstring). Exit code 2 for a bad
-    parameter at start."""
+    parameter at start.
+
+    ``inline(node)`` gives the predicate ``inline(entity)`` of a `quick_inline_executor`
+    once the node exists: True for an entity whose callbacks are quick and may run in
+    the spin thread. None: every callback goes to the thread pool.
+    """
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -130,10 +216,13 @@ def run_node(make_node, name: str, args=None, num_threads: int = 3) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda number, _frame: signals.append(number))
     node = None
-    executor = MultiThreadedExecutor(num_threads=num_threads)
+    executor = (MultiThreadedExecutor(num_threads=num_threads) if inline is None else
+                quick_inline_executor(num_threads))
     exit_code = 0
     try:
         node = make_node()
+        if inline is not None:
+            executor.inline = inline(node)
         executor.add_node(node)
         while not signals and executor.context.ok():
             try:

@@ -69,6 +69,7 @@ import uuid
 import numpy as np
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 
 from ocm_core.backend import (
@@ -100,7 +101,14 @@ from ocm_ros.node_config import (
     guarded,
     serialisation_error,
 )
-from ocm_ros.node_runtime import GoalCancel, loggable, reset_seed, run_node, STOP_TIMEOUT_S
+from ocm_ros.node_runtime import (
+    GoalCancel,
+    log_at,
+    loggable,
+    reset_seed,
+    run_node,
+    STOP_TIMEOUT_S,
+)
 from ocm_ros.qos import LATCHED_STATE_QOS
 from ocm_skills.ros_arm import HEARTBEAT_TIMEOUT_S
 
@@ -188,6 +196,51 @@ def sendable_result(result_msg, error_code: int = int(Outcome.INTERNAL_ERROR)):
     return fallback, reason
 
 
+class _GoalIdBytes(np.ndarray):
+    """A goal id's 16 bytes (a uint8 array) whose ``str`` is that of a list.
+
+    rclpy 7.1's ActionServer formats the goal id into its debug lines whether debug is
+    on or not, five times per goal, and numpy's ``str`` of an array costs about 50 µs.
+    """
+
+    def __str__(self) -> str:
+        return str(self.tolist())
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self), spec)
+
+
+class KeptResultsActionServer(ActionServer):
+    """rclpy's ActionServer, minus two costs per goal that its result is no part of.
+
+    Kept results: rclpy 7.1 registers the result future of every goal it keeps
+    (``result_timeout_s``) with the server, and the executor sets itself on each of them
+    every time it takes the server's data (a goal, a result request, an expiry): with the
+    2 s of goals kept at a few hundred goals a second, 0.2 ms per take and 0.3 ms of
+    every goal (py-spy, ``bench/profile_skill_server.py``), growing with the retention.
+    Here a future gets the executor once, when it is registered: the same reference.
+
+    Goal ids: with its debug lines off, the goal ids of the goal and result requests it
+    takes are `_GoalIdBytes`, which its unconditional debug formatting turns into text in
+    1 µs instead of 50 µs (0.3 ms per goal). With debug on, they stay as they are.
+    """
+
+    def take_data(self):
+        data = super().take_data()
+        if not self._logger.is_enabled_for(LoggingSeverity.DEBUG):
+            for kind in ('goal', 'result'):
+                if kind in data:
+                    goal_id = data[kind][1].goal_id
+                    goal_id.uuid = goal_id.uuid.view(_GoalIdBytes)
+        return data
+
+    def add_future(self, future) -> None:
+        future._set_executor(self._node.executor)
+
+    def remove_future(self, future) -> None:
+        """Nothing registered: nothing to remove."""
+
+
 class SkillServerNode(Node):
     """Thin ROS wrapper around a skill backend (`ocm_core.backend.SkillBackend`).
 
@@ -219,12 +272,15 @@ class SkillServerNode(Node):
         self._closed = False  # the backend is closed (under the arm lock)
         self._in_flight = 0  # callbacks running now (see wait_idle)
         self._idle = threading.Condition()
-        group = ReentrantCallbackGroup()
+        # The callbacks that may run for long (a skill, a reset); every other callback
+        # of this node is quick (`quick_callback`). The execute callback runs as a task.
+        group = self.long_callbacks = ReentrantCallbackGroup()
         self.scene_pub = self.create_publisher(SceneState, 'ocm/scene', LATCHED_STATE_QOS)
-        self.action_server = ActionServer(
+        self.action_server = KeptResultsActionServer(
             self, ExecuteSkill, 'ocm/execute_skill', execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
-            callback_group=group, result_timeout=float(self.config.result_timeout_s))
+            callback_group=ReentrantCallbackGroup(),
+            result_timeout=float(self.config.result_timeout_s))
         self.create_service(RunSkill, 'ocm/run_skill', self._on_run_skill,
                             callback_group=group)
         self.create_service(ResetWorld, 'ocm/reset_world', self._on_reset_world,
@@ -308,12 +364,13 @@ class SkillServerNode(Node):
                             self.config.frame_id, self.get_clock().now().to_msg(),
                             episode=self._episode, world_id=self.world_id)
 
-    def _publish_scene(self) -> None:
+    def _publish_scene(self, scene_msg=None) -> None:
+        """Publish ``scene_msg`` (default: the scene now) on ``ocm/scene``."""
         # On Ctrl-C the context goes down while a skill may still be finishing.
         if not self.context.ok() or self.backend.scene is None:
             return
         try:
-            self.scene_pub.publish(self._scene_msg())
+            self.scene_pub.publish(self._scene_msg() if scene_msg is None else scene_msg)
         except Exception as err:  # noqa: BLE001 - the context may go down meanwhile
             if self.context.ok():
                 raise
@@ -331,8 +388,13 @@ class SkillServerNode(Node):
                            0.0)
 
     def _run(self, skill: str, object_id: str, timeout_s: float, cancel: CancelFlag,
-             feedback=None) -> SkillResult:
-        """Execute one skill; the caller holds the arm lock. Never raises."""
+             feedback=None):
+        """Execute one skill; the caller holds the arm lock.
+
+        Returns ``(SkillResult, SceneState after it)``: the scene published on
+        ``ocm/scene`` is the one the answer carries (built once). Raises only when the
+        scene cannot be built or published.
+        """
         outcome, message = validate_request(skill, object_id, timeout_s)
         if outcome != Outcome.SUCCESS:
             result = SkillResult(skill, None, outcome, message, 0.0)
@@ -348,24 +410,22 @@ class SkillServerNode(Node):
                 result = SkillResult(skill, None, Outcome.INTERNAL_ERROR,
                                      f'internal error: {type(err).__name__}: '
                                      f'{clip_text(err, 200)}', 0.0)
-        self._publish_scene()
+        scene_msg = self._scene_msg()
+        self._publish_scene(scene_msg)
         text = (f'{short(skill)}({short(object_id)}): {result.outcome.name} '
                 f'{result.message}').rstrip()
-        # rclpy fixes a call site's severity at its first call: one site per level.
-        if not self.context.ok():
-            pass
-        elif result.success:
-            self.get_logger().info(text)
-        else:
-            self.get_logger().warning(text)
-        return result
+        if self.context.ok():
+            # log_at: rclpy's own log() costs about 0.4 ms per line (it inspects frames).
+            log_at(self.get_logger(), LoggingSeverity.INFO if result.success
+                   else LoggingSeverity.WARN, text)
+        return result, scene_msg
 
-    def _fill(self, response, result) -> None:
+    def _fill(self, response, result, scene_msg=None) -> None:
         response.success = bool(result.success)
         response.error_code = int(result.outcome)
         response.error_msg = result.message
         response.duration_s = float(result.duration)
-        response.scene = self._scene_msg()
+        response.scene = self._scene_msg() if scene_msg is None else scene_msg
 
     def _busy(self, response):
         response.success = False
@@ -438,15 +498,16 @@ class SkillServerNode(Node):
                 return self._busy(result_msg)
             try:
                 cancel = GoalCancel(self._stopping, goal_handle)
+                scene_msg = None
                 if self._stopping.is_set():
                     result = self._stopped_result(goal.skill)
                 elif cancel.is_set:
                     result = SkillResult(goal.skill, None, Outcome.CANCELED,
                                          'canceled before it started', 0.0)
                 else:
-                    result = self._run(goal.skill, goal.object_id, goal.timeout_s, cancel,
-                                       feedback)
-                self._fill(result_msg, result)
+                    result, scene_msg = self._run(goal.skill, goal.object_id, goal.timeout_s,
+                                                  cancel, feedback)
+                self._fill(result_msg, result, scene_msg)
             finally:
                 self._arm_lock.release()
             return result_msg
@@ -463,9 +524,9 @@ class SkillServerNode(Node):
         if not self._arm_lock.acquire(blocking=False):
             return self._busy(response)
         try:
-            result = self._run(request.skill, request.object_id, request.timeout_s,
-                               GoalCancel(self._stopping))
-            self._fill(response, result)
+            result, scene_msg = self._run(request.skill, request.object_id,
+                                          request.timeout_s, GoalCancel(self._stopping))
+            self._fill(response, result, scene_msg)
         finally:
             self._arm_lock.release()
         return response
@@ -550,6 +611,11 @@ class SkillServerNode(Node):
         with self._idle:
             return self._idle.wait_for(lambda: self._in_flight == 0, timeout_s)
 
+    def quick_callback(self, entity) -> bool:
+        """True for an entity whose callbacks never wait for long: all but the skills and
+        resets (``run_node``'s ``inline``: they run in the spin thread, no hand-off)."""
+        return entity.callback_group is not self.long_callbacks
+
     def destroy_node(self) -> None:
         self.stop()
         self.wait_idle()
@@ -558,7 +624,8 @@ class SkillServerNode(Node):
 
 
 def main(args=None) -> None:
-    run_node(SkillServerNode, 'skill_server', args, num_threads=3)
+    run_node(SkillServerNode, 'skill_server', args, num_threads=3,
+             inline=lambda node: node.quick_callback)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,196 @@
+"""The skill server's latency work (issue 10) keeps its behaviour.
+
+- `ocm_ros.node_runtime.quick_inline_executor` (what ``run_node`` spins the skill server
+  on): the quick callbacks (goal, cancel and result requests, parameters) run in the spin
+  thread, the skills in the pool, so a BUSY answer and a cancel still arrive while a
+  physics goal holds the arm, and feedback and results are as before.
+- `KeptResultsActionServer`: regression: rclpy's ActionServer registers every kept
+  goal's result future with the server and the executor walks them all on every action
+  event (0.2 ms per event with 400 goals kept, growing with ``result_timeout_s``); here
+  none is registered, and every result still arrives, also for a result request sent
+  before the goal has finished.
+- ``log_at``: the per-skill line still reaches /rosout at INFO (WARN for a failure) from
+  the skill server's logger, naming its call site.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from ocm_ros.client import SkillClient, wait_future
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def quick_server(ros_domain):
+    """A physics skill server in this process on `quick_inline_executor` (as run_node
+    spins it), with a gate on the physics step: while the gate is closed, a skill that
+    has started holds the arm."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from ocm_ros.node_runtime import quick_inline_executor
+    from ocm_skills.skill_server_node import SkillServerNode
+
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    node = SkillServerNode(context=context, parameter_overrides=[
+        Parameter('backend', value='physics'), Parameter('task', value='b')])
+    executor = quick_inline_executor(3, context=context)
+    executor.inline = node.quick_callback
+    executor.add_node(node)
+    stop = threading.Event()
+    spin_threads = []
+
+    def spin():
+        spin_threads.append(threading.current_thread())
+        while not stop.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.1)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    gate = threading.Event()
+    gate.set()
+    node.backend.arm.step_hooks.append(lambda _world: gate.wait(60.0))
+
+    class Server:
+        def __init__(self):
+            self.node = node
+            self.gate = gate
+            self.spin_thread = thread
+
+    try:
+        yield Server()
+    finally:
+        gate.set()
+        node.stop()
+        node.wait_idle()
+        stop.set()
+        thread.join(5.0)
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        context.try_shutdown()
+
+
+class Goal:
+    """One ExecuteSkill goal through an rclpy ActionClient, with its feedback."""
+
+    def __init__(self, ros_session, skill, object_id=''):
+        from ocm_interfaces.action import ExecuteSkill
+
+        self.client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
+        assert self.client.wait_for_server(timeout_sec=30.0)
+        self.feedback: list[tuple[str, float]] = []
+        self.first_feedback = threading.Event()
+        self.handle = wait_future(
+            self.client.send_goal_async(ExecuteSkill.Goal(skill=skill, object_id=object_id),
+                                        feedback_callback=self._on_feedback), 30.0, 'goal')
+        assert self.handle.accepted
+
+    def _on_feedback(self, message) -> None:
+        self.feedback.append((message.feedback.phase, message.feedback.progress))
+        self.first_feedback.set()
+
+    def result(self, timeout_s=120.0):
+        response = wait_future(self.handle.get_result_async(), timeout_s, 'result')
+        return response.status, response.result
+
+
+def test_busy_and_cancel_answered_while_a_goal_holds_the_arm(quick_server, ros_session):
+    """The quick callbacks run in the spin thread, the skill in the pool: with the skill
+    held at its first physics step, a second goal, a RunSkill and a reset answer BUSY,
+    and a cancel of the held goal is accepted and ends it CANCELED."""
+    from action_msgs.msg import GoalStatus
+
+    from ocm_interfaces.action import ExecuteSkill
+
+    ran_in = {}
+    node = quick_server.node
+    original_on_goal, original_execute = node._on_goal, node._execute_tracked
+
+    def on_goal(request):
+        ran_in.setdefault('goal', threading.current_thread())
+        return original_on_goal(request)
+
+    def execute(goal_handle):
+        ran_in.setdefault('execute', threading.current_thread())
+        return original_execute(goal_handle)
+
+    node.action_server.register_goal_callback(on_goal)
+    node._execute_tracked = execute
+    quick_server.gate.clear()
+    skills = SkillClient(ros_session, timeout_s=60.0)
+    first = Goal(ros_session, 'pick', 'yellow_cube')
+    assert first.first_feedback.wait(60.0)
+    busy_status, busy = Goal(ros_session, 'move', 'red_cube').result()
+    busy_service = skills.run_skill('arm_init')
+    busy_reset = skills.reset_world(seed=1)
+    canceling = wait_future(first.handle.cancel_goal_async(), 30.0, 'cancel')
+    quick_server.gate.set()
+    status, result = first.result()
+    assert busy_status == GoalStatus.STATUS_ABORTED
+    for answer in (busy, busy_service, busy_reset):
+        assert answer.error_code == ExecuteSkill.Result.BUSY, answer.error_msg
+    assert len(canceling.goals_canceling) == 1
+    assert status == GoalStatus.STATUS_CANCELED, (status, result.error_msg)
+    assert result.error_code == ExecuteSkill.Result.CANCELED
+    assert first.feedback[-1] == ('done', 1.0)
+    assert ran_in['goal'] is quick_server.spin_thread  # no hand-off for a goal request
+    assert ran_in['execute'] is not quick_server.spin_thread  # the skill: in the pool
+
+
+def test_kept_results_are_not_registered_and_every_result_arrives(quick_server,
+                                                                  ros_session):
+    """Regression: rclpy's ActionServer put every kept goal's result future into the
+    list the executor walks on each action event (the old server had one per goal)."""
+    from action_msgs.msg import GoalStatus
+
+    lean = SkillClient(ros_session, timeout_s=60.0, goals_via_services=True)
+    results = [lean.execute('arm_init') for _ in range(5)]
+    assert all(r.success for r in results), [r.error_msg for r in results]
+    server = quick_server.node.action_server
+    assert len(server._result_futures) == 5  # kept for result_timeout_s (2 s)
+    assert server._futures == []
+    # A result request that waits on the server for a running goal still gets it.
+    quick_server.gate.clear()
+    goal = Goal(ros_session, 'pick', 'yellow_cube')
+    assert goal.first_feedback.wait(60.0)
+    pending = goal.handle.get_result_async()
+    time.sleep(0.3)
+    assert not pending.done()
+    quick_server.gate.set()
+    response = wait_future(pending, 120.0, 'result')
+    assert response.status == GoalStatus.STATUS_SUCCEEDED, response.result.error_msg
+    assert response.result.success and response.result.scene.held_object_id == 'yellow_cube'
+
+
+def test_the_per_skill_line_reaches_rosout(launch, ros_session):
+    from rcl_interfaces.msg import Log
+
+    from harness.processes import wait_for_service
+    from ocm_interfaces.srv import RunSkill
+
+    lines: list = []
+    ros_session.node.create_subscription(Log, '/rosout', lines.append, 100,
+                                         callback_group=ros_session.callback_group)
+    proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+                  '-p', 'task:=b')
+    wait_for_service(ros_session, RunSkill, '/ocm/run_skill', 60.0)
+    assert proc.alive()
+    skills = SkillClient(ros_session, timeout_s=30.0)
+    assert skills.run_skill('move', 'red_cube').success
+    assert not skills.run_skill('place', 'red_cube').success  # nothing held
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and not any('place(' in m.msg for m in lines):
+        time.sleep(0.05)
+    ours = {m.msg.split(':')[0]: m for m in lines if m.name == 'skill_server'}
+    success, failure = ours.get('move(red_cube)'), ours.get('place(red_cube)')
+    assert success is not None and failure is not None, [m.msg for m in lines]
+    assert success.msg == 'move(red_cube): SUCCESS'
+    assert success.level == Log.INFO and failure.level == Log.WARN
+    assert failure.msg.startswith('place(red_cube): PLACE_WHILE_EMPTY')
+    assert success.file.endswith('skill_server_node.py') and success.function == '_run'
