@@ -67,6 +67,26 @@ def test_a_failure_after_start_up_exits_1_even_a_file_not_found(launch, ros_sess
     assert 'Traceback' not in log, log[-3000:]
 
 
+def test_a_reward_node_of_another_reward_exits_2_not_restarted(launch, ros_session, tmp_path):
+    """Found after start-up, but a restart would only find it again: exit 2 (the
+    supervisor gives up at once), not 1 (restarted up to max_restarts times)."""
+    from ocm_interfaces.srv import ComputeReward, ResetWorld
+
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+           '-p', 'task:=b')
+    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b', '-p', 'reward:=linear')
+    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+    proc = _learner(launch, 'mode:=train', 'task:=b', 'reward:=ocm', 'episodes:=2',
+                    f'run_dir:={tmp_path / "run"}')
+    code = _wait_exit(proc, 120.0)
+    log = proc.output()
+    assert code == 2, log[-3000:]
+    assert 'the graph does not fit together' in log, log[-3000:]
+    assert "computes the 'linear' reward" in log, log[-3000:]
+    assert 'Traceback' not in log, log[-3000:]
+
+
 # -- STATUS_UNKNOWN -----------------------------------------------------------------------
 @pytest.mark.parametrize('via_services', [False, True], ids=['action_client', 'services'])
 def test_a_result_of_a_goal_the_server_forgot_is_an_error(ros_session, ros_domain,

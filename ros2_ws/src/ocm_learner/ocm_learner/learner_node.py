@@ -103,6 +103,11 @@ class StepLostError(RuntimeError):
     """A step the graph could not carry out or score (not an outcome of the action)."""
 
 
+class PeerMismatchError(ValueError):
+    """The graph does not fit together (a reward node of another reward, a checkpoint of
+    another task): found after the start, yet a restart would only repeat it (exit 2)."""
+
+
 class PeerWaitStopped(KeyboardInterrupt):
     """A stop request arrived while the node waited for a peer to come back."""
 
@@ -490,7 +495,7 @@ class LearnerNode(Node):
         return False
 
     def check_reward_kind(self) -> None:
-        """ValueError when the reward node computes another reward than ours."""
+        """`PeerMismatchError` when the reward node computes another reward than ours."""
         from rcl_interfaces.srv import GetParameters
 
         reply = self.session.call_service(
@@ -498,7 +503,7 @@ class LearnerNode(Node):
                 names=['reward']), timeout_s=self.config.call_timeout_s)
         if len(reply.values) == 1 and reply.values[0].string_value not in ('',
                                                                             self.config.reward):
-            raise ValueError(f'the reward node computes the '
+            raise PeerMismatchError(f'the reward node computes the '
                              f'{clip_text(reply.values[0].string_value)} reward, this node '
                              f'the {self.config.reward} reward')
 
@@ -584,7 +589,8 @@ class LearnerNode(Node):
 
         actor, ckpt = load_policy(self.config.checkpoint)
         if ckpt['task'] != self.task.name and load_task(ckpt['task']).name != self.task.name:
-            raise ValueError(f'the checkpoint is of task {ckpt["task"]}, not {self.task.name}')
+            raise PeerMismatchError(f'the checkpoint is of task {ckpt["task"]}, not '
+                                    f'{self.task.name}')
         policy = Policy.from_checkpoint(actor, ckpt)
         # The observation encoding the checkpoint's actor reads (ocppo: object tokens).
         env = self.make_env(self.task, ckpt['reward'], None, observation=policy.observation)
@@ -640,7 +646,8 @@ class _GraphEnv(RosManipulationEnv):
 
 def main(args=None) -> None:
     """Run until the work is done, or until Ctrl-C (SIGINT) or SIGTERM: exit code 0 (a
-    stop writes the checkpoint first); 2 for bad parameters; 1 when the graph fails.
+    stop writes the checkpoint first); 2 for bad parameters and for a graph that does not
+    fit together (`PeerMismatchError`); 1 when the graph fails.
 
     The node's own handlers turn SIGINT / SIGTERM into a stop request, polled at update
     boundaries (training) and between episodes (deploy): rclpy's default handlers would
@@ -681,6 +688,9 @@ def main(args=None) -> None:
         if not working and (node is None or isinstance(
                 err, (ValueError, FileNotFoundError, ParameterException, ConfigError))):
             print(f'learner_node: {clip_text(err, 2000)}', file=sys.stderr)
+            code = 2
+        elif isinstance(err, PeerMismatchError):  # a restart would only repeat it
+            node.get_logger().error(f'the graph does not fit together: {clip_text(err, 2000)}')
             code = 2
         elif working:  # RosCallError, WorldChangedError, a reward, an odd scene
             node.get_logger().error(f'the graph failed: {clip_text(err, 2000)}')
