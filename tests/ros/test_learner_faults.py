@@ -325,7 +325,7 @@ def test_a_thousand_goals_through_a_single_threaded_session_lose_no_response(
         launch, ros_session, via_services):
     """ros2/rclpy#1123: a naive rclpy 7.1 action client lost about 1 goal response in 300
     (the goal then waits for ever). A single-threaded session (the learner node's
-    executor) over 1,000 goals, through `ocm_ros.client._ActionClient` and through the
+    executor) over 1,000 goals, through `ocm_ros.client.LockedActionClient` and through the
     action's services (the learner node's way): every result arrives."""
     from ocm_interfaces.srv import ResetWorld
     from ocm_ros.client import RosSession, SkillClient

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 import signal
 import subprocess
+import time
 
 import pytest
 
@@ -205,3 +206,34 @@ def test_a_missing_peer_is_waited_for_and_reported_then_a_signal_stops_it(launch
     proc.signal(signal.SIGINT)
     assert _wait_exit(proc, 10.0) == 0, proc.output()
     assert 'Traceback' not in proc.output()
+
+
+@pytest.mark.parametrize('first, second', [(signal.SIGINT, signal.SIGINT),
+                                           (signal.SIGTERM, signal.SIGINT)],
+                         ids=['SIGINT-SIGINT', 'SIGTERM-SIGINT'])
+def test_a_second_signal_mid_training_stops_the_learner_node_at_once(launch, ros_session,
+                                                                     tmp_path, first,
+                                                                     second):
+    """The second signal stops at once, cleanly: exit 0, and no abort of the spin thread's
+    (events) executor ("terminate called ...", "Destroying callback manager ...")."""
+    from std_msgs.msg import String
+
+    from ocm_learner.learner_node import EPISODE_REPORT_QOS
+
+    _start_graph(launch, ros_session)
+    steps = []
+    ros_session.node.create_subscription(String, '/ocm/learner/steps',
+                                         lambda m: steps.append(json.loads(m.data)),
+                                         EPISODE_REPORT_QOS)
+    proc = _learner(launch, f'task:={TASK}', f'seed:={SEED}', 'episodes:=10000',
+                    f'run_dir:={tmp_path / "run"}', f'overrides:={OVERRIDES}')
+    assert ros_session.wait_for(lambda: len(steps) >= 3 or not proc.alive(), 120.0)
+    assert proc.alive(), proc.output()[-4000:]
+    proc.signal(first)
+    time.sleep(0.3)  # two signals at once would be taken as one
+    proc.signal(second)
+    code = _wait_exit(proc, 30.0)
+    log = proc.output()
+    assert code == 0, log[-4000:]
+    for text in ('terminate called', 'Destroying callback manager', 'Traceback'):
+        assert text not in log, log[-4000:]

@@ -66,7 +66,7 @@ import time
 import numpy as np
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
@@ -80,7 +80,7 @@ from ocm_learner.algos.onpolicy import STEP_LOST_KEY
 from ocm_learner.envs import FlatActionWrapper, ManipulationEnv
 from ocm_learner.envs.manipulation_env import decode_action, json_state
 from ocm_learner.envs.vector import sync_vec_env
-from ocm_ros.client import NodeSession, RosCallError, SkillClient
+from ocm_ros.client import EXECUTORS, NodeSession, RosCallError, SkillClient, SpinThread
 from ocm_ros.node_config import declare_config, shutdown_context
 from ocm_ros.qos import EPISODE_REPORT_QOS
 from ocm_ros.ros_backend import WorldBusyError, WorldResetFailedError
@@ -436,8 +436,8 @@ class LearnerNode(Node):
     """Trains (``mode:=train``) or deploys (``mode:=deploy``) over the graph; see module doc.
 
     The work runs in the caller's thread (:meth:`run`); the node must be spun meanwhile by
-    an executor in another thread (the calls wait on their futures; `main` spins a
-    single-threaded executor in a background thread).
+    an executor in another thread (the calls wait on their futures; `main` spins rclpy's
+    EventsExecutor in a background thread, `ocm_ros.client.SpinThread`).
     """
 
     def __init__(self) -> None:
@@ -655,10 +655,10 @@ def main(args=None) -> None:
     signal stops at once.
     """
     node = None
-    executor = None
     spinner = None
     code = 0
     working = False
+    stop = None
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = LearnerNode()
@@ -671,11 +671,12 @@ def main(args=None) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, on_signal)
         # Its callbacks only complete the futures the work thread waits on: one thread
-        # serves them, with less overhead per call (bench/bench_graph.py --executor).
-        executor = SingleThreadedExecutor()
+        # serves them, the EventsExecutor with about 1 ms less CPU per step than a
+        # SingleThreadedExecutor (bench/profile_learner_step.py).
+        executor = EXECUTORS['events'](node.context)
         executor.add_node(node)
-        spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
-        spinner.start()
+        spinner = SpinThread(executor, node, 'learner_node_spin')
+        spinner.start()  # after the assignment: a signal in between still stops it
         working = True
         code = node.run()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -698,23 +699,18 @@ def main(args=None) -> None:
         else:
             raise
     finally:
+        if stop is not None:  # no KeyboardInterrupt half-way through the clean-up
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda _signum, _frame: stop.set())
+        # The spin thread ends and the executor goes before the node and the context: a
+        # thread left inside the EventsExecutor aborts the process (`SpinThread`).
+        if spinner is not None:
+            spinner.stop()
         if node is not None:
             node.session.close()
-        if executor is not None:
-            executor.shutdown(timeout_sec=2.0)
-        if spinner is not None:
-            spinner.join(timeout=5.0)
-        if node is not None:
             node.destroy_node()
         shutdown_context()
     sys.exit(code)
-
-
-def _spin(executor) -> None:
-    try:
-        executor.spin()
-    except (ExternalShutdownException, KeyboardInterrupt):
-        pass
 
 
 if __name__ == '__main__':

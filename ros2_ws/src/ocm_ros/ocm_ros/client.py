@@ -64,6 +64,61 @@ EXECUTORS = {
 }
 
 
+class SpinThread:
+    """Spins ``executor`` (with ``node`` added) by ``spin_once(poll_s)`` in a daemon
+    thread, from `start` until `stop`; one failed callback is logged, not fatal.
+
+    Never ``spin()``: the EventsExecutor's busy-loops when idle (rclpy 7.1). `stop` joins
+    the thread and then shuts the executor down; call it before the node is destroyed
+    and the context shut down, on every exit path: a process whose thread is still inside
+    the EventsExecutor, or whose executor outlives its node, aborts ("terminate called
+    without an active exception").
+    """
+
+    def __init__(self, executor: Any, node: Node, name: str, poll_s: float = 0.1) -> None:
+        self.executor = executor
+        self.node = node
+        self.poll_s = float(poll_s)
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name=name, daemon=True)
+
+    @property
+    def stopping(self) -> bool:
+        """True once `stop` was called."""
+        return self._stopping.is_set()
+
+    def start(self) -> None:
+        """Start spinning in the background thread."""
+        self._thread.start()
+
+    def _spin(self) -> None:
+        context = self.node.context
+        while not self._stopping.is_set() and context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=self.poll_s)
+            except ExternalShutdownException:
+                return
+            except Exception as err:  # noqa: BLE001 - keep serving the other entities
+                if self._stopping.is_set() or not context.ok():
+                    return
+                self.node.get_logger().warning(f'executor: {str(err)[:200]}')
+
+    def join(self, timeout_s: float = 5.0) -> None:
+        """Wait for the spin thread to end (after `stop`, or the context going down)."""
+        if self._thread.ident is not None:  # started
+            self._thread.join(timeout=timeout_s)
+
+    def stop_spinning(self) -> None:
+        """End the spin loop and join the thread; the executor stays (idempotent)."""
+        self._stopping.set()
+        self.join()
+
+    def stop(self, shutdown_timeout_s: float = 2.0) -> None:
+        """Join the spin thread, then shut the executor down (idempotent)."""
+        self.stop_spinning()
+        self.executor.shutdown(timeout_sec=shutdown_timeout_s)
+
+
 class RosCallError(RuntimeError):
     """A service or action call did not produce a response (no server, timeout, rejected)."""
 
@@ -138,7 +193,7 @@ def wait_future(future: Future, timeout_s: float, what: str,
     return future.result()
 
 
-class _ActionClient(ActionClient):
+class LockedActionClient(ActionClient):
     """An ActionClient that records each request before its response can be handled.
 
     rclpy 7.1 sends a goal, result or cancel request and only then records its sequence
@@ -230,23 +285,10 @@ class RosSession:
         # may still take its feedback is a known rclpy race that kills the spin thread.
         self._clients: dict = {}
         self._clients_lock = threading.Lock()
-        self._stopping = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name=f'{node_name}_spin',
-                                        daemon=True)
+        self._spinner = SpinThread(self.executor, self.node, f'{node_name}_spin')
         with _OPEN_SESSIONS_LOCK:
             _OPEN_SESSIONS.add(self)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stopping.is_set() and self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.1)
-            except ExternalShutdownException:
-                return
-            except Exception as err:  # noqa: BLE001 - keep serving the other entities
-                if self._stopping.is_set() or not self.context.ok():
-                    return
-                self.node.get_logger().warning(f'executor: {err}')
+        self._spinner.start()
 
     def _client(self, kind: str, interface: Any, name: str) -> Any:
         """The session's client for (kind, type, name), created on first use."""
@@ -257,7 +299,7 @@ class RosSession:
                     self._clients[key] = self.node.create_client(
                         interface, name, callback_group=self.callback_group)
                 else:
-                    self._clients[key] = _ActionClient(
+                    self._clients[key] = LockedActionClient(
                         self.node, interface, name, callback_group=self.callback_group)
             return self._clients[key]
 
@@ -404,9 +446,7 @@ class RosSession:
         """Stop spinning and shut the context down (idempotent)."""
         with _OPEN_SESSIONS_LOCK:
             _OPEN_SESSIONS.discard(self)
-        self._stopping.set()
-        self._thread.join(timeout=5.0)
-        self.executor.shutdown(timeout_sec=2.0)
+        self._spinner.stop()
         with self._clients_lock:
             for (kind, _type, _name), client in self._clients.items():
                 if kind == 'action':
@@ -416,7 +456,7 @@ class RosSession:
             self._clients.clear()
         self.node.destroy_node()
         self.context.try_shutdown()
-        self._thread.join(timeout=5.0)
+        self._spinner.join()
 
     def __enter__(self) -> 'RosSession':
         return self

@@ -37,7 +37,7 @@ import numpy as np
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from ocm_core.backend import CancelFlag
@@ -45,7 +45,13 @@ from ocm_core.limits import clip_text
 from ocm_interfaces.action import FollowJointTrajectory
 from ocm_interfaces.msg import ArmState
 from ocm_interfaces.srv import ResetWorld, SetSuction
-from ocm_ros.client import _ActionClient, RosCallError, ServerWatch, wait_future
+from ocm_ros.client import (
+    LockedActionClient,
+    RosCallError,
+    ServerWatch,
+    SpinThread,
+    wait_future,
+)
 from ocm_ros.msg_conversions import pose_to_arrays
 from ocm_ros.node_runtime import wait_for_dispatched_callbacks
 from ocm_ros.qos import SENSOR_DATA_QOS
@@ -120,7 +126,7 @@ class RosArm(ArmInterface):
         self._expected: tuple | None = None  # (world_id, episode, commands_done) to wait for
         self.node.create_subscription(ArmState, 'ocm/arm/state', self._on_state,
                                       SENSOR_DATA_QOS, callback_group=self._group)
-        self._trajectory = _ActionClient(self.node, Trajectory, TRAJECTORY_ACTION,
+        self._trajectory = LockedActionClient(self.node, Trajectory, TRAJECTORY_ACTION,
                                          callback_group=self._group)
         self._suction = self.node.create_client(SetSuction, 'ocm/arm/set_suction',
                                                 callback_group=self._group)
@@ -128,25 +134,13 @@ class RosArm(ArmInterface):
                                               callback_group=self._group)
         self._executor = MultiThreadedExecutor(num_threads=2, context=context)
         self._executor.add_node(self.node)
-        self._stopping = threading.Event()
         self._interrupted = threading.Event()
         self._closed = False
-        self._thread = threading.Thread(target=self._spin, name=f'{node_name}_spin',
-                                        daemon=True)
-        self._thread.start()
+        self._spinner = SpinThread(self._executor, self.node, f'{node_name}_spin',
+                                   poll_s=0.05)
+        self._spinner.start()
 
     # -- plumbing -----------------------------------------------------------------------
-    def _spin(self) -> None:
-        while not self._stopping.is_set() and self.context.ok():
-            try:
-                self._executor.spin_once(timeout_sec=0.05)
-            except ExternalShutdownException:
-                return
-            except Exception as err:  # noqa: BLE001 - keep the other clients served
-                if self._stopping.is_set() or not self.context.ok():
-                    return
-                self.node.get_logger().warning(f'executor: {clip_text(err, 200)}')
-
     def _on_state(self, msg: ArmState) -> None:
         with self._cond:
             self._newest = msg
@@ -465,8 +459,7 @@ class RosArm(ArmInterface):
         self._closed = True
         with self._cond:
             self._cond.notify_all()
-        self._stopping.set()
-        self._thread.join(timeout=5.0)
+        self._spinner.stop_spinning()
         # Callbacks handed to the executor's threads may still run: destroying the node
         # under them fails them on a destroyed handle ("exception was never retrieved").
         wait_for_dispatched_callbacks(self._executor, 2.0)
