@@ -25,7 +25,7 @@ message to Python, about 18 µs per goal listed). The client's CPU time per call
 printed next to the wall-clock times.
 
     source scripts/env.sh && python bench/bench_graph.py [--calls 1000] \\
-        [--reward-calls 10000] [--executor single|multi|events] \\
+        [--reward-calls 10000] [--executor events|single|multi] \\
         [--server-param NAME:=VALUE]
 """
 from __future__ import annotations
@@ -136,7 +136,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--calls', type=int, default=1000)
     parser.add_argument('--reward-calls', type=int, default=10000)
-    parser.add_argument('--executor', choices=('single', 'multi', 'events'), default='single')
+    parser.add_argument('--executor', choices=('single', 'multi', 'events'), default='events')
     parser.add_argument('--server-param', action='append', default=[],
                         help='extra skill-server parameter, e.g. result_timeout_s:=1.0')
     args = parser.parse_args(argv)
