@@ -87,6 +87,58 @@ def test_a_reward_node_of_another_reward_exits_2_not_restarted(launch, ros_sessi
     assert 'Traceback' not in log, log[-3000:]
 
 
+def test_a_run_folder_of_another_task_exits_2_not_restarted(launch, ros_session, tmp_path):
+    """Resuming a run folder whose checkpoint is of another task fails in run_training
+    (ConfigError), after the start: a restart would fail the same way, so exit 2."""
+    from ocm_interfaces.srv import ComputeReward, ResetWorld
+    from ocm_learner.train import run_training
+
+    run_dir = tmp_path / 'run'
+    run_training('a', 'mappo', 'ocm', 0, run_dir, episodes=2, progress=False,
+                 overrides={'num_steps': 8, 'num_minibatches': 1, 'update_epochs': 1,
+                            'critic_epochs': 1, 'num_envs': 1})
+    (run_dir / 'DONE').unlink(missing_ok=True)  # unfinished: the learner resumes it
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+           '-p', 'task:=b')
+    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
+    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+    proc = _learner(launch, 'mode:=train', 'task:=b', 'algo:=mappo', 'episodes:=4',
+                    f'run_dir:={run_dir}')
+    code = _wait_exit(proc, 120.0)
+    log = proc.output()
+    assert code == 2, log[-3000:]
+    assert 'the graph does not fit together' in log and 'was written for' in log, log[-3000:]
+
+
+def test_a_feedback_callback_that_raises_is_logged_and_the_goal_goes_on(launch, ros_session,
+                                                                       ros_env, tmp_path):
+    """rclpy 7.1's EventsExecutor (RosSession's default) dies with SIGSEGV on a task that
+    raises while it serves one node (ros2/rclpy#1641): a feedback callback that raises,
+    e.g. a print into a closed pipe, must not reach it. In a child process: it crashed."""
+    import sys
+
+    from ocm_interfaces.srv import ResetWorld
+
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+           '-p', 'task:=b')
+    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
+    script = (
+        'from ocm_ros.client import RosSession, SkillClient\n'
+        'def broken(_fb):\n'
+        '    raise BrokenPipeError("the reader went away")\n'
+        'with RosSession("feedback_client") as session:\n'
+        '    skills = SkillClient(session, timeout_s=30.0)\n'
+        '    skills.reset_world(seed=1)\n'
+        '    result = skills.execute("move", "red_cube", feedback=broken)\n'
+        '    print("result", result.success, result.error_code, flush=True)\n')
+    run = subprocess.run([sys.executable, '-c', script], env=ros_env, capture_output=True,
+                         text=True, timeout=120)
+    assert run.returncode == 0, (run.returncode, run.stdout, run.stderr[-3000:])
+    assert 'result True 0' in run.stdout, run.stdout + run.stderr[-3000:]
+    assert 'feedback callback raised BrokenPipeError' in run.stderr, run.stderr[-3000:]
+
+
 # -- STATUS_UNKNOWN -----------------------------------------------------------------------
 @pytest.mark.parametrize('via_services', [False, True], ids=['action_client', 'services'])
 def test_a_result_of_a_goal_the_server_forgot_is_an_error(ros_session, ros_domain,

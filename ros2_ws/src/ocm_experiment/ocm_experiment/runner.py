@@ -289,10 +289,10 @@ def run_grid(specs: list[RunSpec], results: Path, workers: int | None = None,
                     f'(elapsed {time.time() - t0:.0f} s)')
     except KeyboardInterrupt:
         summary.interrupted = True
-        log(f'interrupted: stopping {len(running)} running job(s) '
-            '(they resume from their checkpoints on the next invocation)')
         procs = [p for p, _, _ in running.values()]
         try:
+            log(f'interrupted: stopping {len(running)} running job(s) '
+                '(they resume from their checkpoints on the next invocation)')
             _stop_children(procs, log)
         except KeyboardInterrupt:
             # A second Ctrl-C (or SIGTERM) while the jobs checkpoint: do not wait for them.

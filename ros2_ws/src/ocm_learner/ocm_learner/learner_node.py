@@ -646,8 +646,9 @@ class _GraphEnv(RosManipulationEnv):
 
 def main(args=None) -> None:
     """Run until the work is done, or until Ctrl-C (SIGINT) or SIGTERM: exit code 0 (a
-    stop writes the checkpoint first); 2 for bad parameters and for a graph that does not
-    fit together (`PeerMismatchError`); 1 when the graph fails.
+    stop writes the checkpoint first); 2 for bad parameters, for a graph that does not
+    fit together (`PeerMismatchError`) and for a run folder of another run (ConfigError);
+    1 when the graph fails.
 
     The node's own handlers turn SIGINT / SIGTERM into a stop request, polled at update
     boundaries (training) and between episodes (deploy): rclpy's default handlers would
@@ -690,7 +691,7 @@ def main(args=None) -> None:
                 err, (ValueError, FileNotFoundError, ParameterException, ConfigError))):
             print(f'learner_node: {clip_text(err, 2000)}', file=sys.stderr)
             code = 2
-        elif isinstance(err, PeerMismatchError):  # a restart would only repeat it
+        elif isinstance(err, (PeerMismatchError, ConfigError)):  # a restart would repeat it
             node.get_logger().error(f'the graph does not fit together: {clip_text(err, 2000)}')
             code = 2
         elif working:  # RosCallError, WorldChangedError, a reward, an odd scene

@@ -373,7 +373,7 @@ class RosSession:
         watch = ServerWatch(client.server_is_ready, process_alive)
         handle = wait_future(
             client.send_goal_async(
-                goal, feedback_callback=(lambda m: feedback(m.feedback)) if feedback
+                goal, feedback_callback=self._guarded_feedback(feedback) if feedback
                 else None),
             min(wait_s, timeout_s), f"goal to '{name}'", watch)
         if not handle.accepted:
@@ -388,6 +388,19 @@ class RosSession:
             handle.cancel_goal_async()  # best effort: stop the arm we no longer wait for
             raise
         return response.status, response.result
+
+    def _guarded_feedback(self, feedback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """The action client's feedback callback: ``feedback(msg.feedback)``, and an
+        exception it raises is logged, never handed to the executor. rclpy 7.1's
+        EventsExecutor dies with SIGSEGV on a task that raises while it serves exactly
+        one node (ros2/rclpy#1641, fixed upstream in #1718 after Jazzy's wheels)."""
+        def on_feedback(msg: Any) -> None:
+            try:
+                feedback(msg.feedback)
+            except Exception as err:  # noqa: BLE001 - the goal goes on without it
+                self.node.get_logger().warning(
+                    f'feedback callback raised {type(err).__name__}: {str(err)[:200]}')
+        return on_feedback
 
     def _send_goal_via_services(self, action_type: Any, name: str, goal: Any,
                                 timeout_s: float, wait_s: float,

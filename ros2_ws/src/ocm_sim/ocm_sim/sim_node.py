@@ -509,7 +509,10 @@ class SimNode(Node):
             if self._stopping.is_set() or self._closed:
                 return
             try:
-                self._latest = snapshot = self._jobs.call(self._read_world)
+                snapshot = self._jobs.call(self._read_world)
+                with self._publish_lock:  # a command's end may have read a newer one
+                    if self._latest is None or snapshot.read_no > self._latest.read_no:
+                        self._latest = snapshot
             except TimeoutError:
                 snapshot = self._latest  # a render holds the world: send the last reading
             except WorldClosedError:
