@@ -32,6 +32,18 @@ def _wait_exit(proc, timeout_s: float) -> int:
                     f'{proc.output()[-4000:]}')
 
 
+def _start_peers(launch, ros_session, reward: str = 'ocm') -> None:
+    """The learner's peers on task b (abstract skill server, reward node), ready."""
+    from ocm_interfaces.srv import ComputeReward, ResetWorld
+
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+           '-p', 'task:=b')
+    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b', '-p',
+           f'reward:={reward}')
+    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+
+
 # -- learner exit codes -------------------------------------------------------------------
 def test_a_bad_checkpoint_parameter_at_start_exits_2(launch, tmp_path):
     proc = _learner(launch, 'mode:=deploy', f'checkpoint:={tmp_path / "missing.pt"}')
@@ -44,7 +56,6 @@ def test_a_failure_after_start_up_exits_1_even_a_file_not_found(launch, ros_sess
                                                                tmp_path):
     """The checkpoint exists at start (accepted) and is gone when deploy loads it, once the
     peers are up: a failure of the work (restartable, 1), not a refused start (2)."""
-    from ocm_interfaces.srv import ComputeReward, ResetWorld
 
     checkpoint = tmp_path / 'vanishing.pt'
     checkpoint.write_bytes(b'not read before it is gone')
@@ -55,11 +66,7 @@ def test_a_failure_after_start_up_exits_1_even_a_file_not_found(launch, ros_sess
                       or not proc.alive(), 60.0), proc.output()[-3000:]
     assert proc.alive(), proc.output()[-3000:]
     checkpoint.unlink()
-    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
-           '-p', 'task:=b')
-    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
-    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
-    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+    _start_peers(launch, ros_session)
     code = _wait_exit(proc, 60.0)
     log = proc.output()
     assert code == 1, log[-3000:]
@@ -70,13 +77,7 @@ def test_a_failure_after_start_up_exits_1_even_a_file_not_found(launch, ros_sess
 def test_a_reward_node_of_another_reward_exits_2_not_restarted(launch, ros_session, tmp_path):
     """Found after start-up, but a restart would only find it again: exit 2 (the
     supervisor gives up at once), not 1 (restarted up to max_restarts times)."""
-    from ocm_interfaces.srv import ComputeReward, ResetWorld
-
-    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
-           '-p', 'task:=b')
-    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b', '-p', 'reward:=linear')
-    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
-    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+    _start_peers(launch, ros_session, reward='linear')
     proc = _learner(launch, 'mode:=train', 'task:=b', 'reward:=ocm', 'episodes:=2',
                     f'run_dir:={tmp_path / "run"}')
     code = _wait_exit(proc, 120.0)
@@ -90,7 +91,6 @@ def test_a_reward_node_of_another_reward_exits_2_not_restarted(launch, ros_sessi
 def test_a_run_folder_of_another_task_exits_2_not_restarted(launch, ros_session, tmp_path):
     """Resuming a run folder whose checkpoint is of another task fails in run_training
     (ConfigError), after the start: a restart would fail the same way, so exit 2."""
-    from ocm_interfaces.srv import ComputeReward, ResetWorld
     from ocm_learner.train import run_training
 
     run_dir = tmp_path / 'run'
@@ -98,11 +98,7 @@ def test_a_run_folder_of_another_task_exits_2_not_restarted(launch, ros_session,
                  overrides={'num_steps': 8, 'num_minibatches': 1, 'update_epochs': 1,
                             'critic_epochs': 1, 'num_envs': 1})
     (run_dir / 'DONE').unlink(missing_ok=True)  # unfinished: the learner resumes it
-    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
-           '-p', 'task:=b')
-    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
-    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
-    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+    _start_peers(launch, ros_session)
     proc = _learner(launch, 'mode:=train', 'task:=b', 'algo:=mappo', 'episodes:=4',
                     f'run_dir:={run_dir}')
     code = _wait_exit(proc, 120.0)

@@ -38,6 +38,8 @@ from rclpy.executors import (
 from rclpy.node import Node
 from rclpy.task import Future
 
+from ocm_core.limits import clip_text
+
 #: Seconds between checks that the server is still there while a call waits.
 POLL_S = 0.1
 #: A server missing from the graph this long counts as dead (rides over a discovery blip).
@@ -101,7 +103,7 @@ class SpinThread:
             except Exception as err:  # noqa: BLE001 - keep serving the other entities
                 if self._stopping.is_set() or not context.ok():
                     return
-                self.node.get_logger().warning(f'executor: {str(err)[:200]}')
+                self.node.get_logger().warning(f'executor: {clip_text(err, 200)}')
 
     def join(self, timeout_s: float = 5.0) -> None:
         """Wait for the spin thread to end (after `stop`, or the context going down)."""
@@ -399,7 +401,7 @@ class RosSession:
                 feedback(msg.feedback)
             except Exception as err:  # noqa: BLE001 - the goal goes on without it
                 self.node.get_logger().warning(
-                    f'feedback callback raised {type(err).__name__}: {str(err)[:200]}')
+                    f'feedback callback raised {type(err).__name__}: {clip_text(err, 200)}')
         return on_feedback
 
     def _send_goal_via_services(self, action_type: Any, name: str, goal: Any,
