@@ -208,14 +208,19 @@ def test_a_missing_peer_is_waited_for_and_reported_then_a_signal_stops_it(launch
     assert 'Traceback' not in proc.output()
 
 
-@pytest.mark.parametrize('first, second', [(signal.SIGINT, signal.SIGINT),
-                                           (signal.SIGTERM, signal.SIGINT)],
-                         ids=['SIGINT-SIGINT', 'SIGTERM-SIGINT'])
+@pytest.mark.parametrize('first, second, burst', [(signal.SIGINT, signal.SIGINT, False),
+                                                  (signal.SIGTERM, signal.SIGINT, False),
+                                                  (signal.SIGINT, signal.SIGINT, True)],
+                         ids=['SIGINT-SIGINT', 'SIGTERM-SIGINT', 'SIGINT-burst'])
 def test_a_second_signal_mid_training_stops_the_learner_node_at_once(launch, ros_session,
                                                                      tmp_path, first,
-                                                                     second):
+                                                                     second, burst):
     """The second signal stops at once, cleanly: exit 0, and no abort of the spin thread's
-    (events) executor ("terminate called ...", "Destroying callback manager ...")."""
+    (events) executor ("terminate called ...", "Destroying callback manager ...").
+
+    The burst (a signal every 20 ms until the process is gone, as from an impatient user
+    or supervisor) also reaches the node in its clean-up and in Python's finalisation,
+    which used to end the process by the signal (exit -2) after a clean stop."""
     from std_msgs.msg import String
 
     from ocm_learner.learner_node import EPISODE_REPORT_QOS
@@ -232,6 +237,10 @@ def test_a_second_signal_mid_training_stops_the_learner_node_at_once(launch, ros
     proc.signal(first)
     time.sleep(0.3)  # two signals at once would be taken as one
     proc.signal(second)
+    deadline = time.monotonic() + 30.0
+    while burst and proc.popen.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+        proc.signal(second)
     code = _wait_exit(proc, 30.0)
     log = proc.output()
     assert code == 0, log[-4000:]

@@ -217,6 +217,32 @@ def _reset_until_served(skills, seed, timeout_s=60.0):
         time.sleep(0.5)
 
 
+def test_an_env_resets_a_graph_whose_perception_adds_noise(launch, ros_session):
+    """RosBackend over a graph skill server: the scene is the perception node's noisy one,
+    so its positions are not compared with the sample (the skill server compared the sim
+    node's true placement itself). The check used to read the skill server's own
+    ``pose_noise_std`` (0 on the graph backend) and refuse every reset."""
+    from ocm_learner.envs import ManipulationEnv
+    from ocm_ros.ros_backend import RosBackend
+
+    _start_sim(launch, ros_session, 'real_time_factor:=0.0')
+    launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}',
+           '-p', 'position_noise_std:=0.01')
+    server = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=graph',
+                    '-p', f'task:={TASK}')
+    scenes = _latched_scenes(ros_session)
+    assert wait_until(lambda: scenes, 90.0), server.output()
+    skills = SkillClient(ros_session, timeout_s=60.0)
+    env = ManipulationEnv(TASK, backend=RosBackend(TASK, skills))
+    env.reset(seed=4)
+    assert np.isnan(env.backend.pose_noise_std)
+    sampled = env.task.sample_initial_scene(np.random.default_rng(4))
+    offset = np.abs(env.backend.scene.positions - sampled.positions).max()
+    assert 1e-3 < offset < 0.1  # noisy, but the same placement
+    _obs, _reward, _terminated, _truncated, info = env.step(np.array([2, 1]))  # pick yellow
+    assert info['skill'] == 'pick' and info['outcome_name'] == 'SUCCESS', info
+
+
 def test_the_graph_skill_server_waits_for_its_peers_in_any_start_order(launch, ros_session):
     """Started alone, it serves at once (errors that say why), reports what it waits for,
     becomes ready once the sim and perception nodes come, and stops cleanly."""
@@ -236,7 +262,8 @@ def test_the_graph_skill_server_waits_for_its_peers_in_any_start_order(launch, r
     _start_sim(launch, ros_session)
     launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}')
     assert wait_until(lambda: scenes, 90.0), server.output()
-    assert 'skill server ready' in server.output()
+    # The scene goes out before the line is logged, and the log reaches us through a pipe.
+    assert wait_until(lambda: 'skill server ready' in server.output(), 10.0), server.output()
     assert scenes[0].world_id and not scenes[0].stale
     wall0 = time.monotonic()
     assert server.stop() == 0, server.output()

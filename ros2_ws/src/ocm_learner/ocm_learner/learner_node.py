@@ -711,6 +711,12 @@ def main(args=None) -> None:
             node.session.close()
             node.destroy_node()
         shutdown_context()
+        if stop is not None:
+            # Python's finalisation puts back the default handlers of the signals it
+            # handles, so a late signal would turn this exit into death by signal (-2):
+            # an ignored signal it leaves alone. SIGKILL still ends a stuck exit.
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
     sys.exit(code)
 
 

@@ -28,8 +28,8 @@ from ocm_core.task import load_task
 #: from the same seed (same sampler; the physics reads the poses back within 0.1 mm).
 SAME_SCENE_TOLERANCE_M = 1e-3
 
-#: The skill server's node, whose ``pose_noise_std`` parameter says whether its scenes
-#: are the ground truth.
+#: The skill server's node, whose ``backend`` and ``pose_noise_std`` parameters say
+#: whether its scenes are the ground truth.
 SKILL_SERVER_NODE = '/skill_server'
 
 
@@ -50,7 +50,9 @@ class RosBackend:
         task: the task the skill server runs (a..d, a path or a Task).
         skills: an `ocm_ros.client.SkillClient` of a live session.
         pose_noise_std: the server's perception noise (m); None asks the server for its
-            ``pose_noise_std`` parameter at the first reset.
+            ``pose_noise_std`` and ``backend`` parameters at the first reset. A server on
+            the ``graph`` backend reports the perception node's scene, whose noise it does
+            not know: its noise counts as unknown (``nan``).
         server_node: full name of the skill server's node (for that parameter).
     """
 
@@ -81,17 +83,25 @@ class RosBackend:
         return self.scene
 
     def server_pose_noise_std(self) -> float:
-        """The skill server's ``pose_noise_std`` (asked once, then kept)."""
+        """The noise (m) on the positions the skill server reports (asked once, then
+        kept): its ``pose_noise_std``, or ``nan`` (unknown) on the ``graph`` backend,
+        whose scenes come from the perception node."""
         if self.pose_noise_std is None:
+            from rcl_interfaces.msg import ParameterType
             from rcl_interfaces.srv import GetParameters
 
             name = f'{self.server_node.rstrip("/")}/get_parameters'
             reply = self.skills.session.call_service(
-                GetParameters, name, GetParameters.Request(names=['pose_noise_std']),
+                GetParameters, name,
+                GetParameters.Request(names=['pose_noise_std', 'backend']),
                 timeout_s=self.skills.timeout_s)
-            if len(reply.values) != 1:
+            if (len(reply.values) != 2
+                    or reply.values[0].type != ParameterType.PARAMETER_DOUBLE):
                 raise RuntimeError(f'{name} gave no pose_noise_std parameter')
-            self.pose_noise_std = float(reply.values[0].double_value)
+            if reply.values[1].string_value == 'graph':
+                self.pose_noise_std = float('nan')
+            else:
+                self.pose_noise_std = float(reply.values[0].double_value)
         return self.pose_noise_std
 
     def reset(self, initial_scene: Scene, seed: int | None = None) -> Scene:
@@ -106,7 +116,8 @@ class RosBackend:
         has no perception noise, positions more than ``SAME_SCENE_TOLERANCE_M`` away);
         `WorldBusyError` when the server answers BUSY, `WorldResetFailedError` when it
         answers FAILED (both RuntimeErrors).
-        With noise the reported positions are the noisy ones and are not compared.
+        With noise the reported positions are the noisy ones and are not compared; a
+        ``graph`` skill server compared the sim node's (true) placement itself.
         """
         if seed is None:
             raise ValueError('the ROS backend needs an episode seed (reset(seed=...)): the '
