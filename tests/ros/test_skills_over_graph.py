@@ -217,6 +217,76 @@ def _reset_until_served(skills, seed, timeout_s=60.0):
         time.sleep(0.5)
 
 
+def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
+        launch, ros_session):
+    """The perception node reports missing objects (last pose kept) and stale data; the
+    graph skill server used to plan on those old poses. Now every skill but arm_init is
+    refused with INTERNAL_ERROR and the reason, and skills run again once the camera sees
+    everything. The perception node's input runs through a relay in this test, which
+    drops one object's detections, or everything."""
+    from ocm_core.markov import Outcome
+    from ocm_interfaces.msg import ArmState, ObjectDetections, SceneState
+    from ocm_ros.qos import LATCHED_STATE_QOS, SENSOR_DATA_QOS
+    from ocm_skills.graph_backend import PERCEPTION_SCENE_TOPIC
+
+    relay = {'drop': None, 'forward': True}
+    node, group = ros_session.node, ros_session.callback_group
+    detections_out = node.create_publisher(ObjectDetections, '/relay/detections',
+                                           SENSOR_DATA_QOS)
+    arm_out = node.create_publisher(ArmState, '/relay/arm_state', SENSOR_DATA_QOS)
+
+    def on_detections(msg):
+        if not relay['forward']:
+            return
+        if relay['drop'] in msg.ids:
+            keep = [k for k, i in enumerate(msg.ids) if i != relay['drop']]
+            msg.ids = [msg.ids[k] for k in keep]
+            msg.poses = [msg.poses[k] for k in keep]
+        detections_out.publish(msg)
+
+    def on_arm(msg):
+        if relay['forward']:
+            arm_out.publish(msg)
+    node.create_subscription(ObjectDetections, '/ocm/camera/detections', on_detections,
+                             SENSOR_DATA_QOS, callback_group=group)
+    node.create_subscription(ArmState, '/ocm/arm/state', on_arm, SENSOR_DATA_QOS,
+                             callback_group=group)
+    _start_sim(launch, ros_session, 'real_time_factor:=0.0')
+    launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}',
+           '-r', 'ocm/camera/detections:=/relay/detections',
+           '-r', 'ocm/arm/state:=/relay/arm_state')
+    server = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=graph',
+                    '-p', f'task:={TASK}')
+    scenes = _latched_scenes(ros_session)
+    assert wait_until(lambda: scenes, 90.0), server.output()
+    skills = SkillClient(ros_session, timeout_s=60.0)
+    assert skills.reset_world(3).success
+
+    perceived = []
+    node.create_subscription(SceneState, PERCEPTION_SCENE_TOPIC, perceived.append,
+                             LATCHED_STATE_QOS, callback_group=group)
+    relay['drop'] = 'yellow_cube'
+    assert wait_until(lambda: perceived and 'yellow_cube' in perceived[-1].missing_object_ids,
+                      30.0)
+    refused = skills.run_skill('pick', 'red_cube')
+    assert refused.error_code == Outcome.INTERNAL_ERROR, refused.error_msg
+    assert 'does not see' in refused.error_msg and 'yellow_cube' in refused.error_msg
+    assert skills.run_skill('arm_init', '').success  # needs no object pose
+    relay['drop'] = None
+    picked = skills.run_skill('pick', 'yellow_cube')
+    assert picked.success, picked.error_msg
+
+    relay['forward'] = False  # the camera and arm state fall silent for perception
+    assert wait_until(lambda: perceived[-1].stale, 30.0)
+    stale = skills.run_skill('place', 'red_cube')
+    assert stale.error_code == Outcome.INTERNAL_ERROR, stale.error_msg
+    assert 'stale' in stale.error_msg
+    relay['forward'] = True
+    placed = skills.run_skill('place', 'red_cube')
+    assert placed.success, placed.error_msg
+    assert 'Traceback' not in server.output()
+
+
 def test_an_env_resets_a_graph_whose_perception_adds_noise(launch, ros_session):
     """RosBackend over a graph skill server: the scene is the perception node's noisy one,
     so its positions are not compared with the sample (the skill server compared the sim

@@ -17,7 +17,9 @@ message, hopefully.
 ``initial_scene``: same objects, positions within `SAME_SCENE_TOLERANCE_M`. A sim node that
 is missing, dies or restarts gives an error (reset: `GraphUnavailableError`; a skill: an
 INTERNAL_ERROR result with the reason) within a few seconds, never a hang; the next reset
-against a new sim node works again. It is the entry point ``graph`` of the group
+against a new sim node works again. While the newest perception scene is stale or misses
+objects, every skill but ``arm_init`` is refused with INTERNAL_ERROR and the reason
+(`GraphBackend.perception_refusal`). It is the entry point ``graph`` of the group
 ``ocm.skill_backends``.
 """
 from __future__ import annotations
@@ -55,6 +57,9 @@ from ocm_skills.skills import SkillConfig, SkillExecutor
 SAME_TCP_TOLERANCE_M = 1e-4
 #: Seconds to wait for the perception scene that reflects the last command.
 SCENE_TIMEOUT_S = 5.0
+#: Seconds a skill waits for a stale or incomplete perception scene to become whole again
+#: before it is refused (a camera frame late under load is no reason to refuse).
+PERCEPTION_GRACE_S = 2.0
 #: The perception node's scene topic (relative name).
 PERCEPTION_SCENE_TOPIC = 'ocm/perception/scene'
 
@@ -147,6 +152,37 @@ class GraphBackend:
         self.scene, self.scene_msg = scene, msg
         return scene
 
+    def perception_refusal(self) -> str | None:
+        """Why no skill may be planned on the scene now, or None.
+
+        The newest perception message of the scene's world and episode says whether the
+        data is stale or objects are missing (their poses are the last ones seen). A skill
+        that moves among the objects is then refused: planning on a pose the camera no
+        longer confirms is what a real cell must not do. ``arm_init`` needs no object pose
+        and is never refused for it."""
+        deadline = time.monotonic() + PERCEPTION_GRACE_S
+        with self._scenes:
+            while True:
+                reason = self._refusal_of(self._newest_scene)
+                remaining = deadline - time.monotonic()
+                if reason is None or remaining <= 0.0 or self.arm.stopping_reason():
+                    return reason
+                self._scenes.wait(min(remaining, 0.05))
+
+    def _refusal_of(self, msg: SceneState | None) -> str | None:
+        if msg is None or self.scene_msg is None or (msg.world_id, msg.episode) != (
+                self.scene_msg.world_id, self.scene_msg.episode):
+            return None
+        if msg.stale:
+            return ('the perception scene is stale (no fresh detection within the '
+                    "perception node's stale_after_s): no skill is planned on old poses "
+                    'until detections come again')
+        if len(msg.missing_object_ids):
+            missing = [clip_text(i) for i in list(msg.missing_object_ids)[:12]]
+            return (f'the camera does not see {missing}: no skill is planned on their last '
+                    'poses until they are detected again')
+        return None
+
     def reset(self, initial_scene: Scene, seed: int | None = None) -> Scene:
         """The sim node places the objects from ``seed`` (the task's sampler), arm home;
         ``initial_scene`` must be what that gives. Returns the perception scene of the
@@ -192,6 +228,9 @@ class GraphBackend:
         oid = None if skill == 'arm_init' else (object_id or None)
         if outcome != Outcome.SUCCESS:
             return SkillResult(skill, oid, outcome, message, 0.0)
+        refusal = None if skill == 'arm_init' else self.perception_refusal()
+        if refusal is not None:
+            return SkillResult(skill, oid, Outcome.INTERNAL_ERROR, f'{skill}: {refusal}', 0.0)
         if cancel is not None and cancel.is_set:
             return SkillResult(skill, oid, Outcome.CANCELED, 'canceled before it started', 0.0)
         wall0 = time.perf_counter()
