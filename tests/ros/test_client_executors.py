@@ -64,3 +64,44 @@ def test_a_process_that_never_closes_its_session_exits_cleanly(ros_env, executor
     assert done.returncode == 0, done.stderr[-2000:]
     assert 'leaving' in done.stdout
     assert 'terminate called' not in done.stderr
+
+
+@pytest.mark.parametrize('executor', sorted(EXECUTORS))
+def test_a_spin_thread_stuck_in_a_callback_is_reported_by_stop(ros_env, executor):
+    """`SpinThread.stop` used to return as if the thread had ended when its join timed
+    out; now it says so (False, and a warning in the node's log), and the process still
+    exits cleanly once the callback ends."""
+    code = textwrap.dedent(f"""
+        import threading
+        import time
+        import rclpy
+        from rclpy.context import Context
+        from ocm_ros.client import EXECUTORS, SpinThread
+        context = Context()
+        rclpy.init(context=context)
+        node = rclpy.create_node('stuck_callback', context=context)
+        entered = threading.Event()
+        def slow():
+            entered.set()
+            time.sleep(2.0)
+        timer = node.create_timer(0.05, slow)
+        executor = EXECUTORS[{executor!r}](context)
+        executor.add_node(node)
+        spinner = SpinThread(executor, node, 'stuck_spin')
+        spinner.start()
+        assert entered.wait(20.0)
+        timer.cancel()
+        print('joined', spinner.stop(join_timeout_s=0.2), flush=True)
+        time.sleep(2.5)
+        print('joined later', spinner.stop(join_timeout_s=5.0), flush=True)
+        node.destroy_node()
+        context.try_shutdown()
+    """)
+    done = subprocess.run([sys.executable, '-c', code], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-2000:]
+    if executor != 'multi':  # the multi-threaded one runs callbacks in its own pool
+        assert 'joined False' in done.stdout, done.stdout + done.stderr[-2000:]
+        assert 'still runs a callback' in done.stderr
+    assert 'joined later True' in done.stdout, done.stdout
+    assert 'terminate called' not in done.stderr

@@ -110,15 +110,25 @@ class SpinThread:
         if self._thread.ident is not None:  # started
             self._thread.join(timeout=timeout_s)
 
-    def stop_spinning(self) -> None:
-        """End the spin loop and join the thread; the executor stays (idempotent)."""
+    def stop_spinning(self, join_timeout_s: float = 5.0) -> bool:
+        """End the spin loop and join the thread; the executor stays (idempotent).
+        Returns False, with a warning in the node's log, when the thread is still inside a
+        callback after ``join_timeout_s``."""
         self._stopping.set()
-        self.join()
+        self.join(join_timeout_s)
+        if self._thread.is_alive():
+            self.node.get_logger().warning(
+                f'spin thread {self._thread.name} still runs a callback after '
+                f'{join_timeout_s:g} s; shutting its executor down anyway')
+            return False
+        return True
 
-    def stop(self, shutdown_timeout_s: float = 2.0) -> None:
-        """Join the spin thread, then shut the executor down (idempotent)."""
-        self.stop_spinning()
+    def stop(self, shutdown_timeout_s: float = 2.0, join_timeout_s: float = 5.0) -> bool:
+        """Join the spin thread, then shut the executor down (idempotent). Returns whether
+        the thread ended in time (`stop_spinning`)."""
+        joined = self.stop_spinning(join_timeout_s)
         self.executor.shutdown(timeout_sec=shutdown_timeout_s)
+        return joined
 
 
 class RosCallError(RuntimeError):
