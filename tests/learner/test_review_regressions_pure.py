@@ -2,9 +2,9 @@
 
 - Deploy reruns a seed whose episode lost a step, at most ``max_lost_in_a_row`` times in
   a row, then fails (before: it reran the seed for ever).
-- The launch file for real ROS installs takes its respawn delay from the supervisor's
-  restart policy. ``launch`` is not installed here, so the file cannot be imported: its
-  syntax tree is checked and its delay expression evaluated with its own imports.
+- The launch file for real ROS installs restarts nodes by the supervisor's rule.
+  ``launch`` is not installed here, so the file cannot be imported: its syntax tree is
+  checked.
 """
 from __future__ import annotations
 
@@ -84,32 +84,26 @@ def test_deploy_reruns_a_losing_seed_at_most_max_lost_in_a_row_times(tmp_path):
         (None, 1, True), (None, 1, True), (None, 1, True), (None, 1, True)]
 
 
-# -- launch respawn delay -----------------------------------------------------------------
-def test_launch_respawn_delay_is_the_supervisors_first_restart_delay():
-    """Every Node of the launch file respawns after RESPAWN_DELAY_S, and that constant is
-    computed from `ocm_bringup.supervisor` (its value: the policy's first delay), not a
-    number of its own."""
-    from ocm_bringup.supervisor import RestartPolicy
-
+# -- launch restarts ----------------------------------------------------------------------
+def test_the_launch_file_restarts_nodes_by_the_supervisors_rule():
+    """Every node of the launch file is restarted (or ends the launch) by
+    `ocm_bringup.supervisor.Supervisor`, the rule of ``./ocm graph``: no ``respawn`` of
+    launch's own (a fixed delay, unbounded, and a killed learner used to end the whole
+    launch instead of being restarted), and no delay or count of its own."""
     tree = ast.parse(LAUNCH_FILE.read_text())
     node_calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
                   and getattr(n.func, 'id', '') == 'Node']
-    assert node_calls
-    for call in node_calls:
-        delays = [k.value for k in call.keywords if k.arg == 'respawn_delay']
-        assert [ast.unparse(d) for d in delays] == ['RESPAWN_DELAY_S']
-    assigned = [n for n in tree.body if isinstance(n, ast.Assign)
-                and [ast.unparse(t) for t in n.targets] == ['RESPAWN_DELAY_S']]
-    assert len(assigned) == 1
-    from_supervisor = {alias.asname or alias.name for n in tree.body
-                       if isinstance(n, ast.ImportFrom) and n.module == 'ocm_bringup.supervisor'
-                       for alias in n.names}
-    used = {n.id for n in ast.walk(assigned[0].value) if isinstance(n, ast.Name)}
-    assert used and used <= from_supervisor, ast.unparse(assigned[0])
-    # Evaluated with the file's own supervisor imports: the policy's first delay.
-    imports = [n for n in tree.body if isinstance(n, ast.ImportFrom)
-               and n.module == 'ocm_bringup.supervisor']
-    namespace: dict = {}
-    exec(compile(ast.Module(body=[*imports, assigned[0]], type_ignores=[]),  # noqa: S102
-                 str(LAUNCH_FILE), 'exec'), namespace)
-    assert namespace['RESPAWN_DELAY_S'] == RestartPolicy().backoff_initial_s
+    assert len(node_calls) == 1
+    assert not {k.arg for k in node_calls[0].keywords} & {'respawn', 'respawn_delay'}
+    from_supervisor = {alias.name for n in tree.body if isinstance(n, ast.ImportFrom)
+                       and n.module == 'ocm_bringup.supervisor' for alias in n.names}
+    assert {'Supervisor', 'Verdict'} <= from_supervisor
+    calls = {ast.unparse(n.func) for n in ast.walk(tree) if isinstance(n, ast.Call)}
+    assert {'Supervisor', 'supervisor.started', 'supervisor.exited', 'TimerAction'} <= calls
+    # The restart waits the decision's delay; nothing else sets a period.
+    periods = [ast.unparse(k.value) for n in ast.walk(tree) if isinstance(n, ast.Call)
+               for k in n.keywords if k.arg == 'period']
+    assert periods == ['decision.delay_s']
+    numbers = [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+               and isinstance(n.value, (int, float)) and not isinstance(n.value, bool)]
+    assert numbers == [], numbers
