@@ -190,6 +190,44 @@ def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_p
 
 
 @pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, ros_env,
+                                                                       tmp_path):
+    """The physics graph (sim, perception, graph skill server, reward, learner): SIGKILL
+    of the sim node mid-training. The supervisor restarts it, the learner loses at most
+    the step under way (that episode is truncated, or the learner restarts from its
+    checkpoint), and the run ends with every episode in metrics.csv exactly once."""
+    run_dir = tmp_path / 'run'
+    budget = 6
+    run = runner('--task', 'b', '--mode', 'train', '--backend', 'physics', '--episodes',
+                 str(budget), '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'),
+                 *SMALL, '--set', 'checkpoint_interval=1')
+    token = ros_env['OCM_TEST_PROCESS']
+    run.wait_for('episodes, success', 240)
+    assert wait_until(lambda: (run_dir / 'metrics.csv').exists()
+                      and len(_episodes(run_dir)) >= 1, 240.0), run.output[-3000:]
+    pid = _node_pid(token, 'sim_node')
+    assert pid is not None, 'no sim_node process'
+    os.kill(pid, signal.SIGKILL)
+    run.wait_for('sim_node died (killed by SIGKILL)', 20)
+    run.wait_for('sim_node restarted', 30)
+    code = run.wait(360)
+    assert code == 0, run.output[-4000:]
+    assert (run_dir / 'DONE').exists()
+    assert f'{budget}/{budget} episodes' in run.output
+    assert _episodes(run_dir) == list(range(1, budget + 1))
+    assert 'sim_node x1' in run.output, run.output[-2000:]
+    # The learner lived through it: the skill server's INTERNAL_ERROR result (no scene:
+    # its world is unknown until a reset) used to end the learner ("the graph failed:
+    # 'scene has no objects'"), restarted by the supervisor.
+    learner_log = (tmp_path / 'logs' / 'learner_node.log').read_text()
+    assert 'the graph failed' not in learner_log, learner_log[-3000:]
+    assert 'learner_node x' not in run.output, run.output[-2000:]
+    assert 'its step lost' in learner_log or 'was lost' in learner_log, learner_log[-3000:]
+
+
+@pytest.mark.ros
 def test_runner_refuses_a_deploy_without_checkpoint(ros_env, tmp_path):
     proc = subprocess.run([sys.executable, '-m', 'ocm_bringup.cli', 'graph', '--mode',
                            'deploy', '--backend', 'abstract', '--log-dir', str(tmp_path)],

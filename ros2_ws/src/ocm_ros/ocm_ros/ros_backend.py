@@ -168,10 +168,17 @@ class RosBackend:
         result = self.skills.execute(skill, object_id or '', float(time_budget or 0.0),
                                      feedback=relay)
         self.result_msg = result
-        self._take(result.scene)
         try:
             outcome = Outcome(int(result.error_code))
         except ValueError:
+            outcome = None
+        if outcome is Outcome.INTERNAL_ERROR and not result.scene.objects:
+            # A graph skill server whose sim node died knows no scene any more (only a
+            # reset gives one again): the step is lost, the old scene stays.
+            return SkillResult(skill, object_id, outcome, f'{result.error_msg} (no scene in '
+                               'the result)', float(result.duration_s))
+        self._take(result.scene)
+        if outcome is None:
             return SkillResult(skill, object_id, Outcome.INTERNAL_ERROR,
                                f'unknown error code {clip_text(result.error_code)} from the '
                                f'skill server: {result.error_msg}', float(result.duration_s))
