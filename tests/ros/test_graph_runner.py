@@ -109,6 +109,17 @@ def _node_pid(token: str, executable: str) -> int | None:
     return None
 
 
+def _signal_pending(pid: int, sig: int) -> bool:
+    """``sig`` waits to be delivered to process ``pid`` (e.g. a stopped one)."""
+    try:
+        status = Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return False
+    masks = [int(line.split()[1], 16) for line in status.splitlines()
+             if line.startswith(('SigPnd:', 'ShdPnd:'))]
+    return any(mask & (1 << (sig - 1)) for mask in masks)
+
+
 def _episodes(run_dir: Path) -> list[int]:
     with open(run_dir / 'metrics.csv', newline='') as fh:
         return [int(row['episode']) for row in csv.DictReader(fh)]
@@ -150,6 +161,33 @@ def test_sigint_to_the_runner_stops_every_node_and_leaves_a_checkpoint(runner, r
     # The learner was stopped first, while its peers answered: it wrote its checkpoint.
     assert (run_dir / 'checkpoints' / 'latest.pt').exists()
     assert not (run_dir / 'DONE').exists()
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_a_second_ctrl_c_while_the_runner_stops_still_stops_every_node(runner, ros_env,
+                                                                       tmp_path):
+    """The runner's stop waits for the learner's checkpoint. A second Ctrl-C in that wait
+    used to raise out of the stop half-way: the runner exited and left the other nodes
+    running. Now it stops at once, and every node goes. (The learner is frozen with
+    SIGSTOP here, so that the stop surely waits for it.)"""
+    run_dir = tmp_path / 'run'
+    run = runner('--task', 'b', '--mode', 'train', '--backend', 'abstract', '--episodes',
+                 '500', '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'),
+                 *SMALL)
+    run.wait_for('episodes, success', 120)
+    token = ros_env['OCM_TEST_PROCESS']
+    learner = _node_pid(token, 'learner_node')
+    assert learner is not None
+    os.kill(learner, signal.SIGSTOP)
+    run.proc.send_signal(signal.SIGINT)
+    # The runner's SIGINT waits in the frozen learner: the runner is in its grace wait.
+    assert wait_until(lambda: _signal_pending(learner, signal.SIGINT), 30.0), run.output
+    run.proc.send_signal(signal.SIGINT)
+    assert run.wait(60) == 130, run.output[-3000:]
+    assert 'stopping at once' in run.output, run.output[-3000:]
+    assert wait_until(lambda: not find_marked_processes(token), 10.0), \
+        f'left behind: {find_marked_processes(token)}'
 
 
 @pytest.mark.ros

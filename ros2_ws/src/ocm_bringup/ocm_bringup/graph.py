@@ -51,6 +51,9 @@ import sys
 import time
 
 MODES = ('train', 'deploy', 'idle')
+#: Seconds the runner's stop gives the learner to reach its next update boundary and
+#: write its checkpoint (SIGINT), per backend: a physics rollout takes far longer.
+LEARNER_STOP_GRACE_S = {'abstract': 20.0, 'physics': 120.0}
 GRAPH_BACKENDS = ('physics', 'abstract')
 
 
@@ -373,14 +376,28 @@ class Graph:
             raise RuntimeError(self._failure_text())
 
     def stop(self) -> None:
-        """Stop the learner first (SIGINT: it writes its checkpoint while its peers still
-        answer), then every other node at once."""
-        from ocm_bringup.processes import stop_all
+        """Stop the learner first (SIGINT: it writes its checkpoint at its next update
+        while its peers still answer), then every other node at once.
+
+        A signal during the stop (a second Ctrl-C) no longer interrupts it: it makes it
+        stop at once (the learner gets SIGTERM, its second signal: no checkpoint), and
+        every node is still stopped (`StopSignals`).
+        """
+        from ocm_bringup.processes import stop_all, StopSignals
 
         learner = self.processes.get('learner_node')
-        if learner is not None:
-            learner.stop(grace_s=20.0)
-        stop_all([p for n, p in self.processes.items() if n != 'learner_node'])
+        others = [p for n, p in self.processes.items() if n != 'learner_node']
+        with StopSignals() as signals:
+            if learner is not None and learner.alive():
+                grace_s = LEARNER_STOP_GRACE_S[self.config.backend]
+                self.log(f'stopping the learner (it checkpoints at its next update, up to '
+                         f'{grace_s:.0f} s; Ctrl-C again stops at once)')
+                learner.stop(grace_s=grace_s, hurry=signals.hurried)
+                if signals.hurried():
+                    self.log('stopping at once: the learner keeps its last checkpoint')
+            elif learner is not None:
+                learner.stop(grace_s=0.0)
+            stop_all(others, hurry=signals.hurried)
 
     def __enter__(self) -> 'Graph':
         return self

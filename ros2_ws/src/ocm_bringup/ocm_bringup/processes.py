@@ -9,7 +9,54 @@ import os
 from pathlib import Path
 import signal
 import subprocess
+import threading
 import time
+from typing import Callable
+
+#: Signals that stop the runner; during a stop they only hurry it (`StopSignals`).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class StopSignals:
+    """While a graph stops, SIGINT / SIGTERM / SIGHUP no longer raise KeyboardInterrupt
+    (which would end the stop half-way and leave nodes running): they set `hurried`, and
+    the waits that take ``hurry=stop_signals.hurried`` end at once. Only the main thread
+    can handle signals; elsewhere this does nothing.
+    """
+
+    def __init__(self) -> None:
+        self._hurried = threading.Event()
+        self._saved: dict = {}
+
+    def hurried(self) -> bool:
+        return self._hurried.is_set()
+
+    def _on_signal(self, _signum, _frame) -> None:
+        self._hurried.set()  # no print here: a handler may run inside the main's print
+
+    def __enter__(self) -> 'StopSignals':
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._saved[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+        self._saved.clear()
+
+
+def _wait(popen: subprocess.Popen, timeout_s: float, hurry: Callable[[], bool] | None) -> None:
+    """Wait for ``popen`` up to ``timeout_s``, or until ``hurry()`` turns true."""
+    deadline = time.monotonic() + timeout_s
+    while popen.poll() is None:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0 or (hurry is not None and hurry()):
+            return
+        try:
+            popen.wait(min(remaining, 0.1))
+        except subprocess.TimeoutExpired:
+            pass
 
 
 class NodeProcess:
@@ -50,17 +97,16 @@ class NodeProcess:
             self._log.close()
         return NodeProcess(self.cmd, self.env, self.log_path, append=True)
 
-    def stop(self, grace_s: float = 10.0) -> int | None:
-        """SIGINT (as Ctrl-C), then SIGTERM, then SIGKILL to the whole group."""
+    def stop(self, grace_s: float = 10.0,
+             hurry: Callable[[], bool] | None = None) -> int | None:
+        """SIGINT (as Ctrl-C), then SIGTERM, then SIGKILL to the whole group. The SIGINT
+        grace ends early once ``hurry()`` is true."""
         for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0),
                             (signal.SIGKILL, 3.0)):
             if not self.alive():
                 break
             self.signal(sig)
-            try:
-                self.popen.wait(wait_s)
-            except subprocess.TimeoutExpired:
-                continue
+            _wait(self.popen, wait_s, hurry if sig == signal.SIGINT else None)
         # Reap anything left in the group (a node's own children).
         self.signal(signal.SIGKILL)
         if not self._log.closed:
@@ -68,9 +114,11 @@ class NodeProcess:
         return self.popen.returncode
 
 
-def stop_all(processes: list[NodeProcess], grace_s: float = 10.0) -> None:
+def stop_all(processes: list[NodeProcess], grace_s: float = 10.0,
+             hurry: Callable[[], bool] | None = None) -> None:
     """Stop several processes at once: SIGINT to all, then SIGTERM, then SIGKILL to the
-    ones still running, so a graph stops in one grace period, not one per node."""
+    ones still running, so a graph stops in one grace period, not one per node. The
+    SIGINT grace ends early once ``hurry()`` is true."""
     for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0),
                         (signal.SIGKILL, 3.0)):
         running = [p for p in processes if p.alive()]
@@ -78,9 +126,7 @@ def stop_all(processes: list[NodeProcess], grace_s: float = 10.0) -> None:
             process.signal(sig)
         deadline = time.monotonic() + wait_s
         for process in running:
-            try:
-                process.popen.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+            _wait(process.popen, max(0.0, deadline - time.monotonic()),
+                  hurry if sig == signal.SIGINT else None)
     for process in processes:
         process.stop(grace_s=0.0)  # reaps the groups and closes the logs
