@@ -217,19 +217,16 @@ def _reset_until_served(skills, seed, timeout_s=60.0):
         time.sleep(0.5)
 
 
-def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
-        launch, ros_session):
-    """The perception node reports missing objects (last pose kept) and stale data; the
-    graph skill server used to plan on those old poses. Now every skill but arm_init is
-    refused with INTERNAL_ERROR and the reason, and skills run again once the camera sees
-    everything. The perception node's input runs through a relay in this test, which
-    drops one object's detections, or everything."""
-    from ocm_core.markov import Outcome
+def _relayed_graph(launch, ros_session):
+    """sim, perception and a graph skill server, with the perception node's inputs (the
+    camera's detections and the arm state) through a relay in this process, which can
+    shift yellow_cube, drop one object's detections, or stop forwarding. Returns (relay,
+    perceived scenes, skill client, skill server process), after a reset."""
     from ocm_interfaces.msg import ArmState, ObjectDetections, SceneState
     from ocm_ros.qos import LATCHED_STATE_QOS, SENSOR_DATA_QOS
     from ocm_skills.graph_backend import PERCEPTION_SCENE_TOPIC
 
-    relay = {'drop': None, 'forward': True}
+    relay = {'drop': None, 'forward': True, 'shift': 0.0}
     node, group = ros_session.node, ros_session.callback_group
     detections_out = node.create_publisher(ObjectDetections, '/relay/detections',
                                            SENSOR_DATA_QOS)
@@ -238,6 +235,9 @@ def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
     def on_detections(msg):
         if not relay['forward']:
             return
+        for k, object_id in enumerate(msg.ids):
+            if object_id == 'yellow_cube':
+                msg.poses[k].position.x += relay['shift']
         if relay['drop'] in msg.ids:
             keep = [k for k, i in enumerate(msg.ids) if i != relay['drop']]
             msg.ids = [msg.ids[k] for k in keep]
@@ -261,10 +261,21 @@ def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
     assert wait_until(lambda: scenes, 90.0), server.output()
     skills = SkillClient(ros_session, timeout_s=60.0)
     assert skills.reset_world(3).success
-
     perceived = []
     node.create_subscription(SceneState, PERCEPTION_SCENE_TOPIC, perceived.append,
                              LATCHED_STATE_QOS, callback_group=group)
+    return relay, perceived, skills, server
+
+
+def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
+        launch, ros_session):
+    """The perception node reports missing objects (last pose kept) and stale data; the
+    graph skill server used to plan on those old poses. Now every skill but arm_init is
+    refused with INTERNAL_ERROR and the reason, and skills run again once the camera sees
+    everything."""
+    from ocm_core.markov import Outcome
+
+    relay, perceived, skills, server = _relayed_graph(launch, ros_session)
     relay['drop'] = 'yellow_cube'
     assert wait_until(lambda: perceived and 'yellow_cube' in perceived[-1].missing_object_ids,
                       30.0)
@@ -285,6 +296,33 @@ def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
     placed = skills.run_skill('place', 'red_cube')
     assert placed.success, placed.error_msg
     assert 'Traceback' not in server.output()
+
+
+def test_a_skill_after_the_camera_recovers_plans_on_the_poses_it_confirms(launch,
+                                                                         ros_session):
+    """Regression (review): a command that ended while an object was unseen left its
+    last, unconfirmed pose in the skill server's scene; once the camera saw it again the
+    refusal cleared, and the next skill planned on the old pose (a pick 6 cm off: no
+    vacuum seal). The skill server now takes the newest whole scene of the arm's state
+    before it plans."""
+    relay, perceived, skills, _server = _relayed_graph(launch, ros_session)
+    relay['shift'] = 0.06  # the camera last saw yellow_cube 6 cm off ...
+    assert wait_until(lambda: perceived and np.linalg.norm(
+        _yellow(perceived[-1]) - _yellow(perceived[0])) > 0.05, 30.0)
+    relay['drop'] = 'yellow_cube'  # ... then lost it
+    assert wait_until(lambda: 'yellow_cube' in perceived[-1].missing_object_ids, 30.0)
+    assert skills.run_skill('arm_init', '').success  # its scene keeps the old pose
+    relay['shift'], relay['drop'] = 0.0, None  # seen again, where it really is
+    assert wait_until(lambda: not perceived[-1].missing_object_ids
+                      and not perceived[-1].stale, 30.0)
+    picked = skills.run_skill('pick', 'yellow_cube')
+    assert picked.success, picked.error_msg
+
+
+def _yellow(msg) -> np.ndarray:
+    """yellow_cube's position in a perception scene."""
+    return [np.array([o.pose.position.x, o.pose.position.y, o.pose.position.z])
+            for o in msg.objects if o.id == 'yellow_cube'][0]
 
 
 def test_an_env_resets_a_graph_whose_perception_adds_noise(launch, ros_session):

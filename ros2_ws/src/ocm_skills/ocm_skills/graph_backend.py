@@ -169,6 +169,22 @@ class GraphBackend:
                     return reason
                 self._scenes.wait(min(remaining, 0.05))
 
+    def _refresh_scene(self) -> bool:
+        """Take the newest perception scene as ``scene`` when it shows the arm's state now,
+        sees every object and is fresh, and is not ``scene`` already: the scene of the last
+        command may hold poses the camera had lost then (True when it changed)."""
+        with self._scenes:
+            msg = self._newest_scene
+        if (msg is None or msg is self.scene_msg or msg.stale or len(msg.missing_object_ids)
+                or self.arm.state is None or not self._reflects(msg, self.arm.state)):
+            return False
+        try:
+            scene = scene_in_task_order(self.task, msg_to_scene(msg))
+        except ValueError:
+            return False
+        self.scene, self.scene_msg = scene, msg
+        return True
+
     def _refusal_of(self, msg: SceneState | None) -> str | None:
         if msg is None or self.scene_msg is None or (msg.world_id, msg.episode) != (
                 self.scene_msg.world_id, self.scene_msg.episode):
@@ -228,9 +244,16 @@ class GraphBackend:
         oid = None if skill == 'arm_init' else (object_id or None)
         if outcome != Outcome.SUCCESS:
             return SkillResult(skill, oid, outcome, message, 0.0)
-        refusal = None if skill == 'arm_init' else self.perception_refusal()
-        if refusal is not None:
-            return SkillResult(skill, oid, Outcome.INTERNAL_ERROR, f'{skill}: {refusal}', 0.0)
+        if skill != 'arm_init':
+            refusal = self.perception_refusal()
+            if refusal is not None:
+                return SkillResult(skill, oid, Outcome.INTERNAL_ERROR, f'{skill}: {refusal}',
+                                   0.0)
+            if self._refresh_scene():  # plan on the poses the camera confirms now
+                outcome, message, _k, _obj = check_request(skill, object_id, self.scene,
+                                                           time_budget)
+                if outcome != Outcome.SUCCESS:
+                    return SkillResult(skill, oid, outcome, message, 0.0)
         if cancel is not None and cancel.is_set:
             return SkillResult(skill, oid, Outcome.CANCELED, 'canceled before it started', 0.0)
         wall0 = time.perf_counter()
