@@ -298,6 +298,26 @@ def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
     assert 'Traceback' not in server.output()
 
 
+def test_an_env_step_whose_scene_perception_does_not_confirm_is_lost(launch, ros_session):
+    """RosBackend: a result scene that misses objects holds poses the camera did not
+    confirm; it used to become the env's observation and reward. Now the step comes back
+    as INTERNAL_ERROR (the learner's lost step) with the reason."""
+    from ocm_learner.envs import ManipulationEnv
+    from ocm_ros.ros_backend import RosBackend
+
+    relay, perceived, skills, _server = _relayed_graph(launch, ros_session)
+    env = ManipulationEnv(TASK, backend=RosBackend(TASK, skills))
+    env.reset(seed=4)
+    assert env.backend.pose_noise_std == 0.0  # noise-free perception: positions compared
+    relay['drop'] = 'yellow_cube'
+    assert wait_until(lambda: perceived and 'yellow_cube' in perceived[-1].missing_object_ids,
+                      30.0)
+    _obs, _reward, _terminated, _truncated, info = env.step(np.array([0, 0]))  # arm_init
+    assert info['outcome_name'] == 'INTERNAL_ERROR', info
+    assert 'not confirmed by perception' in info['message'], info['message']
+    assert 'yellow_cube' in info['message']
+
+
 def test_a_skill_after_the_camera_recovers_plans_on_the_poses_it_confirms(launch,
                                                                          ros_session):
     """Regression (review): a command that ended while an object was unseen left its
@@ -343,7 +363,7 @@ def test_an_env_resets_a_graph_whose_perception_adds_noise(launch, ros_session):
     skills = SkillClient(ros_session, timeout_s=60.0)
     env = ManipulationEnv(TASK, backend=RosBackend(TASK, skills))
     env.reset(seed=4)
-    assert np.isnan(env.backend.pose_noise_std)
+    assert env.backend.pose_noise_std == pytest.approx(0.01)  # the perception node's
     sampled = env.task.sample_initial_scene(np.random.default_rng(4))
     offset = np.abs(env.backend.scene.positions - sampled.positions).max()
     assert 1e-3 < offset < 0.1  # noisy, but the same placement

@@ -31,6 +31,10 @@ SAME_SCENE_TOLERANCE_M = 1e-3
 #: The skill server's node, whose ``backend`` and ``pose_noise_std`` parameters say
 #: whether its scenes are the ground truth.
 SKILL_SERVER_NODE = '/skill_server'
+#: The perception node of a ``graph`` skill server (its ``position_noise_std``).
+PERCEPTION_NODE = '/perception_node'
+#: Seconds to wait for the perception node's parameter (unknown noise without it).
+PERCEPTION_PARAMETER_TIMEOUT_S = 5.0
 
 
 class WorldBusyError(RuntimeError):
@@ -50,20 +54,23 @@ class RosBackend:
         task: the task the skill server runs (a..d, a path or a Task).
         skills: an `ocm_ros.client.SkillClient` of a live session.
         pose_noise_std: the server's perception noise (m); None asks the server for its
-            ``pose_noise_std`` and ``backend`` parameters at the first reset. A server on
-            the ``graph`` backend reports the perception node's scene, whose noise it does
-            not know: its noise counts as unknown (``nan``).
-        server_node: full name of the skill server's node (for that parameter).
+            ``backend`` and ``pose_noise_std`` parameters at the first reset. A server on
+            the ``graph`` backend reports the perception node's scene: then the perception
+            node's ``position_noise_std`` counts (``nan``, unknown, when it does not say).
+        server_node: full name of the skill server's node (for those parameters).
+        perception_node: full name of the perception node of a ``graph`` skill server.
     """
 
     name = 'ros'
 
     def __init__(self, task, skills, pose_noise_std: float | None = None,
-                 server_node: str = SKILL_SERVER_NODE) -> None:
+                 server_node: str = SKILL_SERVER_NODE,
+                 perception_node: str = PERCEPTION_NODE) -> None:
         self.task = load_task(task)
         self.skills = skills
         self.pose_noise_std = pose_noise_std
         self.server_node = server_node
+        self.perception_node = perception_node
         self.scene: Scene | None = None
         self.scene_msg = None  # the SceneState of ``scene``, as the skill server sent it
         self.initial_scene: Scene | None = None  # the episode's sampled first scene
@@ -82,26 +89,48 @@ class RosBackend:
         self.scene = scene_in_task_order(self.task, msg_to_scene(scene_msg))
         return self.scene
 
+    def _parameter(self, node: str, name: str, kind: int, timeout_s: float):
+        """Parameter ``name`` of ``node`` if it is declared with type ``kind``, else None
+        (GetParameters answers nothing at all when one asked name is undeclared)."""
+        from rcl_interfaces.msg import ParameterType
+        from rcl_interfaces.srv import GetParameters
+
+        reply = self.skills.session.call_service(
+            GetParameters, f'{node.rstrip("/")}/get_parameters',
+            GetParameters.Request(names=[name]), timeout_s=timeout_s)
+        if len(reply.values) != 1 or reply.values[0].type != kind:
+            return None
+        value = reply.values[0]
+        return {ParameterType.PARAMETER_DOUBLE: value.double_value,
+                ParameterType.PARAMETER_STRING: value.string_value}[kind]
+
     def server_pose_noise_std(self) -> float:
         """The noise (m) on the positions the skill server reports (asked once, then
-        kept): its ``pose_noise_std``, or ``nan`` (unknown) on the ``graph`` backend,
-        whose scenes come from the perception node."""
+        kept): its ``pose_noise_std``; on the ``graph`` backend, whose scenes come from
+        the perception node, that node's ``position_noise_std``, or ``nan`` (unknown)
+        when it does not answer."""
         if self.pose_noise_std is None:
             from rcl_interfaces.msg import ParameterType
-            from rcl_interfaces.srv import GetParameters
 
-            name = f'{self.server_node.rstrip("/")}/get_parameters'
-            reply = self.skills.session.call_service(
-                GetParameters, name,
-                GetParameters.Request(names=['pose_noise_std', 'backend']),
-                timeout_s=self.skills.timeout_s)
-            if (len(reply.values) != 2
-                    or reply.values[0].type != ParameterType.PARAMETER_DOUBLE):
-                raise RuntimeError(f'{name} gave no pose_noise_std parameter')
-            if reply.values[1].string_value == 'graph':
-                self.pose_noise_std = float('nan')
+            from ocm_ros.client import RosCallError
+
+            timeout_s = self.skills.timeout_s
+            backend = self._parameter(self.server_node, 'backend',
+                                      ParameterType.PARAMETER_STRING, timeout_s)
+            if backend == 'graph':
+                try:
+                    noise = self._parameter(self.perception_node, 'position_noise_std',
+                                            ParameterType.PARAMETER_DOUBLE,
+                                            min(timeout_s, PERCEPTION_PARAMETER_TIMEOUT_S))
+                except RosCallError:
+                    noise = None
+                self.pose_noise_std = float('nan') if noise is None else float(noise)
             else:
-                self.pose_noise_std = float(reply.values[0].double_value)
+                noise = self._parameter(self.server_node, 'pose_noise_std',
+                                        ParameterType.PARAMETER_DOUBLE, timeout_s)
+                if noise is None:
+                    raise RuntimeError(f'{self.server_node} gave no pose_noise_std parameter')
+                self.pose_noise_std = float(noise)
         return self.pose_noise_std
 
     def reset(self, initial_scene: Scene, seed: int | None = None) -> Scene:
@@ -116,8 +145,9 @@ class RosBackend:
         has no perception noise, positions more than ``SAME_SCENE_TOLERANCE_M`` away);
         `WorldBusyError` when the server answers BUSY, `WorldResetFailedError` when it
         answers FAILED (both RuntimeErrors).
-        With noise the reported positions are the noisy ones and are not compared; a
-        ``graph`` skill server compared the sim node's (true) placement itself.
+        With noise (or unknown noise) the reported positions are the noisy ones and are
+        not compared; a ``graph`` skill server compared the sim node's (true) placement
+        with its own sample itself.
         """
         if seed is None:
             raise ValueError('the ROS backend needs an episode seed (reset(seed=...)): the '
@@ -168,22 +198,29 @@ class RosBackend:
         result = self.skills.execute(skill, object_id or '', float(time_budget or 0.0),
                                      feedback=relay)
         self.result_msg = result
+        duration = float(result.duration_s)
         try:
             outcome = Outcome(int(result.error_code))
         except ValueError:
-            outcome = None
-        if outcome is Outcome.INTERNAL_ERROR and not result.scene.objects:
-            # A graph skill server whose sim node died knows no scene any more (only a
-            # reset gives one again): the step is lost, the old scene stays.
-            return SkillResult(skill, object_id, outcome, f'{result.error_msg} (no scene in '
-                               'the result)', float(result.duration_s))
-        self._take(result.scene)
-        if outcome is None:
             return SkillResult(skill, object_id, Outcome.INTERNAL_ERROR,
                                f'unknown error code {clip_text(result.error_code)} from the '
-                               f'skill server: {result.error_msg}', float(result.duration_s))
-        return SkillResult(skill, object_id, outcome, result.error_msg,
-                           float(result.duration_s))
+                               f'skill server: {result.error_msg}', duration)
+        if outcome is not Outcome.SUCCESS and not result.scene.objects:
+            # A graph skill server whose sim node died knows no scene until a reset: every
+            # answer (INTERNAL_ERROR, BUSY, CANCELED, refused) has an empty one. The old
+            # scene stays; a successful skill without a scene is an odd server (raises).
+            return SkillResult(skill, object_id, outcome, f'{result.error_msg} (no scene in '
+                               'the result)', duration)
+        self._take(result.scene)
+        if result.scene.stale or len(result.scene.missing_object_ids):
+            # The poses of this scene are not all confirmed by the camera: no transition
+            # (and no reward) is made of it.
+            missing = [clip_text(i) for i in list(result.scene.missing_object_ids)[:12]]
+            why = 'stale' if result.scene.stale else f'the camera does not see {missing}'
+            return SkillResult(skill, object_id, Outcome.INTERNAL_ERROR,
+                               f'{result.error_msg}; the scene after it is not confirmed '
+                               f'by perception ({why})', duration)
+        return SkillResult(skill, object_id, outcome, result.error_msg, duration)
 
     def initial_scene_msg(self):
         """The episode's sampled initial scene as a SceneState of the server's episode
