@@ -42,6 +42,7 @@ and recording the episodes to MCAP.
 from __future__ import annotations
 
 import argparse
+import contextlib
 from dataclasses import dataclass, field
 import json
 from pathlib import Path
@@ -568,6 +569,28 @@ def training_budget(config: GraphConfig) -> int:
                               parse_overrides(config.overrides)).total_episodes)
 
 
+@contextlib.contextmanager
+def graph_session(config: GraphConfig):
+    """(RosSession, Graph) of ``config``; on the way out the graph stops and the session
+    closes with the stop signals held (`StopSignals`): a Ctrl-C there hurries the stop and
+    never interrupts it half-way, nor the session's close."""
+    from ocm_bringup.processes import StopSignals
+    from ocm_ros.client import RosSession
+
+    session = RosSession('ocm_graph')
+    graph = None
+    try:
+        graph = Graph(config)
+        yield session, graph
+    finally:
+        with StopSignals():
+            try:
+                if graph is not None:
+                    graph.stop()
+            finally:
+                session.close()
+
+
 def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
     """Bring the graph up, follow the learner to its end, stop everything.
 
@@ -576,10 +599,8 @@ def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
     session)`` runs once the graph is ready; ``on_tick(graph, session, reports, final)``
     every loop with the learner's new episode reports (the demo prints and records there).
     """
-    from ocm_ros.client import RosSession
-
     budget = training_budget(config) if config.mode == 'train' else 0
-    with RosSession('ocm_graph') as session, Graph(config) as graph:
+    with graph_session(config) as (session, graph):
         reports = EpisodeReports(session) if config.mode != 'idle' else None
         graph.start(session)
         out(f'ocm graph up ({", ".join(graph.nodes)}; task {config.task}, '
@@ -647,9 +668,7 @@ def _graph_main(argv: list[str]) -> int:
 
 
 def _idle(config: GraphConfig) -> int:
-    from ocm_ros.client import RosSession
-
-    with RosSession('ocm_graph') as session, Graph(config) as graph:
+    with graph_session(config) as (session, graph):
         graph.start(session)
         print(f'ocm graph up ({", ".join(graph.nodes)}; task {config.task}, '
               f'{config.backend} backend, mode idle); logs in {graph.log_dir}. '

@@ -57,6 +57,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import json
 import math
+import os
 from pathlib import Path
 import signal
 import sys
@@ -665,8 +666,13 @@ def main(args=None) -> None:
         node = LearnerNode()
         stop = node.stop_requested
 
+        raised = []  # a second signal raises once; later ones would hit the clean-up
+
         def on_signal(signum, _frame):
+            if raised:
+                return
             if stop.is_set():
+                raised.append(signum)
                 raise KeyboardInterrupt
             stop.set()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -705,8 +711,12 @@ def main(args=None) -> None:
                 signal.signal(sig, lambda _signum, _frame: stop.set())
         # The spin thread ends and the executor goes before the node and the context: a
         # thread left inside the EventsExecutor aborts the process (`SpinThread`).
-        if spinner is not None:
-            spinner.stop()
+        if spinner is not None and not spinner.stop():
+            # A callback still runs in the spin thread: destroying the node or the context
+            # under it would abort the process. Leave at once, with the exit code.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code if sys.exc_info()[0] is None else 1)
         if node is not None:
             node.session.close()
             node.destroy_node()

@@ -183,12 +183,15 @@ def _write_config_yaml(run_dir: Path, meta: dict, config) -> None:
 
 
 class _StopFlag:
-    """SIGINT -> flag (checked at update boundaries); a second Ctrl-C aborts at once."""
+    """SIGINT -> flag (checked at update boundaries); a second Ctrl-C aborts at once, and
+    later ones are ignored (a KeyboardInterrupt in the clean-up of the first would end
+    the process by the signal)."""
 
     def __init__(self, extra=None):
         self.requested = False
         self.extra = extra
         self._previous = None
+        self._raised = False
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -196,7 +199,10 @@ class _StopFlag:
         return self
 
     def _handler(self, signum, frame):
+        if self._raised:
+            return
         if self.requested:
+            self._raised = True
             raise KeyboardInterrupt
         self.requested = True
 
