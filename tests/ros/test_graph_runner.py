@@ -109,6 +109,14 @@ def _node_pid(token: str, executable: str) -> int | None:
     return None
 
 
+def _train(runner, tmp_path, backend: str, episodes: int, *extra: str) -> 'Runner':
+    """``ocm graph`` training task b on ``backend`` into tmp_path/run (logs: tmp_path/logs),
+    with the small PPO settings."""
+    return runner('--task', 'b', '--mode', 'train', '--backend', backend, '--episodes',
+                  str(episodes), '--run-dir', str(tmp_path / 'run'), '--log-dir',
+                  str(tmp_path / 'logs'), *SMALL, *extra)
+
+
 def _signal_pending(pid: int, sig: int) -> bool:
     """``sig`` waits to be delivered to process ``pid`` (e.g. a stopped one)."""
     try:
@@ -171,10 +179,7 @@ def test_a_second_ctrl_c_while_the_runner_stops_still_stops_every_node(runner, r
     used to raise out of the stop half-way: the runner exited and left the other nodes
     running. Now it stops at once, and every node goes. (The learner is frozen with
     SIGSTOP here, so that the stop surely waits for it.)"""
-    run_dir = tmp_path / 'run'
-    run = runner('--task', 'b', '--mode', 'train', '--backend', 'abstract', '--episodes',
-                 '500', '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'),
-                 *SMALL)
+    run = _train(runner, tmp_path, 'abstract', 500)
     run.wait_for('episodes, success', 120)
     token = ros_env['OCM_TEST_PROCESS']
     learner = _node_pid(token, 'learner_node')
@@ -200,9 +205,7 @@ def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_p
     the restarted reward node answers (no wait for its 120 s call timeout)."""
     run_dir = tmp_path / 'run'
     budget = 40
-    run = runner('--task', 'b', '--mode', 'train', '--backend', 'abstract', '--episodes',
-                 str(budget), '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'),
-                 *SMALL)
+    run = _train(runner, tmp_path, 'abstract', budget)
     token = ros_env['OCM_TEST_PROCESS']
     run.wait_for('episodes, success', 120)
     for node in ('reward_node', 'learner_node'):
@@ -238,9 +241,7 @@ def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, r
     checkpoint), and the run ends with every episode in metrics.csv exactly once."""
     run_dir = tmp_path / 'run'
     budget = 6
-    run = runner('--task', 'b', '--mode', 'train', '--backend', 'physics', '--episodes',
-                 str(budget), '--run-dir', str(run_dir), '--log-dir', str(tmp_path / 'logs'),
-                 *SMALL, '--set', 'checkpoint_interval=1')
+    run = _train(runner, tmp_path, 'physics', budget, '--set', 'checkpoint_interval=1')
     token = ros_env['OCM_TEST_PROCESS']
     run.wait_for('episodes, success', 240)
     assert wait_until(lambda: (run_dir / 'metrics.csv').exists()

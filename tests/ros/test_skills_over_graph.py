@@ -217,6 +217,19 @@ def _reset_until_served(skills, seed, timeout_s=60.0):
         time.sleep(0.5)
 
 
+def _fast_graph(launch, ros_session, *perception_args):
+    """A flat-out sim node, a perception node (with ``perception_args``) and a graph skill
+    server, the server ready. Returns (skill server process, SkillClient)."""
+    _start_sim(launch, ros_session, 'real_time_factor:=0.0')
+    launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}',
+           *perception_args)
+    server = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=graph',
+                    '-p', f'task:={TASK}')
+    scenes = _latched_scenes(ros_session)
+    assert wait_until(lambda: scenes, 90.0), server.output()
+    return server, SkillClient(ros_session, timeout_s=60.0)
+
+
 def _relayed_graph(launch, ros_session):
     """sim, perception and a graph skill server, with the perception node's inputs (the
     camera's detections and the arm state) through a relay in this process, which can
@@ -251,15 +264,9 @@ def _relayed_graph(launch, ros_session):
                              SENSOR_DATA_QOS, callback_group=group)
     node.create_subscription(ArmState, '/ocm/arm/state', on_arm, SENSOR_DATA_QOS,
                              callback_group=group)
-    _start_sim(launch, ros_session, 'real_time_factor:=0.0')
-    launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}',
-           '-r', 'ocm/camera/detections:=/relay/detections',
-           '-r', 'ocm/arm/state:=/relay/arm_state')
-    server = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=graph',
-                    '-p', f'task:={TASK}')
-    scenes = _latched_scenes(ros_session)
-    assert wait_until(lambda: scenes, 90.0), server.output()
-    skills = SkillClient(ros_session, timeout_s=60.0)
+    server, skills = _fast_graph(launch, ros_session,
+                                 '-r', 'ocm/camera/detections:=/relay/detections',
+                                 '-r', 'ocm/arm/state:=/relay/arm_state')
     assert skills.reset_world(3).success
     perceived = []
     node.create_subscription(SceneState, PERCEPTION_SCENE_TOPIC, perceived.append,
@@ -353,14 +360,7 @@ def test_an_env_resets_a_graph_whose_perception_adds_noise(launch, ros_session):
     from ocm_learner.envs import ManipulationEnv
     from ocm_ros.ros_backend import RosBackend
 
-    _start_sim(launch, ros_session, 'real_time_factor:=0.0')
-    launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}',
-           '-p', 'position_noise_std:=0.01')
-    server = launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=graph',
-                    '-p', f'task:={TASK}')
-    scenes = _latched_scenes(ros_session)
-    assert wait_until(lambda: scenes, 90.0), server.output()
-    skills = SkillClient(ros_session, timeout_s=60.0)
+    _server, skills = _fast_graph(launch, ros_session, '-p', 'position_noise_std:=0.01')
     env = ManipulationEnv(TASK, backend=RosBackend(TASK, skills))
     env.reset(seed=4)
     assert env.backend.pose_noise_std == pytest.approx(0.01)  # the perception node's
