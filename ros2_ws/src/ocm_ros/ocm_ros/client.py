@@ -113,7 +113,8 @@ class SpinThread:
     def stop_spinning(self, join_timeout_s: float = 5.0) -> bool:
         """End the spin loop and join the thread; the executor stays (idempotent).
         Returns False, with a warning in the node's log, when the thread is still inside a
-        callback after ``join_timeout_s``."""
+        callback after ``join_timeout_s``. The multi-threaded executor runs callbacks in
+        its own pool: for it the join covers the spin thread only."""
         self._stopping.set()
         self.join(join_timeout_s)
         if self._thread.is_alive():
