@@ -155,3 +155,17 @@ def test_ppo_learns_task_a(tmp_path, seed):
     run = run_training('a', 'ppo', 'ocm', seed, tmp_path / 'run', episodes=450, progress=False)
     result = evaluate_checkpoint(run, episodes=50)
     assert result.success_rate >= 0.9, result
+
+
+@pytest.mark.parametrize('text, expected', [('1e-3', 1e-3), ('2E-4', 2e-4), ('0.002', 0.002),
+                                            ('3', 3.0)])
+def test_a_number_in_exponent_form_is_a_number(text, expected):
+    """--set learning_rate=1e-3 was refused ("expects a number"): YAML 1.1 reads an
+    exponent without a dot as a string."""
+    assert make_config('ocppo', {'learning_rate': text}).learning_rate == expected
+
+
+@pytest.mark.parametrize('text', ['nan', '.nan', 'inf', '-.inf', 'fast', '1e-3x'])
+def test_a_learning_rate_that_is_no_finite_number_is_refused(text):
+    with pytest.raises(ValueError, match='learning_rate'):
+        make_config('ocppo', {'learning_rate': text})

@@ -19,6 +19,7 @@ greedy-success checkpoint selection (`algos.ocppo`, docs/learners.md).
 
 import dataclasses
 from dataclasses import dataclass
+import math
 import typing
 
 from ocm_core.fields import doc_field, field_docs
@@ -251,7 +252,7 @@ def describe(cls) -> dict[str, str]:
 def _coerce(name: str, kind, value):
     """Convert `value` (possibly a CLI string) to the annotated type of field `name`."""
     if isinstance(value, str):
-        import yaml  # yaml parses '1e-3', 'true', 'null', '[64, 64]' the way users expect
+        import yaml  # yaml parses 'true', 'null', '[64, 64]' the way users expect
 
         try:
             value = yaml.safe_load(value)
@@ -273,8 +274,16 @@ def _coerce(name: str, kind, value):
             raise ValueError(f'{name!r} expects true/false, got {value!r}')
         return value
     if base in (int, float):
+        if isinstance(value, str):
+            # YAML 1.1 (PyYAML) reads '1e-3' (no dot) as a string.
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f'{name!r} expects a number, got {value!r}')
+        if not math.isfinite(value):
+            raise ValueError(f'{name!r} expects a finite number, got {value!r}')
         if base is int and float(value) != int(value):
             raise ValueError(f'{name!r} expects an integer, got {value!r}')
         return base(value)
