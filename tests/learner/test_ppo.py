@@ -169,3 +169,11 @@ def test_a_number_in_exponent_form_is_a_number(text, expected):
 def test_a_learning_rate_that_is_no_finite_number_is_refused(text):
     with pytest.raises(ValueError, match='learning_rate'):
         make_config('ocppo', {'learning_rate': text})
+
+
+@pytest.mark.parametrize('text', ['1' + '0' * 400, '123456789012345678e0', '1e400'])
+def test_an_integer_field_refuses_a_number_too_large_with_a_value_error(text):
+    """A 400-digit value escaped as OverflowError (a traceback at the learner's start,
+    not exit 2); an exponent form beyond 2**53 would round."""
+    with pytest.raises(ValueError, match='num_steps'):
+        make_config('ocppo', {'num_steps': text})

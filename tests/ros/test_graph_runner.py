@@ -117,17 +117,6 @@ def _train(runner, tmp_path, backend: str, episodes: int, *extra: str) -> 'Runne
                   str(tmp_path / 'logs'), *SMALL, *extra)
 
 
-def _signal_pending(pid: int, sig: int) -> bool:
-    """``sig`` waits to be delivered to process ``pid`` (e.g. a stopped one)."""
-    try:
-        status = Path(f'/proc/{pid}/status').read_text()
-    except OSError:
-        return False
-    masks = [int(line.split()[1], 16) for line in status.splitlines()
-             if line.startswith(('SigPnd:', 'ShdPnd:'))]
-    return any(mask & (1 << (sig - 1)) for mask in masks)
-
-
 def _episodes(run_dir: Path) -> list[int]:
     with open(run_dir / 'metrics.csv', newline='') as fh:
         return [int(row['episode']) for row in csv.DictReader(fh)]
@@ -186,8 +175,9 @@ def test_a_second_ctrl_c_while_the_runner_stops_still_stops_every_node(runner, r
     assert learner is not None
     os.kill(learner, signal.SIGSTOP)
     run.proc.send_signal(signal.SIGINT)
-    # The runner's SIGINT waits in the frozen learner: the runner is in its grace wait.
-    assert wait_until(lambda: _signal_pending(learner, signal.SIGINT), 30.0), run.output
+    # The runner logs this line and then waits (up to 20 s) for the frozen learner.
+    run.wait_for('stopping the learner', 30)
+    time.sleep(0.5)
     run.proc.send_signal(signal.SIGINT)
     assert run.wait(60) == 130, run.output[-3000:]
     assert 'stopping at once' in run.output, run.output[-3000:]

@@ -315,7 +315,6 @@ def test_an_env_step_whose_scene_perception_does_not_confirm_is_lost(launch, ros
     relay, perceived, skills, _server = _relayed_graph(launch, ros_session)
     env = ManipulationEnv(TASK, backend=RosBackend(TASK, skills))
     env.reset(seed=4)
-    assert env.backend.pose_noise_std == 0.0  # noise-free perception: positions compared
     relay['drop'] = 'yellow_cube'
     assert wait_until(lambda: perceived and 'yellow_cube' in perceived[-1].missing_object_ids,
                       30.0)
@@ -363,7 +362,7 @@ def test_an_env_resets_a_graph_whose_perception_adds_noise(launch, ros_session):
     _server, skills = _fast_graph(launch, ros_session, '-p', 'position_noise_std:=0.01')
     env = ManipulationEnv(TASK, backend=RosBackend(TASK, skills))
     env.reset(seed=4)
-    assert env.backend.pose_noise_std == pytest.approx(0.01)  # the perception node's
+    assert np.isnan(env.backend.pose_noise_std)  # the perception node's: unknown here
     sampled = env.task.sample_initial_scene(np.random.default_rng(4))
     offset = np.abs(env.backend.scene.positions - sampled.positions).max()
     assert 1e-3 < offset < 0.1  # noisy, but the same placement

@@ -376,19 +376,20 @@ class Graph:
         if self.supervisor.failure:
             raise RuntimeError(self._failure_text())
 
-    def stop(self) -> None:
+    def stop(self, signals=None) -> None:
         """Stop the learner first (SIGINT: it writes its checkpoint at its next update
         while its peers still answer), then every other node at once.
 
         A signal during the stop (a second Ctrl-C) no longer interrupts it: it makes it
         stop at once (the learner gets SIGTERM, its second signal: no checkpoint), and
-        every node is still stopped (`StopSignals`).
+        every node is still stopped (`StopSignals`; ``signals``: one the caller holds).
         """
         from ocm_bringup.processes import stop_all, StopSignals
 
         learner = self.processes.get('learner_node')
         others = [p for n, p in self.processes.items() if n != 'learner_node']
-        with StopSignals() as signals:
+        with (contextlib.nullcontext(signals) if signals is not None
+              else StopSignals()) as signals:
             if learner is not None and learner.alive():
                 grace_s = LEARNER_STOP_GRACE_S[self.config.backend]
                 self.log(f'stopping the learner (it checkpoints at its next update, up to '
@@ -583,10 +584,10 @@ def graph_session(config: GraphConfig):
         graph = Graph(config)
         yield session, graph
     finally:
-        with StopSignals():
+        with StopSignals() as signals:
             try:
                 if graph is not None:
-                    graph.stop()
+                    graph.stop(signals)
             finally:
                 session.close()
 

@@ -570,7 +570,7 @@ class LearnerNode(Node):
                                    self.config.episodes or None, self.overrides or None,
                                    resume=True, progress=False,
                                    should_stop=self.stop_requested.is_set,
-                                   make_vec_env=factory)
+                                   make_vec_env=factory, handle_signals=False)
         except TrainingInterrupted as stopped:
             self.get_logger().info(f'stopped after {stopped.episodes} episodes; checkpoint '
                                    f'{stopped.checkpoint}: restart to resume')
@@ -711,12 +711,15 @@ def main(args=None) -> None:
                 signal.signal(sig, lambda _signum, _frame: stop.set())
         # The spin thread ends and the executor goes before the node and the context: a
         # thread left inside the EventsExecutor aborts the process (`SpinThread`).
-        if spinner is not None and not spinner.stop():
-            # A callback still runs in the spin thread: destroying the node or the context
-            # under it would abort the process. Leave at once, with the exit code.
+        if spinner is not None and not spinner.stop_spinning():
+            # A callback still runs in the spin thread: shutting the executor down or
+            # destroying the node under it would abort the process. Leave at once, with
+            # the exit code (checkpoints and metrics are written and closed by now).
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(code if sys.exc_info()[0] is None else 1)
+        if spinner is not None:
+            spinner.stop()
         if node is not None:
             node.session.close()
             node.destroy_node()

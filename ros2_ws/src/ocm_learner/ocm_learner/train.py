@@ -187,14 +187,15 @@ class _StopFlag:
     later ones are ignored (a KeyboardInterrupt in the clean-up of the first would end
     the process by the signal)."""
 
-    def __init__(self, extra=None):
+    def __init__(self, extra=None, handle_signals: bool = True):
         self.requested = False
         self.extra = extra
+        self.handle_signals = handle_signals
         self._previous = None
         self._raised = False
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        if self.handle_signals and threading.current_thread() is threading.main_thread():
             self._previous = signal.signal(signal.SIGINT, self._handler)
         return self
 
@@ -227,7 +228,7 @@ def _space_sizes(vec) -> tuple[int, int]:
 
 def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes=None,
                  overrides=None, resume: bool = True, progress: bool = True, *,
-                 should_stop=None, make_vec_env=None) -> Path:
+                 should_stop=None, make_vec_env=None, handle_signals: bool = True) -> Path:
     """Train `algo` on `task` with `reward` and `seed`, writing the run folder `run_dir`.
 
     Args:
@@ -238,6 +239,9 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
             False deletes the folder's previous artefacts.
         progress: tqdm progress bar on stderr.
         should_stop: optional predicate polled at update boundaries; True acts like Ctrl-C.
+        handle_signals: install the Ctrl-C handler (stop at the next update, a second
+            Ctrl-C at once); False for a caller with its own (the learner node), whose
+            ``should_stop`` then says when to stop.
         make_vec_env: optional ``factory(task, num_envs, seed, reward, flat, backend)`` of
             the MAPPO / PPO vector env (e.g. the learner node's envs over ROS); default
             `envs.make_vec_env`.
@@ -289,8 +293,9 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
     # The factored actor and the joint actor (it decodes its own actions) take (skill, obj).
     flat = algo not in ('mappo', *TOKEN_ALGOS)
     vec = None
-    try:
-        with _StopFlag(should_stop) as stop:
+    # The flag holds through the clean-up too: a Ctrl-C there is taken, not raised.
+    with _StopFlag(should_stop, handle_signals) as stop:
+        try:
             if algo == 'a3c':
                 # The workers' Policy decodes the flat actions: the env takes (skill, obj).
                 probe = _make_env(task, reward, False, config.backend)
@@ -368,11 +373,11 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
                 selector.final(runner, learner)
                 final = dict(final, learner=selector.best_learner_state(learner))
             save_checkpoint(ckpt_dir / 'final.pt', final)
-    finally:
-        bar.close()
-        logger.close()
-        if vec is not None:
-            vec.close()
+        finally:
+            bar.close()
+            logger.close()
+            if vec is not None:
+                vec.close()
     plot_learning_curve(run_dir, f'{algo.upper()} + {reward}, task {task}, seed {seed}')
     _write_text_atomic(run_dir / 'DONE', f'episodes: {runner.episodes}\n'
                        f'global_step: {runner.global_step}\n')

@@ -99,6 +99,18 @@ def _checked_position(p: np.ndarray, what: str) -> np.ndarray:
     return p
 
 
+def unconfirmed_scene(msg) -> str | None:
+    """Why the poses of SceneState ``msg`` are not all confirmed by the camera now (the
+    perception node flags stale data, and lists missing objects with their last poses),
+    or None: the one rule of what a skill may plan on and a learner may learn from."""
+    if msg.stale:
+        return ("stale: no fresh detection within the perception node's stale_after_s")
+    if len(msg.missing_object_ids):
+        missing = [clip_text(i) for i in list(msg.missing_object_ids)[:12]]
+        return f'the camera does not see {missing}'
+    return None
+
+
 def msg_to_scene(msg) -> Scene:
     """ocm_interfaces/SceneState -> a validated Scene; SceneConversionError when invalid.
 

@@ -22,6 +22,7 @@ from ocm_core.limits import clip_text
 from ocm_core.markov import Outcome
 from ocm_core.scene import Scene
 from ocm_core.task import load_task
+from ocm_ros.msg_conversions import unconfirmed_scene
 
 #: Largest difference (m) between the scene the caller sampled and the one a noise-free
 #: skill server (or, for ocm_skills.graph_backend, the sim node) reports after placing it
@@ -31,10 +32,6 @@ SAME_SCENE_TOLERANCE_M = 1e-3
 #: The skill server's node, whose ``backend`` and ``pose_noise_std`` parameters say
 #: whether its scenes are the ground truth.
 SKILL_SERVER_NODE = '/skill_server'
-#: The perception node of a ``graph`` skill server (its ``position_noise_std``).
-PERCEPTION_NODE = '/perception_node'
-#: Seconds to wait for the perception node's parameter (unknown noise without it).
-PERCEPTION_PARAMETER_TIMEOUT_S = 5.0
 
 
 class WorldBusyError(RuntimeError):
@@ -55,22 +52,19 @@ class RosBackend:
         skills: an `ocm_ros.client.SkillClient` of a live session.
         pose_noise_std: the server's perception noise (m); None asks the server for its
             ``backend`` and ``pose_noise_std`` parameters at the first reset. A server on
-            the ``graph`` backend reports the perception node's scene: then the perception
-            node's ``position_noise_std`` counts (``nan``, unknown, when it does not say).
+            the ``graph`` backend reports the perception node's scene: its noise counts as
+            unknown (``nan``).
         server_node: full name of the skill server's node (for those parameters).
-        perception_node: full name of the perception node of a ``graph`` skill server.
     """
 
     name = 'ros'
 
     def __init__(self, task, skills, pose_noise_std: float | None = None,
-                 server_node: str = SKILL_SERVER_NODE,
-                 perception_node: str = PERCEPTION_NODE) -> None:
+                 server_node: str = SKILL_SERVER_NODE) -> None:
         self.task = load_task(task)
         self.skills = skills
         self.pose_noise_std = pose_noise_std
         self.server_node = server_node
-        self.perception_node = perception_node
         self.scene: Scene | None = None
         self.scene_msg = None  # the SceneState of ``scene``, as the skill server sent it
         self.initial_scene: Scene | None = None  # the episode's sampled first scene
@@ -106,25 +100,17 @@ class RosBackend:
 
     def server_pose_noise_std(self) -> float:
         """The noise (m) on the positions the skill server reports (asked once, then
-        kept): its ``pose_noise_std``; on the ``graph`` backend, whose scenes come from
-        the perception node, that node's ``position_noise_std``, or ``nan`` (unknown)
-        when it does not answer."""
+        kept): its ``pose_noise_std``; ``nan`` (unknown) on the ``graph`` backend, whose
+        scenes are the perception node's (a real camera's error is not a parameter) and
+        which compares the sim node's true placement with its own sample itself."""
         if self.pose_noise_std is None:
             from rcl_interfaces.msg import ParameterType
-
-            from ocm_ros.client import RosCallError
 
             timeout_s = self.skills.timeout_s
             backend = self._parameter(self.server_node, 'backend',
                                       ParameterType.PARAMETER_STRING, timeout_s)
             if backend == 'graph':
-                try:
-                    noise = self._parameter(self.perception_node, 'position_noise_std',
-                                            ParameterType.PARAMETER_DOUBLE,
-                                            min(timeout_s, PERCEPTION_PARAMETER_TIMEOUT_S))
-                except RosCallError:
-                    noise = None
-                self.pose_noise_std = float('nan') if noise is None else float(noise)
+                self.pose_noise_std = float('nan')
             else:
                 noise = self._parameter(self.server_node, 'pose_noise_std',
                                         ParameterType.PARAMETER_DOUBLE, timeout_s)
@@ -211,15 +197,14 @@ class RosBackend:
             # scene stays; a successful skill without a scene is an odd server (raises).
             return SkillResult(skill, object_id, outcome, f'{result.error_msg} (no scene in '
                                'the result)', duration)
-        self._take(result.scene)
-        if result.scene.stale or len(result.scene.missing_object_ids):
-            # The poses of this scene are not all confirmed by the camera: no transition
-            # (and no reward) is made of it.
-            missing = [clip_text(i) for i in list(result.scene.missing_object_ids)[:12]]
-            why = 'stale' if result.scene.stale else f'the camera does not see {missing}'
+        unconfirmed = unconfirmed_scene(result.scene)
+        if unconfirmed is not None:
+            # Poses the camera does not confirm: no transition (and no reward) is made of
+            # them, and the env keeps its previous scene.
             return SkillResult(skill, object_id, Outcome.INTERNAL_ERROR,
                                f'{result.error_msg}; the scene after it is not confirmed '
-                               f'by perception ({why})', duration)
+                               f'by perception ({unconfirmed})', duration)
+        self._take(result.scene)
         return SkillResult(skill, object_id, outcome, result.error_msg, duration)
 
     def initial_scene_msg(self):

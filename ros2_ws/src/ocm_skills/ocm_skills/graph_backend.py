@@ -41,7 +41,7 @@ from ocm_core.markov import Outcome
 from ocm_core.scene import Scene
 from ocm_core.task import load_task
 from ocm_interfaces.msg import SceneState
-from ocm_ros.msg_conversions import msg_to_scene, pose_to_arrays
+from ocm_ros.msg_conversions import msg_to_scene, pose_to_arrays, unconfirmed_scene
 from ocm_ros.qos import LATCHED_STATE_QOS
 from ocm_ros.ros_backend import SAME_SCENE_TOLERANCE_M
 from ocm_skills.ik import IKSolver
@@ -175,13 +175,15 @@ class GraphBackend:
         command may hold poses the camera had lost then (True when it changed)."""
         with self._scenes:
             msg = self._newest_scene
-        if (msg is None or msg is self.scene_msg or msg.stale or len(msg.missing_object_ids)
+        if (msg is None or msg is self.scene_msg or unconfirmed_scene(msg) is not None
                 or self.arm.state is None or not self._reflects(msg, self.arm.state)):
             return False
         try:
             scene = scene_in_task_order(self.task, msg_to_scene(msg))
         except ValueError:
             return False
+        if self.scene is not None and scene.held != self.scene.held:
+            return False  # nothing changed the grasp since: keep the command's verdict
         self.scene, self.scene_msg = scene, msg
         return True
 
@@ -189,15 +191,11 @@ class GraphBackend:
         if msg is None or self.scene_msg is None or (msg.world_id, msg.episode) != (
                 self.scene_msg.world_id, self.scene_msg.episode):
             return None
-        if msg.stale:
-            return ('the perception scene is stale (no fresh detection within the '
-                    "perception node's stale_after_s): no skill is planned on old poses "
-                    'until detections come again')
-        if len(msg.missing_object_ids):
-            missing = [clip_text(i) for i in list(msg.missing_object_ids)[:12]]
-            return (f'the camera does not see {missing}: no skill is planned on their last '
-                    'poses until they are detected again')
-        return None
+        reason = unconfirmed_scene(msg)
+        if reason is None:
+            return None
+        return (f'the perception scene is not confirmed ({reason}): no skill is planned on '
+                'poses the camera does not confirm until it does')
 
     def reset(self, initial_scene: Scene, seed: int | None = None) -> Scene:
         """The sim node places the objects from ``seed`` (the task's sampler), arm home;
@@ -213,9 +211,17 @@ class GraphBackend:
             raise GraphUnavailableError(f'reset: {err}') from err
         self._check_placed(initial_scene, reply)
         try:
-            return self._take_scene('reset')
+            self._take_scene('reset')
         except ArmConnectionError as err:
             raise GraphUnavailableError(f'reset: {err}') from err
+        # An episode starts only on poses the camera confirms (as a skill plans only on
+        # them): wait the grace for them, then fail the reset.
+        refusal = self.perception_refusal()
+        if refusal is not None:
+            self.scene = self.scene_msg = None
+            raise GraphUnavailableError(f'reset: {refusal}')
+        self._refresh_scene()
+        return self.scene
 
     def _check_placed(self, initial_scene: Scene, reply) -> None:
         try:

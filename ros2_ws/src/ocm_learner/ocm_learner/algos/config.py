@@ -23,6 +23,7 @@ import math
 import typing
 
 from ocm_core.fields import doc_field, field_docs
+from ocm_core.limits import clip_text
 
 # Episode budgets of the paper (section V.C): task b 900, c 5000, d 10000; task a 300
 # MAPPO / 450 PPO / 650 A3C. Used when neither `episodes` nor `total_episodes` is given.
@@ -278,12 +279,17 @@ def _coerce(name: str, kind, value):
             # YAML 1.1 (PyYAML) reads '1e-3' (no dot) as a string.
             try:
                 value = float(value)
-            except ValueError:
+            except (ValueError, OverflowError):
                 pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f'{name!r} expects a number, got {value!r}')
-        if not math.isfinite(value):
-            raise ValueError(f'{name!r} expects a finite number, got {value!r}')
+            raise ValueError(f'{name!r} expects a number, got {clip_text(value)}')
+        try:
+            finite = math.isfinite(value)
+        except OverflowError:  # an int too large for a float
+            finite = False
+        if not finite or (base is int and isinstance(value, float) and abs(value) > 2**53):
+            raise ValueError(f'{name!r} expects a finite number of a sane size, got '
+                             f'{clip_text(value)}')
         if base is int and float(value) != int(value):
             raise ValueError(f'{name!r} expects an integer, got {value!r}')
         return base(value)
