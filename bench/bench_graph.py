@@ -143,7 +143,7 @@ def main(argv=None) -> int:
 
     from harness.domains import lease_domain
     from ocm_bringup import dds
-    from ocm_bringup.processes import NodeProcess
+    from ocm_bringup.processes import node_command, NodeProcess
     from ocm_interfaces.srv import ComputeReward, ResetWorld
     from ocm_learner.envs import ManipulationEnv
     from ocm_learner.learner_node import RosManipulationEnv
@@ -158,9 +158,8 @@ def main(argv=None) -> int:
         env.update(ROS_DOMAIN_ID=str(lease.domain_id), ROS_LOG_DIR=tmp)
 
         def start(package, executable, *params):
-            cmd = [sys.executable, '-m', 'ocm_bringup.cli', 'run', package, executable,
-                   '--ros-args'] + [a for p in params for a in ('-p', p)]
-            return NodeProcess(cmd, env, Path(tmp) / f'{executable}.log')
+            return NodeProcess(node_command(package, executable, params=params), env,
+                               Path(tmp) / f'{executable}.log')
 
         server = start('ocm_skills', 'skill_server', 'backend:=abstract', f'task:={TASK}',
                        *args.server_param)

@@ -86,13 +86,13 @@ def ros_session(ros_domain):
 def launch(ros_env, tmp_path):
     """``launch(package, executable, *args)`` starts a node process for this test."""
     from harness.processes import find_marked_processes, NodeProcess, wait_until
+    from ocm_bringup.processes import node_command
 
     started: list[NodeProcess] = []
 
     def _launch(package: str, executable: str, *args: str) -> NodeProcess:
         log = tmp_path / f'{package}.{executable}.{len(started)}.log'
-        cmd = [sys.executable, '-m', 'ocm_bringup.cli', 'run', package, executable, *args]
-        process = NodeProcess(cmd, ros_env, log)
+        process = NodeProcess(node_command(package, executable, *args), ros_env, log)
         started.append(process)
         return process
 

@@ -246,3 +246,33 @@ def test_a_second_signal_mid_training_stops_the_learner_node_at_once(launch, ros
     assert code == 0, log[-4000:]
     for text in ('terminate called', 'Destroying callback manager', 'Traceback'):
         assert text not in log, log[-4000:]
+
+
+def test_sigterm_after_sigint_mid_rollout_stops_the_learner_node_at_once(launch, ros_session,
+                                                                        tmp_path):
+    """SIGINT asks for a stop at the next update; SIGTERM after it (the runner's "stop at
+    once") must not wait for that update. It used to: during training, the training
+    loop's own Ctrl-C handler took SIGINT and shared no state with the node's, so the
+    SIGTERM counted as a first request. The rollout here is far longer than the test."""
+    from std_msgs.msg import String
+
+    from ocm_learner.learner_node import EPISODE_REPORT_QOS
+
+    _start_graph(launch, ros_session)
+    steps = []
+    ros_session.node.create_subscription(String, '/ocm/learner/steps',
+                                         lambda m: steps.append(json.loads(m.data)),
+                                         EPISODE_REPORT_QOS)
+    proc = _learner(launch, f'task:={TASK}', f'seed:={SEED}', 'episodes:=10000',
+                    f'run_dir:={tmp_path / "run"}', 'overrides:=num_steps=20000')
+    assert ros_session.wait_for(lambda: len(steps) >= 3 or not proc.alive(), 120.0)
+    assert proc.alive(), proc.output()[-4000:]
+    proc.signal(signal.SIGINT)
+    time.sleep(0.3)  # two signals at once would be taken as one
+    proc.signal(signal.SIGTERM)
+    code = _wait_exit(proc, 60.0)
+    log = proc.output()
+    assert code == 0, log[-4000:]
+    # No update boundary was reached: the stop was at once, not "at the next update".
+    assert 'stopped after' not in log, log[-4000:]
+    assert 'Traceback' not in log, log[-4000:]

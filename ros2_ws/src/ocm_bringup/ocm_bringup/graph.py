@@ -268,7 +268,7 @@ class Graph:
 
     # -- start and readiness ------------------------------------------------------------
     def _spawn(self, name: str) -> None:
-        from ocm_bringup.processes import NodeProcess
+        from ocm_bringup.processes import node_command, NodeProcess
 
         spec = self.nodes[name]
         old = self.processes.get(name)
@@ -276,8 +276,7 @@ class Graph:
             self.processes[name] = old.restarted()
             self.log(f'{name} restarted (pid {self.processes[name].pid})')
         else:
-            cmd = [sys.executable, '-m', 'ocm_bringup.cli', 'run', spec.package,
-                   spec.executable, *spec.ros_args()]
+            cmd = node_command(spec.package, spec.executable, *spec.ros_args())
             self.processes[name] = NodeProcess(cmd, self.env, self.log_dir / f'{name}.log')
         self.supervisor.started(name)
 

@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 import signal
 import subprocess
+import sys
 import threading
 import time
 from typing import Callable
@@ -57,6 +58,14 @@ def _wait(popen: subprocess.Popen, timeout_s: float, hurry: Callable[[], bool] |
             popen.wait(min(remaining, 0.1))
         except subprocess.TimeoutExpired:
             pass
+
+
+def node_command(package: str, executable: str, *args: str, params=()) -> list[str]:
+    """The command that runs a node as ``ros2 run`` would (``ocm_bringup.cli run``), with
+    ``args`` after the executable and each of ``params`` ('name:=value') as ``-p``."""
+    ros_args = ['--ros-args', *[a for p in params for a in ('-p', p)]] if params else []
+    return [sys.executable, '-m', 'ocm_bringup.cli', 'run', package, executable, *args,
+            *ros_args]
 
 
 class NodeProcess:
