@@ -221,3 +221,52 @@ def test_the_session_still_works_after_a_server_died(launch, ros_session):
     _skill_server(launch, ros_session, backend='abstract')
     again = skills.reset_world(seed=3)
     assert again.success and again.seed == 3, again.error_msg
+
+
+# -- the first request after discovery (CI lost one to a just-started server) -------------
+def test_a_client_holds_its_first_request_until_discovery_settles():
+    """`DiscoverySettle`: the first request after a server appears waits until
+    ``settle_s`` have passed since; the next ones go at once; a server that left and came
+    back is settled again; a server that never comes is no wait beyond ``wait()``."""
+    from ocm_ros.client import DiscoverySettle
+
+    settle = DiscoverySettle(settle_s=0.3)
+    ready = [False]
+
+    def appear() -> bool:
+        ready[0] = True
+        return True
+
+    start = time.monotonic()
+    assert settle.wait_ready('client', lambda: ready[0], appear)
+    assert time.monotonic() - start >= 0.3
+    start = time.monotonic()
+    assert settle.wait_ready('client', lambda: ready[0], appear)
+    assert time.monotonic() - start < 0.1
+    ready[0] = False  # the server left; its next appearance is new to its reader
+    start = time.monotonic()
+    assert settle.wait_ready('client', lambda: ready[0], appear)
+    assert time.monotonic() - start >= 0.3
+    # Another client of the same process settles on its own.
+    start = time.monotonic()
+    assert settle.wait_ready('other', lambda: True, appear)
+    assert time.monotonic() - start >= 0.3
+    start = time.monotonic()
+    assert not settle.wait_ready('absent', lambda: False, lambda: False)
+    assert time.monotonic() - start < 0.1
+
+
+def test_a_session_settles_once_per_client(launch, ros_session):
+    """Through a real server: the session's first call waits out the settle, and the
+    session remembers the client's server as settled for the calls after it."""
+    from ocm_ros.client import DISCOVERY_SETTLE_S
+
+    _skill_server(launch, ros_session, backend='abstract')
+    skills = SkillClient(ros_session, timeout_s=30.0)
+    start = time.monotonic()
+    assert skills.run_skill('move', 'red_cube').success
+    assert time.monotonic() - start >= DISCOVERY_SETTLE_S
+    settled = dict(ros_session._settle._ready_since)
+    assert len(settled) == 1
+    assert skills.run_skill('move', 'yellow_cube').success
+    assert ros_session._settle._ready_since == settled  # no new appearance, no new wait

@@ -40,11 +40,13 @@ def _assert_clean(proc, code, sig) -> None:
         assert bad not in log, f'{signal.Signals(sig).name}: {bad!r} in the log:\n{log}'
 
 
-def _start_skill_server(launch, ros_session, backend):
+def _start_skill_server(launch, ros_session, backend, *params):
     from ocm_interfaces.srv import ResetWorld, RunSkill
 
-    proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'backend:={backend}',
-                  '-p', 'task:=b')
+    args = ['--ros-args', '-p', f'backend:={backend}', '-p', 'task:=b']
+    for param in params:
+        args += ['-p', param]
+    proc = launch('ocm_skills', 'skill_server', *args)
     wait_for_service(ros_session, RunSkill, '/ocm/run_skill')
     wait_for_service(ros_session, ResetWorld, '/ocm/reset_world')
     return proc
@@ -67,7 +69,9 @@ def test_the_physics_skill_server_stops_mid_skill(launch, ros_session, sig):
     from ocm_interfaces.action import ExecuteSkill
     from ocm_ros.client import wait_future
 
-    proc = _start_skill_server(launch, ros_session, 'physics')
+    # At real time a pick takes seconds; unpaced it takes about 0.12 s on a quiet machine,
+    # less than the node's signal poll plus a feedback's trip (CI saw it succeed first).
+    proc = _start_skill_server(launch, ros_session, 'physics', 'real_time_factor:=1.0')
     client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
     assert client.wait_for_server(timeout_sec=30.0)
     moving = threading.Event()

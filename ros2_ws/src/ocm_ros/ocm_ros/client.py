@@ -44,6 +44,39 @@ from ocm_core.limits import clip_text
 POLL_S = 0.1
 #: A server missing from the graph this long counts as dead (rides over a discovery blip).
 GONE_CONFIRM_S = 0.5
+#: How long a client holds its first request after it first sees a server ready. Ready
+#: means matched on the client's side; the server's response writer may not have matched
+#: the client's reader yet, and Fast DDS drops a response it cannot match within 100 ms
+#: (ros2/rmw_fastrtps#390; ros2/rmw_cyclonedds#74 is the same race). CI lost a first
+#: request to a just-started skill server that way, on a loaded machine.
+DISCOVERY_SETTLE_S = 0.25
+
+
+class DiscoverySettle:
+    """Remembers when each client first saw its server ready, and holds the first
+    requests until `DISCOVERY_SETTLE_S` have passed since (once per appearance: a server
+    that left and came back is new again). Thread-safe."""
+
+    def __init__(self, settle_s: float = DISCOVERY_SETTLE_S) -> None:
+        self.settle_s = settle_s
+        self._ready_since: dict[Any, float] = {}
+        self._lock = threading.Lock()
+
+    def wait_ready(self, key: Any, is_ready: Callable[[], bool],
+                   wait: Callable[[], bool]) -> bool:
+        """True once the server of ``key`` is ready and settled; False when ``wait()``
+        (which blocks until ready or its own bound) gives up."""
+        if not is_ready():
+            with self._lock:
+                self._ready_since.pop(key, None)
+            if not wait():
+                return False
+        with self._lock:
+            since = self._ready_since.setdefault(key, time.monotonic())
+        left = self.settle_s - (time.monotonic() - since)
+        if left > 0.0:
+            time.sleep(left)
+        return True
 
 
 def _events_executor(context: Context) -> Any:
@@ -291,17 +324,22 @@ class RosSession:
         rclpy.init(**init_kwargs)
         # A client node: no parameter services (six more entities in every wait set).
         self.node = Node(node_name, context=self.context, start_parameter_services=False)
-        self.callback_group = ReentrantCallbackGroup()
+        self._init_clients()
         self.executor = EXECUTORS[executor](self.context)
         self.executor.add_node(self.node)
-        # Clients live as long as the session: destroying one while the executor thread
-        # may still take its feedback is a known rclpy race that kills the spin thread.
-        self._clients: dict = {}
-        self._clients_lock = threading.Lock()
         self._spinner = SpinThread(self.executor, self.node, f'{node_name}_spin')
         with _OPEN_SESSIONS_LOCK:
             _OPEN_SESSIONS.add(self)
         self._spinner.start()
+
+    def _init_clients(self) -> None:
+        """The client bookkeeping (before any call; `NodeSession` shares it)."""
+        self.callback_group = ReentrantCallbackGroup()
+        # Clients live as long as the session: destroying one while the executor thread
+        # may still take its feedback is a known rclpy race that kills the spin thread.
+        self._clients: dict = {}
+        self._clients_lock = threading.Lock()
+        self._settle = DiscoverySettle()
 
     def _client(self, kind: str, interface: Any, name: str) -> Any:
         """The session's client for (kind, type, name), created on first use."""
@@ -346,7 +384,7 @@ class RosSession:
             # This process already knows the service under another type.
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), 0.0)
-        if not client.wait_for_service(timeout_sec=wait_s):
+        if not self._service_ready(client, wait_s):
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), wait_s)
         return wait_future(client.call_async(request), timeout_s, f"service '{name}'",
@@ -378,7 +416,8 @@ class RosSession:
             return self._send_goal_via_services(action_type, name, goal, timeout_s, wait_s,
                                                 process_alive)
         client = self._client('action', action_type, name)
-        if not client.wait_for_server(timeout_sec=wait_s):
+        if not self._settle.wait_ready(client, client.server_is_ready,
+                                       lambda: client.wait_for_server(timeout_sec=wait_s)):
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
@@ -402,6 +441,12 @@ class RosSession:
             raise
         return response.status, response.result
 
+    def _service_ready(self, client: Any, wait_s: float) -> bool:
+        """Wait up to ``wait_s`` for the service of ``client``, then settle
+        (`DiscoverySettle`)."""
+        return self._settle.wait_ready(client, client.service_is_ready,
+                                       lambda: client.wait_for_service(timeout_sec=wait_s))
+
     def _guarded_feedback(self, feedback: Callable[[Any], None]) -> Callable[[Any], None]:
         """The action client's feedback callback: ``feedback(msg.feedback)``, and an
         exception it raises is logged, never handed to the executor. rclpy 7.1's
@@ -422,8 +467,7 @@ class RosSession:
         impl = action_type.Impl
         send = self._client('service', impl.SendGoalService, f'{name}/_action/send_goal')
         results = self._client('service', impl.GetResultService, f'{name}/_action/get_result')
-        if not (send.wait_for_service(timeout_sec=wait_s)
-                and results.wait_for_service(timeout_sec=wait_s)):
+        if not (self._service_ready(send, wait_s) and self._service_ready(results, wait_s)):
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
@@ -501,9 +545,7 @@ class NodeSession(RosSession):
     def __init__(self, node: Node) -> None:  # noqa: D107 - no context, no spin thread
         self.node = node
         self.context = node.context
-        self.callback_group = ReentrantCallbackGroup()
-        self._clients = {}
-        self._clients_lock = threading.Lock()
+        self._init_clients()
 
     def close(self) -> None:
         with self._clients_lock:

@@ -46,6 +46,7 @@ from ocm_interfaces.action import FollowJointTrajectory
 from ocm_interfaces.msg import ArmState
 from ocm_interfaces.srv import ResetWorld, SetSuction
 from ocm_ros.client import (
+    DiscoverySettle,
     LockedActionClient,
     RosCallError,
     ServerWatch,
@@ -120,6 +121,7 @@ class RosArm(ArmInterface):
                          start_parameter_services=False)
         self._group = ReentrantCallbackGroup()
         self._cond = threading.Condition()
+        self._settle = DiscoverySettle()
         self._newest: ArmState | None = None  # newest arm state of any world
         self._heard_wall_s = time.monotonic()  # last arm state or feedback (wall)
         self.state: ArmState | None = None  # the lockstep state: world after the last command
@@ -191,14 +193,21 @@ class RosArm(ArmInterface):
             raise ArmConnectionError(reason or 'the ROS context is shut down')
 
     def _wait_for_server(self, ready, what: str) -> None:
-        """Wait up to ``server_wait_s`` for a server to appear in the graph."""
+        """Wait up to ``server_wait_s`` for a server to appear in the graph, then let
+        discovery settle (`DiscoverySettle`, keyed by the ``ready`` method's client)."""
         deadline = time.monotonic() + self.server_wait_s
-        while not ready():
-            self._check_open()
-            if time.monotonic() > deadline:
-                raise ArmConnectionError(f'{what} is not available after '
-                                         f'{self.server_wait_s:g} s (is the sim node up?)')
-            time.sleep(0.02)
+
+        def wait() -> bool:
+            while not ready():
+                self._check_open()
+                if time.monotonic() > deadline:
+                    return False
+                time.sleep(0.02)
+            return True
+
+        if not self._settle.wait_ready(getattr(ready, '__self__', ready), ready, wait):
+            raise ArmConnectionError(f'{what} is not available after '
+                                     f'{self.server_wait_s:g} s (is the sim node up?)')
 
     def _require_state(self) -> ArmState:
         if self.state is None:
