@@ -26,6 +26,16 @@ SRC = os.pathsep.join(str(_SRC / p) for p in ('ocm_learner', 'ocm_core'))
     (['train', '--task', 'a', '--algo', 'ppo', '--set', 'advantage=td'], 'advantage'),
     (['evaluate', '--checkpoint', '/nonexistent/run'], 'no checkpoint'),
     (['train', '--algo', 'ppo'], '--task'),
+    # Out of range: these failed deep inside training (num_steps=0: a reshape traceback,
+    # num_envs=0, learning_rate=-1: tracebacks) or trained on nonsense (gamma=2, [0]).
+    (['train', '--task', 'b', '--algo', 'mappo', '--set', 'num_steps=0'], "'num_steps'"),
+    (['train', '--task', 'b', '--algo', 'mappo', '--set', 'num_envs=0'], "'num_envs'"),
+    (['train', '--task', 'b', '--set', 'learning_rate=-1'], "'learning_rate'"),
+    (['train', '--task', 'b', '--algo', 'mappo', '--set', 'gamma=2'], "'gamma'"),
+    (['train', '--task', 'b', '--algo', 'ppo', '--set', 'hidden_sizes=[0]'], 'hidden_sizes'),
+    (['train', '--task', 'b', '--algo', 'ppo', '--set', 'num_minibatches=1000'],
+     'num_minibatches'),
+    (['train', '--task', 'b', '--set', 'gamma=0.9', '--set', 'gamma=0.8'], 'given twice'),
 ])
 def test_errors_exit_2_without_traceback(argv, message, capsys, tmp_path):
     assert main(argv + (['--run-dir', str(tmp_path)] if argv[0] == 'train' else [])) == 2

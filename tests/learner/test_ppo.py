@@ -158,7 +158,7 @@ def test_ppo_learns_task_a(tmp_path, seed):
 
 
 @pytest.mark.parametrize('text, expected', [('1e-3', 1e-3), ('2E-4', 2e-4), ('0.002', 0.002),
-                                            ('3', 3.0)])
+                                            ('1', 1.0)])
 def test_a_number_in_exponent_form_is_a_number(text, expected):
     """--set learning_rate=1e-3 was refused ("expects a number"): YAML 1.1 reads an
     exponent without a dot as a string."""
@@ -177,3 +177,60 @@ def test_an_integer_field_refuses_a_number_too_large_with_a_value_error(text):
     not exit 2); an exponent form beyond 2**53 would round."""
     with pytest.raises(ValueError, match='num_steps'):
         make_config('ocppo', {'num_steps': text})
+
+
+# -- the accepted range of every field (config.BOUNDS) --------------------------------------
+@pytest.mark.parametrize('algo', sorted(CONFIGS))
+def test_every_default_lies_in_its_range(algo):
+    from ocm_learner.algos.config import BOUNDS
+
+    config = make_config(algo)
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if f.name in BOUNDS and value is not None:
+            for item in value if isinstance(value, tuple) else (value,):
+                BOUNDS[f.name].check(f.name, item)
+    fields = {f.name for cls in CONFIGS.values() for f in dataclasses.fields(cls)}
+    assert set(BOUNDS) <= fields, set(BOUNDS) - fields  # no bound for a field none has
+
+
+@pytest.mark.parametrize('key, value', [
+    ('num_steps', 0), ('num_steps', 10**6), ('num_envs', 0), ('num_envs', 10**5),
+    ('gamma', 1.5), ('gamma', -0.1), ('gae_lambda', 2), ('learning_rate', 0),
+    ('learning_rate', -1e-3), ('clip_coef', 0), ('ent_coef', -1), ('update_epochs', 0),
+    ('num_minibatches', 0), ('hidden_sizes', '[0]'), ('hidden_sizes', '[64, 100000]'),
+    ('hidden_sizes', '[]'), ('hidden_sizes', str([8] * 17)), ('torch_threads', 0),
+    ('total_episodes', 0), ('target_kl', 0), ('critic_learning_rate', 5),
+])
+def test_a_value_out_of_its_range_is_refused_with_the_range(key, value):
+    algo = 'ppo' if key == 'hidden_sizes' else 'mappo'
+    with pytest.raises(ValueError, match=key):
+        make_config(algo, {key: value})
+
+
+@pytest.mark.parametrize('text', ['[64.9]', '[true]', '[inf]', '["wide"]'])
+def test_a_layer_width_is_an_integer_not_a_rounded_number(text):
+    """'[64.9]' became (64,) and '[inf]' escaped as an OverflowError."""
+    with pytest.raises(ValueError, match=r'hidden_sizes\[0\]'):
+        make_config('ppo', {'hidden_sizes': text})
+    assert make_config('ppo', {'hidden_sizes': '[32, 16.0]'}).hidden_sizes == (32, 16)
+
+
+def test_more_minibatches_than_samples_is_refused_once_the_rollout_is_known():
+    from ocm_learner.train import ConfigError, resolve_config
+
+    with pytest.raises(ConfigError, match='num_minibatches'):
+        resolve_config('b', 'ocppo', 'ocm', 10, {'num_minibatches': 100_000})
+    config = resolve_config('b', 'ocppo', 'ocm', 10, {'num_minibatches': 8})
+    assert config.num_minibatches <= config.num_envs * config.num_steps
+
+
+def test_assignments_are_parsed_once_for_every_command():
+    from ocm_learner.algos.config import parse_assignments
+
+    assert parse_assignments([' gamma = 0.9', 'hidden_sizes=[8, 8]']) == \
+        {'gamma': '0.9', 'hidden_sizes': '[8, 8]'}
+    for bad, message in (['gamma'], 'key=value'), (['=1'], 'key=value'), \
+            (['gamma=0.9', 'gamma =0.8'], 'given twice'):
+        with pytest.raises(ValueError, match=message):
+            parse_assignments(bad)

@@ -276,3 +276,25 @@ def test_sigterm_after_sigint_mid_rollout_stops_the_learner_node_at_once(launch,
     # No update boundary was reached: the stop was at once, not "at the next update".
     assert 'stopped after' not in log, log[-4000:]
     assert 'Traceback' not in log, log[-4000:]
+
+
+@pytest.mark.parametrize('text, expected', [
+    ('num_envs=1.0;gamma=0.9', {'num_envs': 1, 'gamma': '0.9'}),
+    (' num_envs = 01 ', {'num_envs': 1}),
+    ('', {'num_envs': 1}),
+])
+def test_the_overrides_parameter_reads_num_envs_as_a_number(text, expected):
+    """num_envs=1.0 was refused: the check compared the text with '1'."""
+    from ocm_learner.learner_node import parse_overrides
+
+    assert parse_overrides(text) == expected
+
+
+@pytest.mark.parametrize('text, message', [('num_envs=2', 'num_envs must be 1'),
+                                           ('gamma=0.9;gamma=0.8', 'given twice'),
+                                           ('num_steps', 'key=value')])
+def test_a_bad_overrides_parameter_is_refused(text, message):
+    from ocm_learner.learner_node import parse_overrides
+
+    with pytest.raises(ValueError, match=message):
+        parse_overrides(text)

@@ -656,6 +656,12 @@ def _graph_main(argv: list[str]) -> int:
     parser.add_argument('--log-dir', default='',
                         help='folder for the node logs (default: runs/graph/<timestamp>)')
     args = parser.parse_args(argv)
+    from ocm_learner.algos.config import parse_assignments
+
+    parse_assignments(args.set)  # a malformed or repeated --set fails here, not in a node
+    if any(';' in item for item in args.set):
+        raise ValueError("--set: the learner node's overrides are separated by ';', so a "
+                         'value cannot hold one')
     config = GraphConfig(
         task=args.task, mode=args.mode, backend=args.backend, seed=args.seed,
         reward=args.reward, algo=args.algo, episodes=args.episodes, run_dir=args.run_dir,
@@ -818,19 +824,17 @@ def _demo_main(argv: list[str]) -> int:
         raise ValueError('--test-episodes must be at least 1')
 
     from ocm_core.task import load_task
+    from ocm_learner.algos.config import parse_assignments
     from ocm_learner.train import evaluate_checkpoint, run_training
     from ocm_ros.recorder import McapRecorder
 
-    overrides = {}
-    for item in args.set:
-        key, _, value = item.partition('=')
-        overrides[key] = value
+    overrides = parse_assignments(args.set)
     task = load_task(args.task)
     run_dir = Path(args.run_dir) / f'{task.name}_{args.algo}_{args.reward}_s{args.seed}'
     print(f'[1/3] training {args.algo} with the {args.reward} reward on {task.name} in the '
           f'abstract environment -> {run_dir}', flush=True)
     run_training(task.name, args.algo, args.reward, args.seed, run_dir,
-                 episodes=args.episodes, overrides=_parse_overrides(overrides))
+                 episodes=args.episodes, overrides=overrides)
     abstract = evaluate_checkpoint(run_dir, episodes=100, seed=10_000)
     print(f'      abstract env, 100 episodes: success {abstract.success_rate:.0%}, mean '
           f'reward {abstract.mean_reward:.2f}, mean steps {abstract.mean_steps:.1f}',
@@ -860,12 +864,6 @@ def _demo_main(argv: list[str]) -> int:
           f'({summary["success_rate"]:.0%}) in {args.backend} over ROS; node logs in '
           f'{log_dir}; recording (open in Foxglove) {recording}', flush=True)
     return 0
-
-
-def _parse_overrides(raw: dict) -> dict:
-    import yaml
-
-    return {k: yaml.safe_load(v) for k, v in raw.items()}
 
 
 def _raise_keyboard_interrupt(signum, _frame) -> None:

@@ -18,16 +18,6 @@ from pathlib import Path
 import sys
 
 
-def _parse_sets(items) -> dict:
-    out = {}
-    for item in items or []:
-        key, sep, value = item.partition('=')
-        if not sep or not key.strip():
-            raise ValueError(f'--set expects key=value, got {item!r}')
-        out[key.strip()] = value
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='ocm', description='Train and evaluate the ocm learners (OCPPO = object-centric '
@@ -67,12 +57,12 @@ def _fail(message: str) -> int:
 
 
 def _train(args) -> int:
-    from .algos.config import DEFAULT_ALGO
+    from .algos.config import DEFAULT_ALGO, parse_assignments
     from .train import ConfigError, resolve_config, run_training, TrainingInterrupted
 
     args.algo = args.algo or DEFAULT_ALGO
     try:
-        overrides = _parse_sets(args.sets)
+        overrides = parse_assignments(args.sets)
         resolve_config(args.task, args.algo, args.reward, args.episodes, overrides)
     except ValueError as err:  # ConfigError is a ValueError
         return _fail(str(err))

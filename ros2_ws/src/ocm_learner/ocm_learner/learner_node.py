@@ -421,14 +421,11 @@ class LearnerNodeConfig:
 def parse_overrides(text: str) -> dict:
     """The ``overrides`` parameter, ``key=value`` pairs separated by ``;`` (the values of
     ``./ocm train --set``), as a dict with num_envs = 1; ValueError when malformed."""
-    out = {}
-    for item in filter(None, (part.strip() for part in text.split(';'))):
-        key, sep, value = item.partition('=')
-        if not sep or not key.strip():
-            raise ValueError(f'parameter overrides expects key=value pairs separated by ";", '
-                             f'got {clip_text(item)}')
-        out[key.strip()] = value.strip()
-    if str(out.get('num_envs', '1')).strip() != '1':
+    from ocm_learner.algos.config import _coerce, parse_assignments
+
+    out = parse_assignments(filter(None, (part.strip() for part in text.split(';'))),
+                            'parameter overrides (key=value pairs separated by ";")')
+    if 'num_envs' in out and _coerce('num_envs', int, out['num_envs']) != 1:
         raise ValueError('parameter overrides: num_envs must be 1 over one skill server')
     return {**out, 'num_envs': 1}
 

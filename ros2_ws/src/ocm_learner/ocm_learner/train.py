@@ -32,6 +32,7 @@ import torch
 
 from .algos.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint, to_plain
 from .algos.config import (
+    check_batch,
     config_from_dict,
     config_to_dict,
     DEFAULT_ALGO,
@@ -154,6 +155,10 @@ def resolve_config(task: str, algo: str | None, reward: str, episodes=None, over
             config.num_steps = default_rollout_steps(loaded)  # whole episodes, see there
         if config.num_envs is None:
             config.num_envs = default_num_envs(loaded)
+    try:
+        check_batch(config)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     return config
 
 

@@ -23,7 +23,7 @@ import math
 import typing
 
 from ocm_core.fields import doc_field, field_docs
-from ocm_core.limits import clip_text
+from ocm_core.limits import clip_text, MAX_SEED
 
 # Episode budgets of the paper (section V.C): task b 900, c 5000, d 10000; task a 300
 # MAPPO / 450 PPO / 650 A3C. Used when neither `episodes` nor `total_episodes` is given.
@@ -245,6 +245,70 @@ DEFAULT_ALGO = 'ocppo'
 PAPER_ALGO = 'mappo'
 
 
+@dataclass(frozen=True)
+class Bound:
+    """Accepted values of a numeric config field: ``low <= value <= high`` (``low <
+    value`` when ``low_open``); None leaves that side open."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+
+    def check(self, name: str, value) -> None:
+        too_low = self.low is not None and (value <= self.low if self.low_open
+                                            else value < self.low)
+        too_high = self.high is not None and value > self.high
+        if too_low or too_high:
+            low = '' if self.low is None else f'{self.low:g} {"<" if self.low_open else "<="} '
+            high = '' if self.high is None else f' <= {self.high:g}'
+            raise ValueError(f'{name!r} must be {low}{name}{high}, got {value!r}')
+
+
+#: The accepted range of each numeric field of every learner config, by its standard name
+#: (one table: the configs share their names). A value outside it is refused when the
+#: config is made, with the range, instead of failing deep inside training (num_steps=0
+#: was a reshape traceback) or training on nonsense (gamma=2, a hidden layer of width 0).
+BOUNDS = {
+    'learning_rate': Bound(0.0, 1.0, low_open=True),
+    'critic_learning_rate': Bound(0.0, 1.0, low_open=True),
+    'gamma': Bound(0.0, 1.0),
+    'gae_lambda': Bound(0.0, 1.0),
+    'num_envs': Bound(1, 256),
+    'num_steps': Bound(1, 100_000),
+    'update_epochs': Bound(1, 1_000),
+    'critic_epochs': Bound(1, 1_000),
+    'num_minibatches': Bound(1, 100_000),
+    'clip_coef': Bound(0.0, 10.0, low_open=True),
+    'ent_coef': Bound(0.0, 10.0),
+    'vf_coef': Bound(0.0, 100.0),
+    'max_grad_norm': Bound(None, 1e6),
+    'target_kl': Bound(0.0, 100.0, low_open=True),
+    'hidden_size': Bound(1, 4_096),
+    'hidden_sizes': Bound(1, 4_096),  # each layer; 1 to MAX_HIDDEN_LAYERS of them
+    'eval_interval': Bound(1, 10**6),
+    'eval_episodes': Bound(1, 100_000),
+    'eval_seed': Bound(0, MAX_SEED),
+    'stop_success': Bound(0.0, 1.0),
+    'total_episodes': Bound(1, 10**9),
+    'total_timesteps': Bound(1, 10**12),
+    'checkpoint_interval': Bound(0.0, 10**6, low_open=True),
+    'torch_threads': Bound(1, 256),
+    'num_workers': Bound(1, 64),
+    'log_interval': Bound(1, 10**6),
+}
+MAX_HIDDEN_LAYERS = 16
+
+
+def check_batch(config) -> None:
+    """Refuse more minibatches than rollout samples (each would be empty). Called once
+    ``num_envs`` and ``num_steps`` are known (`train.resolve_config`)."""
+    minibatches = getattr(config, 'num_minibatches', None)
+    envs, steps = getattr(config, 'num_envs', None), getattr(config, 'num_steps', None)
+    if None not in (minibatches, envs, steps) and minibatches > envs * steps:
+        raise ValueError(f"'num_minibatches' ({minibatches}) exceeds the rollout's "
+                         f'num_envs * num_steps = {envs * steps} samples')
+
+
 def describe(cls) -> dict[str, str]:
     """Field name -> description (the `doc_field` metadata), in field order."""
     return field_docs(cls)
@@ -268,7 +332,11 @@ def _coerce(name: str, kind, value):
     if origin is tuple or kind is tuple:
         if not isinstance(value, (list, tuple)):
             value = [value]
-        return tuple(int(v) for v in value)
+        if not 1 <= len(value) <= MAX_HIDDEN_LAYERS:
+            raise ValueError(f'{name!r} expects 1 to {MAX_HIDDEN_LAYERS} values, got '
+                             f'{clip_text(value)}')
+        # Each element by the integer rule: 64.9 is refused, not truncated to 64.
+        return tuple(_coerce(f'{name}[{i}]', int, v) for i, v in enumerate(value))
     base = args[0] if args else kind
     if base is bool:
         if not isinstance(value, bool):
@@ -298,6 +366,23 @@ def _coerce(name: str, kind, value):
     return value
 
 
+def parse_assignments(items, what: str = '--set') -> dict[str, str]:
+    """``key=value`` strings (``--set`` of the command lines, the learner node's
+    ``overrides``) as a dict of stripped keys to values; `make_config` reads the values.
+    ValueError naming ``what`` for an item without ``=`` or a key, or a key given twice
+    (which of the two was meant cannot be guessed)."""
+    out: dict[str, str] = {}
+    for item in items or ():
+        key, sep, value = str(item).partition('=')
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f'{what} expects key=value, got {clip_text(item)}')
+        if key in out:
+            raise ValueError(f'{what}: {clip_text(key)} is given twice')
+        out[key] = value.strip()
+    return out
+
+
 def make_config(algo: str, overrides: dict | None = None):
     """Build the config of `algo` with `overrides` (name -> value or string) applied.
 
@@ -314,6 +399,10 @@ def make_config(algo: str, overrides: dict | None = None):
             raise ValueError(f'unknown config key {key!r} for {algo}; valid keys: '
                              + ', '.join(fields))
         values[key] = _coerce(key, hints[key], value)
+        bound = BOUNDS.get(key)
+        if bound is not None and values[key] is not None:
+            for item in (values[key] if isinstance(values[key], tuple) else (values[key],)):
+                bound.check(key, item)
         choices = fields[key].metadata.get('choices')
         if choices is not None and values[key] not in choices:
             raise ValueError(f'{key!r} must be one of {choices}, got {values[key]!r}')
@@ -337,7 +426,8 @@ def config_from_dict(algo: str, data: dict):
 
 
 __all__ = [
-    'A3CConfig', 'CONFIGS', 'DEFAULT_ALGO', 'MAPPOConfig', 'OCPPOConfig', 'PAPER_ALGO',
-    'PAPER_EPISODES', 'PPOConfig', 'config_from_dict', 'config_to_dict',
-    'default_rollout_steps', 'describe', 'make_config', 'paper_episodes',
+    'A3CConfig', 'BOUNDS', 'Bound', 'CONFIGS', 'DEFAULT_ALGO', 'MAPPOConfig', 'OCPPOConfig',
+    'PAPER_ALGO', 'PAPER_EPISODES', 'PPOConfig', 'check_batch', 'config_from_dict',
+    'config_to_dict', 'default_rollout_steps', 'describe', 'make_config', 'paper_episodes',
+    'parse_assignments',
 ]
