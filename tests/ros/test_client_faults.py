@@ -27,8 +27,10 @@ NOTICE_BOUND_S = 5.0
 def _skill_server(launch, session, backend='physics'):
     from ocm_interfaces.srv import RunSkill
 
+    # Real time on physics: an unpaced pick (0.12 s) can finish before a SIGSTOP sent on
+    # its first feedback lands.
     proc = launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'backend:={backend}',
-                  '-p', 'task:=b')
+                  '-p', 'task:=b', '-p', 'real_time_factor:=1.0')
     wait_for_service(session, RunSkill, '/ocm/run_skill')
     return proc
 
@@ -118,11 +120,17 @@ def test_reward_and_task_calls_honour_the_client_timeout(launch, ros_session):
     proc = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
     wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward')
     skills = SkillClient(ros_session, timeout_s=1.0)
+    # Both clients are discovered and settled while the node runs: a first call's settle
+    # would push the timeout towards the 2 s lease, after which the frozen node leaves
+    # the graph and the call ends as "server died" instead.
     assert not skills.compute_reward(SceneState()).success  # it answers while running
-    proc.signal(signal.SIGSTOP)
+    skills.set_task(task='b')
     try:
         for call in (lambda: skills.compute_reward(SceneState()),
                      lambda: skills.set_task(task='b')):
+            proc.signal(signal.SIGCONT)
+            assert not skills.compute_reward(SceneState()).success  # fresh traffic, lease
+            proc.signal(signal.SIGSTOP)
             start = time.monotonic()
             with pytest.raises(RosCallError, match=r'no answer within 1\.0 s'):
                 call()
@@ -196,7 +204,7 @@ def test_a_response_that_beats_the_request_bookkeeping_is_not_lost(launch, ros_s
 
     _skill_server(launch, ros_session, backend='abstract')
     client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
-    assert client.wait_for_server(timeout_sec=30.0)
+    assert ros_session.wait_until_ready(client, 30.0)
     real = client._client_handle
     client._client_handle = _SlowSendHandle(real, pause_s=0.3)
     try:

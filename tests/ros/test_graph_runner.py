@@ -211,7 +211,8 @@ def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_p
             assert wait_until(lambda r=rows: len(_episodes(run_dir)) > r, 30.0), \
                 f'training stalled after the reward node restarted:\n{run.output[-3000:]}'
             assert _node_pid(token, 'learner_node') == learner, 'the learner died too'
-        time.sleep(3.0)  # let the restarted node get going again
+        # No sleep before the next kill: the rows that grew show training going again,
+        # and at 0.2 s an episode a sleep of seconds let a fast machine finish first.
     code = run.wait(200)
     assert code == 0, run.output[-4000:]
     assert (run_dir / 'DONE').exists()

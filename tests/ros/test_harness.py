@@ -298,7 +298,7 @@ def test_ctrl_c_while_a_skill_runs_stops_the_skill_server_cleanly(launch, ros_se
 
     client = ActionClient(ros_session.node, ExecuteSkill, '/ocm/execute_skill',
                           callback_group=ros_session.callback_group)
-    assert client.wait_for_server(timeout_sec=10.0)
+    assert ros_session.wait_until_ready(client, 10.0)
     moving = threading.Event()  # set by the first feedback: the pick moves the arm
     client.send_goal_async(ExecuteSkill.Goal(skill='pick', object_id='yellow_cube'),
                            feedback_callback=lambda _msg: moving.set())

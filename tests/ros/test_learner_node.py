@@ -132,8 +132,12 @@ def test_a_stopped_training_resumes_on_the_same_curve(launch, ros_session, tmp_p
                                          lambda m: reports.append(json.loads(m.data)),
                                          EPISODE_REPORT_QOS)
     graph_dir = tmp_path / 'graph'
+    # 14-step rollouts: no update boundary of this seed's run is an episode's end (with
+    # 16, boundary 80 is the end of episode 4, and a late SIGTERM stopped between two
+    # episodes), so wherever the stop lands, it lands inside an episode.
+    overrides = OVERRIDES.replace('num_steps=16', 'num_steps=14')
     params = (f'task:={TASK}', f'seed:={SEED}', f'episodes:={EPISODES}',
-              f'run_dir:={graph_dir}', f'overrides:={OVERRIDES};checkpoint_interval=1')
+              f'run_dir:={graph_dir}', f'overrides:={overrides};checkpoint_interval=1')
     proc = _learner(launch, *params)
     assert ros_session.wait_for(lambda: len(reports) >= 2 or not proc.alive(), 120.0)
     assert proc.alive(), proc.output()[-4000:]
@@ -153,8 +157,8 @@ def test_a_stopped_training_resumes_on_the_same_curve(launch, ros_session, tmp_p
     from ocm_learner.train import run_training
 
     run_training(TASK, 'mappo', 'ocm', SEED, local, episodes=EPISODES,
-                 overrides={**OVERRIDES_DICT, 'checkpoint_interval': 1}, resume=False,
-                 progress=False, make_vec_env=episode_seeded_vec_env())
+                 overrides={**OVERRIDES_DICT, 'num_steps': 14, 'checkpoint_interval': 1},
+                 resume=False, progress=False, make_vec_env=episode_seeded_vec_env())
     _assert_same_run(graph_dir, local)
 
 
@@ -230,8 +234,12 @@ def test_a_second_signal_mid_training_stops_the_learner_node_at_once(launch, ros
     ros_session.node.create_subscription(String, '/ocm/learner/steps',
                                          lambda m: steps.append(json.loads(m.data)),
                                          EPISODE_REPORT_QOS)
+    # Without the burst, a rollout longer than the test: the first signal's stop "at the
+    # next update" cannot come before the second signal (with 16 steps it did, and the
+    # second one only met the clean-up). The burst is about the clean-up: short rollouts.
+    overrides = OVERRIDES if burst else 'num_steps=20000'
     proc = _learner(launch, f'task:={TASK}', f'seed:={SEED}', 'episodes:=10000',
-                    f'run_dir:={tmp_path / "run"}', f'overrides:={OVERRIDES}')
+                    f'run_dir:={tmp_path / "run"}', f'overrides:={overrides}')
     assert ros_session.wait_for(lambda: len(steps) >= 3 or not proc.alive(), 120.0)
     assert proc.alive(), proc.output()[-4000:]
     proc.signal(first)
@@ -246,6 +254,8 @@ def test_a_second_signal_mid_training_stops_the_learner_node_at_once(launch, ros
     assert code == 0, log[-4000:]
     for text in ('terminate called', 'Destroying callback manager', 'Traceback'):
         assert text not in log, log[-4000:]
+    if not burst:  # stopped by the second signal, not at an update boundary
+        assert 'stopped after' not in log, log[-4000:]
 
 
 def test_sigterm_after_sigint_mid_rollout_stops_the_learner_node_at_once(launch, ros_session,

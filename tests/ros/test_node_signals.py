@@ -76,7 +76,7 @@ def test_the_sim_node_stops_mid_trajectory_and_answers_the_goal(launch, ros_sess
     start = np.array(states[-1].joint_positions)
     target = start + np.array([1.5, 0.0, 0.0, 0.0, 0.0, 0.0])
     client = ros_session._client('action', FollowJointTrajectory, TRAJECTORY)
-    assert client.wait_for_server(timeout_sec=30.0)
+    assert ros_session.wait_until_ready(client, 30.0)
     moving = threading.Event()
     goal = FollowJointTrajectory.Goal(joint_names=list(ARM_JOINT_NAMES),
                                       positions=[float(v) for v in target],
@@ -119,7 +119,7 @@ def test_the_graph_skill_server_stops_mid_skill(launch, ros_session, sig):
                                          callback_group=ros_session.callback_group)
     assert wait_until(lambda: scenes, 90.0), skills.output()[-3000:]
     client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
-    assert client.wait_for_server(timeout_sec=30.0)
+    assert ros_session.wait_until_ready(client, 30.0)
     moving = threading.Event()
     handle = wait_future(client.send_goal_async(
         ExecuteSkill.Goal(skill='pick', object_id='yellow_cube'),

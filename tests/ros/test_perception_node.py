@@ -198,16 +198,18 @@ def test_missing_objects_are_listed_with_their_last_pose_and_stale_data_flagged(
         sim.visible = list(task.object_ids[1:])
         sim.scene = scene.copy()
         sim.scene.positions[1:, 0] += 0.02
-    msg = scenes.wait(lambda m: list(m.missing_object_ids) == [lost], 10.0, 'a missing object')
+    msg = scenes.wait(lambda m: list(m.missing_object_ids) == [lost] and not m.stale, 10.0,
+                      'a missing object')
     positions, _ = _poses(msg)
     np.testing.assert_allclose(positions[0], scene.positions[0], atol=1e-6)
     np.testing.assert_allclose(positions[1:], sim.scene.positions[1:], atol=1e-6)
     assert not msg.stale
     # The camera goes silent: stale after the limit, the last poses kept.
     sim.running.clear()
-    silent = len(scenes.received)
-    stale = scenes.wait(lambda m: m.stale, 10.0, 'a stale scene')
-    assert scenes.received.index(stale) >= silent - 1
+    # A scene of the silent period: a stall of the fake camera's thread earlier in the
+    # test (seen on CI) makes an early stale scene, which is not the one looked for.
+    silent_from = scenes.received[-1].seq
+    stale = scenes.wait(lambda m: m.stale and m.seq >= silent_from, 10.0, 'a stale scene')
     np.testing.assert_allclose(_poses(stale)[0], positions, atol=1e-12)
     assert list(stale.missing_object_ids) == [lost]
     # Stay silent for two more keep-alive scenes: a node that warned per scene would warn

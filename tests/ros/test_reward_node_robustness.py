@@ -117,7 +117,7 @@ def test_a_new_world_id_drops_the_old_anchors(launch, ros_session):
         publisher.publish(_scene_msg(task, scene, 0, 'world-A'))
         assert skills.compute_reward(_scene_msg(task, scene, 0, 'world-A')).success
     publisher.publish(_scene_msg(task, scene_b, 0, 'world-B'))
-    wait_until(lambda: 'world-B' in proc.output(), 5.0)
+    assert wait_until(lambda: 'world-B' in proc.output(), 10.0), proc.output()[-3000:]
     answers = _score_plan(skills, publisher, task, scene_b, 0, 'world-B')
     assert [a.task_complete for a in answers] == [False] * (len(answers) - 1) + [True], \
         [round(a.reward, 3) for a in answers]
@@ -146,7 +146,7 @@ def test_without_world_ids_an_episode_counter_that_goes_back_is_a_restart(launch
     assert skills.compute_reward(_scene_msg(task, rng[1], 1)).success
     # Restart: episode 0 again, then a reset to episode 1 with another placement.
     publisher.publish(_scene_msg(task, rng[2], 0))
-    wait_until(lambda: 'new world' in proc.output(), 5.0)
+    assert wait_until(lambda: 'new world' in proc.output(), 10.0), proc.output()[-3000:]
     publisher.publish(_scene_msg(task, rng[3], 1))
     answers = _score_plan(skills, publisher, task, rng[3], 1, '')
     assert answers[-1].task_complete, [round(a.reward, 3) for a in answers]

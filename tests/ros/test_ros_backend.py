@@ -74,10 +74,9 @@ def test_a_server_with_pose_noise_still_resets(launch, ros_session):
     assert info['skill'] == 'pick'
 
 
-@pytest.fixture
-def abstract_server(ros_domain):
-    """An abstract skill server in this process, spun by its own executor (the test can
-    hold its arm lock)."""
+def _in_process_server(ros_domain, backend: str):
+    """A skill server in this process, spun by its own executor (the test can hold its
+    arm lock). A generator: yields the node, then stops it."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import MultiThreadedExecutor
@@ -88,7 +87,7 @@ def abstract_server(ros_domain):
     context = Context()
     rclpy.init(context=context, domain_id=ros_domain)
     node = SkillServerNode(context=context, parameter_overrides=[
-        Parameter('backend', value='abstract'), Parameter('task', value='b')])
+        Parameter('backend', value=backend), Parameter('task', value='b')])
     executor = MultiThreadedExecutor(num_threads=3, context=context)
     executor.add_node(node)
     thread = threading.Thread(target=executor.spin, daemon=True)
@@ -103,13 +102,25 @@ def abstract_server(ros_domain):
         thread.join(5.0)
 
 
+@pytest.fixture
+def abstract_server(ros_domain):
+    yield from _in_process_server(ros_domain, 'abstract')
+
+
+@pytest.fixture
+def graph_server_without_peers(ros_domain):
+    """A graph skill server with no sim node: it knows no scene, so every answer carries
+    an empty one (as after its sim node died)."""
+    yield from _in_process_server(ros_domain, 'graph')
+
+
 def test_a_busy_goal_also_ends_with_the_done_feedback(abstract_server, ros_session):
     from action_msgs.msg import GoalStatus
 
     from ocm_interfaces.action import ExecuteSkill
 
     client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
-    assert client.wait_for_server(timeout_sec=30.0)
+    assert ros_session.wait_until_ready(client, 30.0)
     feedback: list = []
     got_done = threading.Event()
 
@@ -130,3 +141,77 @@ def test_a_busy_goal_also_ends_with_the_done_feedback(abstract_server, ros_sessi
     assert response.result.error_code == ExecuteSkill.Result.BUSY
     assert got_done.wait(10.0), f'the BUSY goal sent no done feedback: {feedback}'
     assert feedback == [('done', 1.0)]
+
+
+def test_a_busy_answer_with_an_empty_scene_keeps_the_env_scene(graph_server_without_peers,
+                                                              ros_session):
+    """A failed answer without a scene (BUSY here; CANCELED and refusals take the same
+    path) is a failed skill on the scene the env had, not a crash on converting an empty
+    scene (the killed-sim case of commit 1394613 covered INTERNAL_ERROR only)."""
+    from ocm_core.markov import Outcome
+    from ocm_ros.ros_backend import RosBackend
+
+    skills = SkillClient(ros_session, timeout_s=30.0)
+    backend = RosBackend('b', skills, pose_noise_std=float('nan'))
+    before = backend.task.sample_initial_scene(np.random.default_rng(0))
+    backend.scene = before
+    assert graph_server_without_peers._arm_lock.acquire(timeout=10.0)  # the arm is taken
+    try:
+        result = backend.execute('pick', 'yellow_cube')
+    finally:
+        graph_server_without_peers._arm_lock.release()
+    assert result.outcome is Outcome.BUSY, result
+    assert 'no scene in the result' in result.message
+    assert backend.result_msg is not None and not backend.result_msg.scene.objects
+    assert backend.scene is before
+
+
+@pytest.fixture
+def parameter_node(ros_domain):
+    """A real node in this process whose only parameters are the given ones (a skill
+    server of another make: no ``backend`` parameter). ``make(name, **params)``."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    made = []
+
+    def make(name: str, **params):
+        context = Context()
+        rclpy.init(context=context, domain_id=ros_domain)
+        node = Node(name, context=context)
+        for key, value in params.items():
+            node.declare_parameter(key, value)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        thread = threading.Thread(target=executor.spin, daemon=True)
+        thread.start()
+        made.append((context, executor, node, thread))
+        return node
+
+    yield make
+    for context, executor, node, thread in made:
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        context.try_shutdown()
+        thread.join(5.0)
+
+
+def test_the_pose_noise_of_a_server_without_a_backend_parameter_is_read(parameter_node,
+                                                                       ros_session):
+    """GetParameters answers nothing when one asked name is undeclared: asking for
+    backend and pose_noise_std in one call broke on a server without ``backend``."""
+    from ocm_ros.ros_backend import RosBackend
+
+    parameter_node('other_skill_server', pose_noise_std=0.004)
+    parameter_node('graph_skill_server', backend='graph', pose_noise_std=0.0)
+    parameter_node('silent_skill_server')
+    skills = SkillClient(ros_session, timeout_s=10.0)
+    other = RosBackend('b', skills, server_node='/other_skill_server')
+    assert other.server_pose_noise_std() == pytest.approx(0.004)
+    graph = RosBackend('b', skills, server_node='/graph_skill_server')
+    assert np.isnan(graph.server_pose_noise_std())  # the perception node's scenes
+    silent = RosBackend('b', skills, server_node='/silent_skill_server')
+    with pytest.raises(RuntimeError, match='gave no pose_noise_std'):
+        silent.server_pose_noise_std()

@@ -73,7 +73,7 @@ def test_the_physics_skill_server_stops_mid_skill(launch, ros_session, sig):
     # less than the node's signal poll plus a feedback's trip (CI saw it succeed first).
     proc = _start_skill_server(launch, ros_session, 'physics', 'real_time_factor:=1.0')
     client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
-    assert client.wait_for_server(timeout_sec=30.0)
+    assert ros_session.wait_until_ready(client, 30.0)
     moving = threading.Event()
     handle = wait_future(client.send_goal_async(
         ExecuteSkill.Goal(skill='pick', object_id='yellow_cube'),

@@ -255,7 +255,7 @@ def test_cancel_mid_trajectory_stops_the_arm_and_busy_commands_are_refused(sim, 
     start = np.array(arm.wait_for(lambda m: True).joint_positions)
     target = start + np.array([1.2, 0.0, 0.0, 0.0, 0.0, 0.0])
     client = ros_session._client('action', FollowJointTrajectory, TRAJECTORY)
-    assert client.wait_for_server(timeout_sec=10.0)
+    assert ros_session.wait_until_ready(client, 10.0)
     moving = threading.Event()
     feedback: list = []
 

@@ -39,7 +39,9 @@ def quick_server(ros_domain):
     context = Context()
     rclpy.init(context=context, domain_id=ros_domain)
     node = SkillServerNode(context=context, parameter_overrides=[
-        Parameter('backend', value='physics'), Parameter('task', value='b')])
+        Parameter('backend', value='physics'), Parameter('task', value='b'),
+        # Results kept longer than any stall: the tests count them.
+        Parameter('result_timeout_s', value=60.0)])
     executor = quick_inline_executor(3, context=context)
     executor.inline = node.quick_callback
     executor.add_node(node)
@@ -83,7 +85,7 @@ class Goal:
         from ocm_interfaces.action import ExecuteSkill
 
         self.client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
-        assert self.client.wait_for_server(timeout_sec=30.0)
+        assert ros_session.wait_until_ready(self.client, 30.0)
         self.feedback: list[tuple[str, float]] = []
         self.first_feedback = threading.Event()
         self.handle = wait_future(
@@ -153,7 +155,7 @@ def test_kept_results_are_not_registered_and_every_result_arrives(quick_server,
     results = [lean.execute('arm_init') for _ in range(5)]
     assert all(r.success for r in results), [r.error_msg for r in results]
     server = quick_server.node.action_server
-    assert len(server._result_futures) == 5  # kept for result_timeout_s (2 s)
+    assert len(server._result_futures) == 5  # kept for result_timeout_s
     assert server._futures == []
     # A result request that waits on the server for a running goal still gets it.
     quick_server.gate.clear()

@@ -41,7 +41,7 @@ class Goal:
 
         # The session's own client: it lives as long as the session (see RosSession).
         self.client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
-        assert self.client.wait_for_server(timeout_sec=30.0)
+        assert ros_session.wait_until_ready(self.client, 30.0)
         self.feedback: list[tuple[str, float]] = []
         self.first_feedback = threading.Event()
         goal = ExecuteSkill.Goal(skill=skill, object_id=object_id, timeout_s=float(timeout_s))
@@ -371,7 +371,7 @@ class _GoalWithEarlyCancel:
         self.client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
         canceller = ros_session._client('service', CancelGoal,
                                         '/ocm/execute_skill/_action/cancel_goal')
-        assert self.client.wait_for_server(timeout_sec=30.0)
+        assert ros_session.wait_until_ready(self.client, 30.0)
         assert canceller.wait_for_service(timeout_sec=30.0)
         goal_id = UUID(uuid=list(uuid.uuid4().bytes))
         self.sent = self.client.send_goal_async(goal, goal_uuid=goal_id)

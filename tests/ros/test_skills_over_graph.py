@@ -33,7 +33,7 @@ class Goal:
         from ocm_interfaces.action import ExecuteSkill
 
         self.client = ros_session._client('action', ExecuteSkill, '/ocm/execute_skill')
-        assert self.client.wait_for_server(timeout_sec=30.0)
+        assert ros_session.wait_until_ready(self.client, 30.0)
         self.feedback: list[tuple[str, float]] = []
         goal = ExecuteSkill.Goal(skill=skill, object_id=object_id)
         self.handle = wait_future(self.client.send_goal_async(

@@ -55,6 +55,8 @@ MODES = ('train', 'deploy', 'idle')
 #: Seconds the runner's stop gives the learner to reach its next update boundary and
 #: write its checkpoint (SIGINT), per backend: a physics rollout takes far longer.
 LEARNER_STOP_GRACE_S = {'abstract': 20.0, 'physics': 120.0}
+#: Seconds the runner waits, after a deploying learner exited, for its summary report.
+FINAL_REPORTS_WAIT_S = 3.0
 GRAPH_BACKENDS = ('physics', 'abstract')
 
 
@@ -609,11 +611,13 @@ def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
         if on_up is not None:
             on_up(graph, session)
         progress = TrainingProgress(budget) if config.mode == 'train' else None
+        summaries = []
 
         def follow_reports(final: bool = False) -> None:
             """Hand the learner's new episode reports on: to the progress bar (train), the
             deploy lines (deploy without on_tick), and on_tick."""
             new = reports.drain() if reports is not None else []
+            summaries.extend(r for r in new if r.get('summary'))
             for report in new:
                 if progress is not None:
                     progress.update(report)
@@ -626,8 +630,13 @@ def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
             graph.check()
             follow_reports()
             time.sleep(0.1)
-        # The learner's last reports may still be in flight.
-        time.sleep(0.3)
+        # The learner's last reports may still be in flight: a deploy run's end with its
+        # summary (the last report it sends), a training run's for a short while.
+        deadline = time.monotonic() + (FINAL_REPORTS_WAIT_S if config.mode == 'deploy'
+                                       else 0.3)
+        while time.monotonic() < deadline and not summaries:
+            time.sleep(0.05)
+            follow_reports()
         follow_reports(final=True)
         out(f'learner finished; {graph.supervisor.summary()}')
     if config.mode == 'train' and not (Path(config.run_dir) / 'DONE').exists():

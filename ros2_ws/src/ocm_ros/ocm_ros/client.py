@@ -384,7 +384,7 @@ class RosSession:
             # This process already knows the service under another type.
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), 0.0)
-        if not self._service_ready(client, wait_s):
+        if not self.wait_until_ready(client, wait_s):
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), wait_s)
         return wait_future(client.call_async(request), timeout_s, f"service '{name}'",
@@ -416,8 +416,7 @@ class RosSession:
             return self._send_goal_via_services(action_type, name, goal, timeout_s, wait_s,
                                                 process_alive)
         client = self._client('action', action_type, name)
-        if not self._settle.wait_ready(client, client.server_is_ready,
-                                       lambda: client.wait_for_server(timeout_sec=wait_s)):
+        if not self.wait_until_ready(client, wait_s):
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
@@ -441,11 +440,16 @@ class RosSession:
             raise
         return response.status, response.result
 
-    def _service_ready(self, client: Any, wait_s: float) -> bool:
-        """Wait up to ``wait_s`` for the service of ``client``, then settle
-        (`DiscoverySettle`)."""
-        return self._settle.wait_ready(client, client.service_is_ready,
-                                       lambda: client.wait_for_service(timeout_sec=wait_s))
+    def wait_until_ready(self, client: Any, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the server of ``client`` (a service or action
+        client on this session's node), then let discovery settle (`DiscoverySettle`: a
+        goal or request sent at once may lose its response or first feedback). True once
+        ready; the settle is waited once per appearance of the server."""
+        if hasattr(client, 'server_is_ready'):
+            ready, wait = client.server_is_ready, client.wait_for_server
+        else:
+            ready, wait = client.service_is_ready, client.wait_for_service
+        return self._settle.wait_ready(client, ready, lambda: wait(timeout_sec=timeout_s))
 
     def _guarded_feedback(self, feedback: Callable[[Any], None]) -> Callable[[Any], None]:
         """The action client's feedback callback: ``feedback(msg.feedback)``, and an
@@ -467,7 +471,7 @@ class RosSession:
         impl = action_type.Impl
         send = self._client('service', impl.SendGoalService, f'{name}/_action/send_goal')
         results = self._client('service', impl.GetResultService, f'{name}/_action/get_result')
-        if not (self._service_ready(send, wait_s) and self._service_ready(results, wait_s)):
+        if not (self.wait_until_ready(send, wait_s) and self.wait_until_ready(results, wait_s)):
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
