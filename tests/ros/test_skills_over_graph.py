@@ -305,6 +305,31 @@ def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
     assert 'Traceback' not in server.output()
 
 
+def test_a_reset_fails_while_perception_does_not_confirm_the_new_scene(launch,
+                                                                        ros_session):
+    """An episode starts only on poses the camera confirms: a reset whose new scene misses
+    an object fails with the reason (an object never seen in the episode has no pose, so
+    perception publishes no scene of it at all); no skill then runs on the old episode's
+    scene; and a reset succeeds once the camera sees everything again."""
+    from ocm_core.markov import Outcome
+
+    relay, perceived, skills, server = _relayed_graph(launch, ros_session)
+    relay['drop'] = 'yellow_cube'
+    assert wait_until(lambda: perceived and 'yellow_cube' in perceived[-1].missing_object_ids,
+                      30.0)
+    refused = skills.reset_world(5)
+    assert not refused.success
+    assert 'no perception scene' in refused.error_msg, refused.error_msg
+    pick = skills.run_skill('pick', 'red_cube')
+    assert pick.error_code == Outcome.INTERNAL_ERROR, pick.error_msg
+    assert not pick.scene.objects  # no scene of that episode was ever confirmed
+    relay['drop'] = None
+    again = skills.reset_world(5)
+    assert again.success, again.error_msg
+    assert skills.run_skill('pick', 'red_cube').success
+    assert 'Traceback' not in server.output()
+
+
 def test_an_env_step_whose_scene_perception_does_not_confirm_is_lost(launch, ros_session):
     """RosBackend: a result scene that misses objects holds poses the camera did not
     confirm; it used to become the env's observation and reward. Now the step comes back

@@ -209,17 +209,22 @@ class GraphBackend:
             reply = self.arm.reset_world(int(seed))
         except (ArmConnectionError, ArmCommandError) as err:
             raise GraphUnavailableError(f'reset: {err}') from err
-        self._check_placed(initial_scene, reply)
         try:
-            self._take_scene('reset')
-        except ArmConnectionError as err:
-            raise GraphUnavailableError(f'reset: {err}') from err
-        # An episode starts only on poses the camera confirms (as a skill plans only on
-        # them): wait the grace for them, then fail the reset.
-        refusal = self.perception_refusal()
-        if refusal is not None:
+            self._check_placed(initial_scene, reply)
+            try:
+                self._take_scene('reset')
+            except ArmConnectionError as err:
+                raise GraphUnavailableError(f'reset: {err}') from err
+            # An episode starts only on poses the camera confirms (as a skill plans only
+            # on them): wait the grace for them, then fail the reset.
+            refusal = self.perception_refusal()
+            if refusal is not None:
+                raise GraphUnavailableError(f'reset: {refusal}')
+        except GraphUnavailableError:
+            # The sim node has placed the new episode: the old scene describes no world
+            # any more, and no skill may plan on it (a skill then asks for a reset).
             self.scene = self.scene_msg = None
-            raise GraphUnavailableError(f'reset: {refusal}')
+            raise
         self._refresh_scene()
         return self.scene
 

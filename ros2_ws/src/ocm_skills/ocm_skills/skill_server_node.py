@@ -555,7 +555,12 @@ class SkillServerNode(Node):
             if first:
                 self._log_ready()
         except Exception as err:  # noqa: BLE001 - report, keep serving
-            self._log_failure('reset_world', err)
+            if isinstance(err, ConnectionError):
+                # A peer that is missing or unconfirmed (GraphUnavailableError is one): a
+                # state of the graph, answered with its reason, not a defect to trace.
+                self.get_logger().warning(loggable(f'reset_world: {clip_text(err, 300)}'))
+            else:
+                self._log_failure('reset_world', err)
             return error_response(response, ResetWorld.Response.FAILED,
                                   f'reset failed: {type(err).__name__}: {clip_text(err, 200)}')
         finally:
