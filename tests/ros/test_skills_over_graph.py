@@ -271,6 +271,9 @@ def _relayed_graph(launch, ros_session):
     perceived = []
     node.create_subscription(SceneState, PERCEPTION_SCENE_TOPIC, perceived.append,
                              LATCHED_STATE_QOS, callback_group=group)
+    # The latched scene first: on a loaded machine it came after the test had already
+    # shifted the camera, and the shift was never seen as a change.
+    assert wait_until(lambda: perceived, 30.0), 'no perception scene after the reset'
     return relay, perceived, skills, server
 
 
