@@ -67,11 +67,10 @@ if changed:
 PY
 
 # Build only when something colcon cares about changed. With --symlink-install, edits to
-# existing Python modules need no rebuild; new files, setup.py, package.xml and
-# interface definitions do.
-src_hash="$(cd "$ws/src" && find . -type f ! -path '*/__pycache__/*' ! -name '*.pyc' -print0 |
-  sort -z | xargs -0 sh -c 'for f; do case "$f" in *.py) echo "$f";; *) sha256sum "$f";; esac; done' _ |
-  sha256sum | cut -d' ' -f1)"
+# existing Python modules need no rebuild; new files, setup.py (its entry points; it is
+# hashed by content, the other .py files by name only), package.xml and interface
+# definitions do.
+src_hash="$(bash "$repo/scripts/src_hash.sh" "$ws/src")"
 build_stamp="$ws/install/.ocm-build.sha256"
 if [ "${OCM_FORCE_BUILD:-0}" = 1 ] || [ "$(cat "$build_stamp" 2>/dev/null)" != "$src_hash" ]; then
   log "colcon build: ros2_ws/src changed (from nothing: about 40 s on 2 cores)"

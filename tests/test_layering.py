@@ -253,3 +253,32 @@ def test_ocm_core_imports_nothing_else_at_run_time():
     assert 'ocm_core' in loaded and {'numpy', 'yaml'} <= direct['ocm_core']
     allowed = set(sys.stdlib_module_names) | CORE_THIRD_PARTY | {'ocm_core'}
     assert direct['ocm_core'] <= allowed, sorted(direct['ocm_core'] - allowed)
+
+
+def test_the_build_hash_sees_a_setup_py_change_but_not_a_module_edit(tmp_path):
+    """bootstrap.sh rebuilds when scripts/src_hash.sh changes. setup.py was hashed by
+    name only, like the modules, so a new entry point (console_main) was never built."""
+    import shutil
+
+    script = Path(__file__).resolve().parents[1] / 'scripts' / 'src_hash.sh'
+    tree = tmp_path / 'src' / 'pkg'
+    (tree / 'pkg').mkdir(parents=True)
+    (tree / 'setup.py').write_text("entry_points={'console_scripts': ['a = pkg.cli:main']}\n")
+    (tree / 'pkg' / 'cli.py').write_text('def main():\n    return 0\n')
+    (tree / 'package.xml').write_text('<package/>\n')
+
+    def digest() -> str:
+        return subprocess.run(['bash', str(script), str(tmp_path / 'src')], check=True,
+                              capture_output=True, text=True).stdout.strip()
+
+    first = digest()
+    (tree / 'pkg' / 'cli.py').write_text('def main():\n    return 1\n')
+    assert digest() == first  # served through the symlink install, no rebuild
+    (tree / 'setup.py').write_text("entry_points={'console_scripts': ['a = pkg.cli:run']}\n")
+    second = digest()
+    assert second != first
+    (tree / 'package.xml').write_text('<package version="2"/>\n')
+    third = digest()
+    assert third != second
+    shutil.copy(tree / 'pkg' / 'cli.py', tree / 'pkg' / 'new.py')
+    assert digest() != third  # a new module needs a build

@@ -65,6 +65,7 @@ def test_config_lists_documented_fields(capsys):
     assert main(['config', '--algo', 'mappo']) == 0
     out = capsys.readouterr().out
     assert 'update_epochs = 4' in out and 'critic_epochs' in out and 'gae_lambda' in out
+    assert 'gamma = 0.99  [0 <= gamma <= 1]' in out  # the accepted range, as refused
 
 
 def _processes_mentioning(text):
@@ -99,3 +100,18 @@ def test_ctrl_c_writes_checkpoint_and_exits_cleanly(tmp_path, algo):
     assert (run / 'checkpoints' / 'latest.pt').exists()
     assert not (run / 'DONE').exists()
     assert _processes_mentioning(str(run)) == []  # no worker left behind
+
+
+def test_a_reader_that_closes_the_pipe_early_gets_no_traceback():
+    """``./ocm config | head -1`` printed a BrokenPipeError traceback. The reader here is
+    gone before the command writes (Python's start alone outlasts the close)."""
+    src = os.pathsep.join(str(_SRC / p) for p in ('ocm_bringup', 'ocm_learner', 'ocm_core'))
+    env = dict(os.environ, PYTHONPATH=src)
+    proc = subprocess.Popen([sys.executable, '-m', 'ocm_bringup.cli', 'config', '--algo',
+                             'ocppo'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=env)
+    proc.stdout.close()
+    code = proc.wait(60)
+    err = proc.stderr.read().decode()
+    assert code == 141, (code, err)
+    assert 'Traceback' not in err and 'Broken pipe' not in err, err

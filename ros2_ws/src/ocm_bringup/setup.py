@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ocm = ocm_bringup.cli:main',
+            'ocm = ocm_bringup.cli:console_main',
         ],
     },
 )

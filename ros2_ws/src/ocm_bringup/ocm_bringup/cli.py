@@ -195,5 +195,19 @@ def main(argv: list[str] | None = None) -> int:
     return 2
 
 
+def console_main() -> int:
+    """`main`, and a reader that closed the pipe early (``./ocm config | head``) ends the
+    command quietly with 141 (128 + SIGPIPE, as a shell tool would) instead of a
+    traceback."""
+    try:
+        code = main()
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:
+        # Python would flush stdout again at exit and print the error once more.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(console_main())

@@ -111,14 +111,15 @@ def _evaluate(args) -> int:
 
 
 def _config(args) -> int:
-    from .algos.config import config_to_dict, CONFIGS, describe
+    from .algos.config import BOUNDS, config_to_dict, CONFIGS, describe
 
     if args.algo not in CONFIGS:
         return _fail(f'unknown algo {args.algo!r}; choose one of {", ".join(CONFIGS)}')
     cls = CONFIGS[args.algo]
     defaults = config_to_dict(cls())
     for name, doc in describe(cls).items():
-        print(f'{name} = {defaults[name]!r}\n    {doc}')
+        bound = f'  [{BOUNDS[name].describe(name)}]' if name in BOUNDS else ''
+        print(f'{name} = {defaults[name]!r}{bound}\n    {doc}')
     return 0
 
 

@@ -254,14 +254,18 @@ class Bound:
     high: float | None = None
     low_open: bool = False
 
+    def describe(self, name: str) -> str:
+        """``'0 < learning_rate <= 1'``: the range as `check` words it."""
+        low = '' if self.low is None else f'{self.low:g} {"<" if self.low_open else "<="} '
+        high = '' if self.high is None else f' <= {self.high:g}'
+        return f'{low}{name}{high}'
+
     def check(self, name: str, value) -> None:
         too_low = self.low is not None and (value <= self.low if self.low_open
                                             else value < self.low)
         too_high = self.high is not None and value > self.high
         if too_low or too_high:
-            low = '' if self.low is None else f'{self.low:g} {"<" if self.low_open else "<="} '
-            high = '' if self.high is None else f' <= {self.high:g}'
-            raise ValueError(f'{name!r} must be {low}{name}{high}, got {value!r}')
+            raise ValueError(f'{name!r} must be {self.describe(name)}, got {value!r}')
 
 
 #: The accepted range of each numeric field of every learner config, by its standard name
