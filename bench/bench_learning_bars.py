@@ -121,7 +121,9 @@ def main(argv=None):
     parser.add_argument('--set', dest='sets', action='append', default=[],
                         metavar='KEY=VALUE')
     args = parser.parse_args(argv)
-    overrides = dict(s.split('=', 1) for s in args.sets)
+    from ocm_learner.algos.config import parse_assignments
+
+    overrides = parse_assignments(args.sets)
     rows = []
     with tempfile.TemporaryDirectory():
         for seed in args.seeds:

@@ -115,3 +115,15 @@ def test_a_reader_that_closes_the_pipe_early_gets_no_traceback():
     err = proc.stderr.read().decode()
     assert code == 141, (code, err)
     assert 'Traceback' not in err and 'Broken pipe' not in err, err
+
+
+def test_a_broken_pipe_that_is_not_stdout_is_still_an_error(monkeypatch):
+    """Only a closed stdout ends quietly with 141; a worker's broken pipe is a failure."""
+    from ocm_bringup import cli
+
+    def broken() -> int:
+        raise BrokenPipeError('a worker pipe')
+
+    monkeypatch.setattr(cli, 'main', broken)
+    with pytest.raises(BrokenPipeError):
+        cli.console_main()

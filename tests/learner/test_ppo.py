@@ -234,3 +234,30 @@ def test_assignments_are_parsed_once_for_every_command():
             (['gamma=0.9', 'gamma =0.8'], 'given twice'):
         with pytest.raises(ValueError, match=message):
             parse_assignments(bad)
+
+
+def test_range_edges_that_mean_something_are_accepted_and_bounds_print_in_full():
+    from ocm_learner.algos.config import BOUNDS
+
+    assert make_config('ocppo', {'eval_interval': 0}).eval_interval == 0  # 0: never
+    assert make_config('mappo', {'max_grad_norm': 0}).max_grad_norm == 0  # <= 0: no clip
+    assert str(2**63 - 1 - 100_000) in BOUNDS['eval_seed'].describe('eval_seed')
+
+
+def test_a_checkpoint_whose_config_is_out_of_range_is_a_config_error(tmp_path):
+    """A resumed run whose saved config no longer passes the bounds: ConfigError (exit 2
+    with the reason), not a ValueError traceback."""
+    import torch
+
+    from ocm_learner.algos.checkpoint import load_checkpoint
+    from ocm_learner.train import ConfigError, run_training
+
+    run = run_training('b', 'mappo', 'ocm', 0, tmp_path / 'run', episodes=2, progress=False,
+                       overrides={'num_steps': 8, 'num_envs': 1})
+    latest = run / 'checkpoints' / 'latest.pt'
+    state = load_checkpoint(latest)
+    state['config']['gamma'] = 2.0
+    torch.save(state, latest)
+    (run / 'DONE').unlink()  # as a stopped run leaves it
+    with pytest.raises(ConfigError, match='gamma'):
+        run_training('b', 'mappo', 'ocm', 0, run, episodes=4, progress=False)

@@ -262,6 +262,15 @@ def test_a_client_holds_its_first_request_until_discovery_settles():
     start = time.monotonic()
     assert not settle.wait_ready('absent', lambda: False, lambda: False)
     assert time.monotonic() - start < 0.1
+    # A call that failed on the server forgets it: it may be back, new, by the next call.
+    settle.forget('client')
+    start = time.monotonic()
+    assert settle.wait_ready('client', lambda: True, appear)
+    assert time.monotonic() - start >= 0.3
+    # An action's two services settle together: one wait, not one each.
+    start = time.monotonic()
+    assert settle.wait_all([('send', lambda: False, appear), ('result', lambda: False, appear)])
+    assert 0.3 <= time.monotonic() - start < 0.55
 
 
 def test_a_session_settles_once_per_client(launch, ros_session):
@@ -270,10 +279,12 @@ def test_a_session_settles_once_per_client(launch, ros_session):
     from ocm_ros.client import DISCOVERY_SETTLE_S
 
     _skill_server(launch, ros_session, backend='abstract')
+    ros_session._settle.settle_s = 2.0  # far above any call's own time: it must be the wait
     skills = SkillClient(ros_session, timeout_s=30.0)
     start = time.monotonic()
     assert skills.run_skill('move', 'red_cube').success
-    assert time.monotonic() - start >= DISCOVERY_SETTLE_S
+    assert time.monotonic() - start >= 2.0
+    assert DISCOVERY_SETTLE_S < 2.0
     settled = dict(ros_session._settle._ready_since)
     assert len(settled) == 1
     assert skills.run_skill('move', 'yellow_cube').success

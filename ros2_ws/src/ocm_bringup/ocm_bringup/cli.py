@@ -204,9 +204,23 @@ def console_main() -> int:
         sys.stdout.flush()
         return code
     except BrokenPipeError:
+        if not _stdout_closed():
+            raise  # another pipe (a worker's, a subprocess's): a real error
         # Python would flush stdout again at exit and print the error once more.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+
+
+def _stdout_closed() -> bool:
+    """True when the reader of this process's stdout is gone (a pipe with POLLERR)."""
+    import select
+
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _fd, events in poller.poll(0))
+    except (OSError, ValueError):
+        return False
 
 
 if __name__ == '__main__':

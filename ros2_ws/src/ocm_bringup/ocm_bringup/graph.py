@@ -632,9 +632,12 @@ def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:
             time.sleep(0.1)
         # The learner's last reports may still be in flight: a deploy run's end with its
         # summary (the last report it sends), a training run's for a short while.
-        deadline = time.monotonic() + (FINAL_REPORTS_WAIT_S if config.mode == 'deploy'
-                                       else 0.3)
-        while time.monotonic() < deadline and not summaries:
+        start = time.monotonic()
+        deadline = start + (FINAL_REPORTS_WAIT_S if config.mode == 'deploy' else 0.3)
+        # At least 0.3 s even after the summary: step reports and skill results of the
+        # last step may still be on their way to the recording.
+        while time.monotonic() < deadline and (not summaries
+                                               or time.monotonic() < start + 0.3):
             time.sleep(0.05)
             follow_reports()
         follow_reports(final=True)

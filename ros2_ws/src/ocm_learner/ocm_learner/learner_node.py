@@ -425,7 +425,11 @@ def parse_overrides(text: str) -> dict:
 
     out = parse_assignments(filter(None, (part.strip() for part in text.split(';'))),
                             'parameter overrides (key=value pairs separated by ";")')
-    if 'num_envs' in out and _coerce('num_envs', int, out['num_envs']) != 1:
+    try:
+        envs = _coerce('num_envs', int, out['num_envs']) if 'num_envs' in out else 1
+    except ValueError as err:
+        raise ValueError(f'parameter overrides: {err}') from None
+    if envs != 1:
         raise ValueError('parameter overrides: num_envs must be 1 over one skill server')
     return {**out, 'num_envs': 1}
 
@@ -510,6 +514,8 @@ class LearnerNode(Node):
         again (`wait_for_peers`); `PeerWaitStopped` on a stop request meanwhile."""
         self.get_logger().warning(f'{clip_message(reason)}; waiting for the skill server '
                                   'and the reward node')
+        # A restarted peer is new to every client: the first calls settle again.
+        self.session._settle.forget()
         # A killed peer stays in the graph until its lease ends: do not spin on its name.
         if self.stop_requested.wait(0.5) or not self.wait_for_peers():
             raise PeerWaitStopped('stop requested while waiting for the peers')

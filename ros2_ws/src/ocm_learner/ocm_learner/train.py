@@ -275,7 +275,11 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
             if state[key] != value:
                 raise ConfigError(f'{latest} was written for {key}={state[key]!r}, not '
                                   f'{value!r}; use another run dir or resume=False')
-        saved = config_from_dict(algo, state['config'])
+        try:
+            saved = config_from_dict(algo, state['config'])
+        except ValueError as err:
+            raise ConfigError(f'{latest}: its config is not valid any more: {err}; use '
+                              'another run dir or resume=False') from None
         diff = [f.name for f in dataclasses.fields(saved) if f.name not in _BUDGET_KEYS
                 and getattr(saved, f.name) != getattr(config, f.name)]
         if diff and overrides:

@@ -54,8 +54,9 @@ DISCOVERY_SETTLE_S = 0.25
 
 class DiscoverySettle:
     """Remembers when each client first saw its server ready, and holds the first
-    requests until `DISCOVERY_SETTLE_S` have passed since (once per appearance: a server
-    that left and came back is new again). Thread-safe."""
+    requests until `DISCOVERY_SETTLE_S` have passed since (once per appearance). A server
+    counts as new again when a call finds it gone, and after `forget` (a call that failed
+    on it: it may come back between two calls, unseen). Thread-safe."""
 
     def __init__(self, settle_s: float = DISCOVERY_SETTLE_S) -> None:
         self.settle_s = settle_s
@@ -66,17 +67,32 @@ class DiscoverySettle:
                    wait: Callable[[], bool]) -> bool:
         """True once the server of ``key`` is ready and settled; False when ``wait()``
         (which blocks until ready or its own bound) gives up."""
-        if not is_ready():
-            with self._lock:
-                self._ready_since.pop(key, None)
-            if not wait():
-                return False
+        return self.wait_all([(key, is_ready, wait)])
+
+    def wait_all(self, servers: list[tuple[Any, Callable[[], bool], Callable[[], bool]]]
+                 ) -> bool:
+        """`wait_ready` for several ``(key, is_ready, wait)`` at once, with one settle
+        for all of them (an action's services appear together)."""
+        for key, is_ready, wait in servers:
+            if not is_ready():
+                self.forget(key)
+                if not wait():
+                    return False
+        now = time.monotonic()
         with self._lock:
-            since = self._ready_since.setdefault(key, time.monotonic())
+            since = max(self._ready_since.setdefault(key, now) for key, _r, _w in servers)
         left = self.settle_s - (time.monotonic() - since)
         if left > 0.0:
             time.sleep(left)
         return True
+
+    def forget(self, key: Any = None) -> None:
+        """The server of ``key`` (None: of every client) counts as new at the next call."""
+        with self._lock:
+            if key is None:
+                self._ready_since.clear()
+            else:
+                self._ready_since.pop(key, None)
 
 
 def _events_executor(context: Context) -> Any:
@@ -387,8 +403,12 @@ class RosSession:
         if not self.wait_until_ready(client, wait_s):
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), wait_s)
-        return wait_future(client.call_async(request), timeout_s, f"service '{name}'",
-                           ServerWatch(client.service_is_ready, process_alive))
+        try:
+            return wait_future(client.call_async(request), timeout_s, f"service '{name}'",
+                               ServerWatch(client.service_is_ready, process_alive))
+        except RosCallError:
+            self._settle.forget(client)  # its server may be back before the next call
+            raise
 
     def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
                   wait_s: float = 5.0,
@@ -420,6 +440,15 @@ class RosSession:
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
+        try:
+            return self._send_goal_with(client, name, goal, timeout_s, wait_s, feedback,
+                                        process_alive)
+        except RosCallError:
+            self._settle.forget(client)  # its server may be back before the next goal
+            raise
+
+    def _send_goal_with(self, client, name, goal, timeout_s, wait_s, feedback,
+                        process_alive) -> tuple[int, Any]:
         deadline = time.monotonic() + timeout_s
         watch = ServerWatch(client.server_is_ready, process_alive)
         handle = wait_future(
@@ -471,10 +500,23 @@ class RosSession:
         impl = action_type.Impl
         send = self._client('service', impl.SendGoalService, f'{name}/_action/send_goal')
         results = self._client('service', impl.GetResultService, f'{name}/_action/get_result')
-        if not (self.wait_until_ready(send, wait_s) and self.wait_until_ready(results, wait_s)):
+        if not self._settle.wait_all([
+                (send, send.service_is_ready, lambda: send.wait_for_service(timeout_sec=wait_s)),
+                (results, results.service_is_ready,
+                 lambda: results.wait_for_service(timeout_sec=wait_s))]):
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
+        try:
+            return self._goal_over_services(impl, send, results, name, goal, timeout_s,
+                                            wait_s, process_alive)
+        except RosCallError:
+            self._settle.forget(send)
+            self._settle.forget(results)
+            raise
+
+    def _goal_over_services(self, impl, send, results, name, goal, timeout_s, wait_s,
+                            process_alive) -> tuple[int, Any]:
         deadline = time.monotonic() + timeout_s
         watch = ServerWatch(lambda: send.service_is_ready() and results.service_is_ready(),
                             process_alive)

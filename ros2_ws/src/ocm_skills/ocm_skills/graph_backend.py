@@ -205,6 +205,10 @@ class GraphBackend:
         if seed is None:
             raise ValueError('the graph backend needs a seed: the sim node places the '
                              "objects itself, by the task's sampler from the seed")
+        # A reset that was asked for ends the old episode whatever its outcome: the sim
+        # node may have placed the new one even when its answer is lost or late, and no
+        # skill may plan on the old scene then (a skill asks for a reset instead).
+        self.scene = self.scene_msg = None
         try:
             reply = self.arm.reset_world(int(seed))
         except (ArmConnectionError, ArmCommandError) as err:
@@ -221,9 +225,7 @@ class GraphBackend:
             if refusal is not None:
                 raise GraphUnavailableError(f'reset: {refusal}')
         except GraphUnavailableError:
-            # The sim node has placed the new episode: the old scene describes no world
-            # any more, and no skill may plan on it (a skill then asks for a reset).
-            self.scene = self.scene_msg = None
+            self.scene = self.scene_msg = None  # _take_scene may have taken one meanwhile
             raise
         self._refresh_scene()
         return self.scene

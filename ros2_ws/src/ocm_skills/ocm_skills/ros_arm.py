@@ -277,6 +277,7 @@ class RosArm(ArmInterface):
         try:
             return wait_future(client.call_async(request), self.service_timeout_s, what, watch)
         except RosCallError as err:
+            self._settle.forget(client)  # a restarted sim node is new to this client
             raise ArmConnectionError(str(err)) from err
 
     # -- world ----------------------------------------------------------------------------
@@ -420,6 +421,7 @@ class RosArm(ArmInterface):
                 client.send_goal_async(goal, feedback_callback=lambda _m: self._heard()),
                 self.service_timeout_s, 'trajectory goal', gone)
         except RosCallError as err:
+            self._settle.forget(client)
             raise ArmConnectionError(str(err)) from err
         if not handle.accepted:
             raise ArmCommandError('the sim node rejected the trajectory goal')
@@ -451,6 +453,7 @@ class RosArm(ArmInterface):
                 if not self._closed and not self.stopping_reason():
                     handle.cancel_goal_async()
                 result_future.cancel()
+                self._settle.forget(client)  # a restarted sim node is new to this client
                 raise ArmConnectionError(f'the sim node stopped answering during a '
                                          f'trajectory: {why}')
             if self._closed:

@@ -555,9 +555,9 @@ class SkillServerNode(Node):
             if first:
                 self._log_ready()
         except Exception as err:  # noqa: BLE001 - report, keep serving
-            if isinstance(err, ConnectionError):
-                # A peer that is missing or unconfirmed (GraphUnavailableError is one): a
-                # state of the graph, answered with its reason, not a defect to trace.
+            if type(err).__name__ == 'GraphUnavailableError':
+                # A peer that is missing or unconfirmed (ocm_skills.graph_backend): a state
+                # of the graph, answered with its reason, not a defect to trace.
                 self.get_logger().warning(loggable(f'reset_world: {clip_text(err, 300)}'))
             else:
                 self._log_failure('reset_world', err)

@@ -245,6 +245,11 @@ DEFAULT_ALGO = 'ocppo'
 PAPER_ALGO = 'mappo'
 
 
+def _number(value) -> str:
+    """An integer bound in full (9223372036854675807, not 9.22337e+18), others short."""
+    return str(value) if isinstance(value, int) else f'{value:g}'
+
+
 @dataclass(frozen=True)
 class Bound:
     """Accepted values of a numeric config field: ``low <= value <= high`` (``low <
@@ -256,8 +261,8 @@ class Bound:
 
     def describe(self, name: str) -> str:
         """``'0 < learning_rate <= 1'``: the range as `check` words it."""
-        low = '' if self.low is None else f'{self.low:g} {"<" if self.low_open else "<="} '
-        high = '' if self.high is None else f' <= {self.high:g}'
+        low = '' if self.low is None else f'{_number(self.low)} {"<" if self.low_open else "<="} '
+        high = '' if self.high is None else f' <= {_number(self.high)}'
         return f'{low}{name}{high}'
 
     def check(self, name: str, value) -> None:
@@ -289,9 +294,9 @@ BOUNDS = {
     'target_kl': Bound(0.0, 100.0, low_open=True),
     'hidden_size': Bound(1, 4_096),
     'hidden_sizes': Bound(1, 4_096),  # each layer; 1 to MAX_HIDDEN_LAYERS of them
-    'eval_interval': Bound(1, 10**6),
+    'eval_interval': Bound(0, 10**6),  # 0: never evaluate
     'eval_episodes': Bound(1, 100_000),
-    'eval_seed': Bound(0, MAX_SEED),
+    'eval_seed': Bound(0, MAX_SEED - 100_000),  # + the episode index stays a seed
     'stop_success': Bound(0.0, 1.0),
     'total_episodes': Bound(1, 10**9),
     'total_timesteps': Bound(1, 10**12),
