@@ -66,6 +66,9 @@ def by_skill(times: list[float], skills: list[str]) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--steps', type=int, default=60)
+    parser.add_argument('--warmup', type=int, default=6,
+                        help='untimed steps first, each env (a client waits out the '
+                        'discovery settle once, on its first call to each server)')
     parser.add_argument('--task', default='b')
     args = parser.parse_args(argv)
 
@@ -89,10 +92,12 @@ def main(argv=None) -> int:
             skills = SkillClient(session, timeout_s=120.0, goals_via_services=True)
             graph_env = RosManipulationEnv(args.task, RosBackend(args.task, skills), skills)
             graph_env.reset(seed=1)  # warm-up: the first reset loads the world
+            timed_steps(graph_env, args.warmup, first_seed=1000)
             graph_times, graph_skills = timed_steps(graph_env, args.steps)
             graph.check()  # no node died meanwhile
     local_env = ManipulationEnv(args.task, backend='physics')
     local_env.reset(seed=1)
+    timed_steps(local_env, args.warmup, first_seed=1000)
     local_times, local_skills = timed_steps(local_env, args.steps)
     local_env.close()
     load_after = os.getloadavg()
@@ -100,7 +105,8 @@ def main(argv=None) -> int:
     g_mean, l_mean = np.mean(graph_times) * 1e3, np.mean(local_times) * 1e3
     ratio = g_mean / l_mean
     met = ratio <= RATIO_BAR
-    print(f'bench_graph_physics: task {args.task}, {args.steps} steps each, seeded random '
+    print(f'bench_graph_physics: task {args.task}, {args.steps} steps each after '
+          f'{args.warmup} untimed, seeded random '
           f'valid actions; load average before {load_before[0]:.2f} {load_before[1]:.2f} '
           f'{load_before[2]:.2f}, after {load_after[0]:.2f} {load_after[1]:.2f} '
           f'{load_after[2]:.2f}; {os.cpu_count()} cores')
@@ -113,6 +119,9 @@ def main(argv=None) -> int:
           f'{"met" if met else "MISSED"}')
     print(f'graph skills: {by_skill(graph_times, graph_skills)}')
     print(f'in-process skills: {by_skill(local_times, local_skills)}')
+    slowest = sorted(zip(graph_times, range(len(graph_times)), graph_skills), reverse=True)[:5]
+    print('slowest graph steps: ' + ', '.join(f'#{k} {s} {1e3 * t:.0f} ms'
+                                               for t, k, s in slowest))
     return 0 if met else 1
 
 
