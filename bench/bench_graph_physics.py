@@ -38,7 +38,8 @@ def choose(rng: np.random.Generator, mask: np.ndarray) -> np.ndarray:
 
 
 def timed_steps(env, steps: int, first_seed: int = 2000) -> tuple[list[float], list[str]]:
-    """Wall time of ``steps`` env.step calls and the skill of each (resets not timed)."""
+    """Wall time of ``steps`` env.step calls and the skill of each (resets not timed),
+    the skill labelled with its simulated seconds and outcome (``pick[1.2s SUCCESS]``)."""
     rng = np.random.default_rng(0)
     seed = first_seed
     _obs, info = env.reset(seed=seed)
@@ -48,7 +49,8 @@ def timed_steps(env, steps: int, first_seed: int = 2000) -> tuple[list[float], l
         t0 = time.perf_counter()
         _obs, _r, term, trunc, info = env.step(action)
         times.append(time.perf_counter() - t0)
-        skills.append(str(info.get('skill', '?')))
+        skills.append(f"{info.get('skill', '?')}[{info.get('sim_time', float('nan')):.2f}s "
+                      f"{info.get('outcome_name', '?')}]")
         if term or trunc:
             seed += 1
             _obs, info = env.reset(seed=seed)
@@ -59,7 +61,7 @@ def by_skill(times: list[float], skills: list[str]) -> str:
     """'skill: n x mean ms' for each skill."""
     groups = defaultdict(list)
     for t, s in zip(times, skills):
-        groups[s].append(t)
+        groups[s.split('[')[0]].append(t)
     return ', '.join(f'{s} {len(v)}x {1e3 * np.mean(v):.0f} ms' for s, v in sorted(groups.items()))
 
 
@@ -119,9 +121,12 @@ def main(argv=None) -> int:
           f'{"met" if met else "MISSED"}')
     print(f'graph skills: {by_skill(graph_times, graph_skills)}')
     print(f'in-process skills: {by_skill(local_times, local_skills)}')
-    slowest = sorted(zip(graph_times, range(len(graph_times)), graph_skills), reverse=True)[:5]
-    print('slowest graph steps: ' + ', '.join(f'#{k} {s} {1e3 * t:.0f} ms'
-                                               for t, k, s in slowest))
+    for name, times, labels in (('graph', graph_times, graph_skills),
+                                ('in-process', local_times, local_skills)):
+        slowest = sorted(zip(times, range(len(times)), labels), reverse=True)[:5]
+        sim_s = sum(float(label.split('[')[1].split('s ')[0]) for label in labels)
+        print(f'{name}: {sim_s:.1f} simulated s in all; slowest steps: '
+              + ', '.join(f'#{k} {label} {1e3 * t:.0f} ms' for t, k, label in slowest))
     return 0 if met else 1
 
 
