@@ -127,3 +127,24 @@ def test_a_broken_pipe_that_is_not_stdout_is_still_an_error(monkeypatch):
     monkeypatch.setattr(cli, 'main', broken)
     with pytest.raises(BrokenPipeError):
         cli.console_main()
+
+
+def test_the_second_ctrl_c_stays_a_stop_when_it_lands_in_a_class_body():
+    """CI: the learner's second signal landed in a lazy import (fsspec's FSMap class
+    body), where Python 3.11 wraps it in RuntimeError ("Error calling __set_name__"), and
+    the node exited 1 as if the graph had failed. It is still the stop at once."""
+    import signal as signals
+
+    from ocm_learner.train import _StopFlag
+
+    with pytest.raises(KeyboardInterrupt):
+        with _StopFlag(handle_signals=False) as flag:
+            flag._handler(signals.SIGINT, None)  # the first: a stop request
+            assert flag.requested
+
+            class Interrupting:
+                def __set_name__(self, owner, name):
+                    flag._handler(signals.SIGINT, None)  # the second, mid class body
+
+            class _Lazy:  # noqa: B903 - the class body is the point
+                attribute = Interrupting()

@@ -664,12 +664,11 @@ def main(args=None) -> None:
     code = 0
     working = False
     stop = None
+    raised = []  # a second signal raises once; later ones would hit the clean-up
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = LearnerNode()
         stop = node.stop_requested
-
-        raised = []  # a second signal raises once; later ones would hit the clean-up
 
         def on_signal(signum, _frame):
             if raised:
@@ -696,7 +695,14 @@ def main(args=None) -> None:
 
         # Exit code 2 (the supervisor never restarts it) only for what the start refused:
         # an error of the work itself (e.g. an odd scene) is a failure (1).
-        if not working and (node is None or isinstance(
+        if raised:
+            # The second signal's KeyboardInterrupt in disguise: it landed in code that
+            # wraps what it catches (a lazy import's class body raised "Error calling
+            # __set_name__ ..." on CI). Still the stop at once.
+            node.get_logger().info(f'stopped at once (the interrupt surfaced as '
+                                   f'{type(err).__name__})')
+            code = 0
+        elif not working and (node is None or isinstance(
                 err, (ValueError, FileNotFoundError, ParameterException, ConfigError))):
             print(f'learner_node: {clip_text(err, 2000)}', file=sys.stderr)
             code = 2

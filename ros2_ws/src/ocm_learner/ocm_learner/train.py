@@ -217,9 +217,14 @@ class _StopFlag:
             self.requested = True
         return self.requested
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, _tb):
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
+        if self._raised and exc is not None and not isinstance(exc, KeyboardInterrupt):
+            # The second Ctrl-C's KeyboardInterrupt in disguise: raised inside code that
+            # wraps what it catches (a lazy import's class body wraps it in RuntimeError,
+            # "Error calling __set_name__ ..."). It is still the stop at once.
+            raise KeyboardInterrupt from exc
 
 
 def _space_sizes(vec) -> tuple[int, int]:
