@@ -19,7 +19,7 @@ pytestmark = pytest.mark.ros
 PEERS = 8
 
 _PEER = r"""
-import sys, time
+import os, sys, time
 import rclpy
 from rclpy.node import Node
 rclpy.init()
@@ -34,9 +34,20 @@ while time.monotonic() < deadline:
         break
 print('MISSING', sorted(want - seen), flush=True)
 sys.stdin.read()  # stay in the graph until every peer has looked (DDS threads keep it listed)
-node.destroy_node()
-rclpy.try_shutdown()
+# No participant teardown: eight participants destroyed at once once hung one of them for
+# over 30 s in CI (a Fast DDS teardown hang, not discovery, which is what this test is about).
+os._exit(0)
 """
+
+
+def _verdict(peer: subprocess.Popen) -> str:
+    """The peer's ``MISSING [...]`` line, once it has looked, skipping any log lines."""
+    output = []
+    for line in peer.stdout:
+        if line.startswith('MISSING'):
+            return line.strip()
+        output.append(line)
+    return f'no verdict, the peer exited with {peer.wait()}: {"".join(output)[-500:]}'
 
 
 def test_every_participant_of_an_eight_process_graph_finds_every_other(ros_env):
@@ -47,17 +58,18 @@ def test_every_participant_of_an_eight_process_graph_finds_every_other(ros_env):
                                            '40'], env=ros_env, stdin=subprocess.PIPE,
                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                           text=True))
-        verdicts = [p.stdout.readline() for p in peers]  # each peer's one line, once looked
+        verdicts = [_verdict(p) for p in peers]
         for p in peers:
             p.stdin.close()
         for p in peers:
-            p.wait(timeout=30)
-        outputs = [verdict + p.stdout.read() for verdict, p in zip(verdicts, peers)]
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass  # its verdict is in; the finally kills it
     finally:
         for p in peers:
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    missing = {i: out.strip().splitlines()[-1] for i, out in enumerate(outputs)
-               if 'MISSING []' not in out}
+    missing = {i: verdict for i, verdict in enumerate(verdicts) if verdict != 'MISSING []'}
     assert not missing, f'participants that did not discover all others: {missing}'
