@@ -28,3 +28,28 @@ def test_check_name_and_check_finite_give_reasons():
     assert check_finite(1.0, 'x', 0.0, 2.0) is None
     assert 'finite' in check_finite(float('nan'), 'x', 0.0, 2.0)
     assert 'must lie in' in check_finite(5.0, 'x', 0.0, 2.0)
+
+
+def test_node_and_learner_configs_check_ranges_with_one_rule():
+    """`ocm_core.fields.Bound` is the range rule of the node configs (`doc_field` metadata,
+    `ocm_ros.node_config.check_value`) and of the learner configs (`BOUNDS`): the same
+    edges, an open low end, the range in the reason."""
+    import dataclasses
+
+    from ocm_core.fields import Bound, doc_field, field_bound
+    from ocm_ros.node_config import check_value
+
+    @dataclasses.dataclass
+    class Config:
+        rate: float = doc_field(1.0, 'A rate.', low=0.0, high=10.0, low_open=True)
+        count: int = doc_field(1, 'A count.', low=1)
+        name: str = doc_field('x', 'A name.')
+
+    rate, count, name = dataclasses.fields(Config)
+    assert field_bound(rate) == Bound(0.0, 10.0, low_open=True) and field_bound(name) is None
+    assert check_value(rate, 10.0) is None and check_value(count, 10**9) is None
+    assert check_value(rate, 0.0) == "parameter 'rate' must be 0 < rate <= 10, got 0.0"
+    assert 'rate <= 10' in check_value(rate, 10.5) and '1 <= count' in check_value(count, 0)
+    assert check_value(rate, float('nan')).endswith('must be a finite number, got nan')
+    with pytest.raises(ValueError, match=r"'gamma' must be 0 <= gamma <= 1, got 2"):
+        Bound(0.0, 1.0).check('gamma', 2)

@@ -194,6 +194,16 @@ def test_every_default_lies_in_its_range(algo):
     assert set(BOUNDS) <= fields, set(BOUNDS) - fields  # no bound for a field none has
 
 
+def test_learner_ranges_live_in_the_one_table_by_name():
+    """A learner field's range is `BOUNDS[name]` (one per name, shared by the configs); a
+    ``doc_field(low=, high=)`` on a learner field would be a second, unread range."""
+    from ocm_core.fields import field_bound
+
+    ranged = [(cls.__name__, f.name) for cls in CONFIGS.values()
+              for f in dataclasses.fields(cls) if field_bound(f) is not None]
+    assert not ranged, ranged
+
+
 @pytest.mark.parametrize('key, value', [
     ('num_steps', 0), ('num_steps', 10**6), ('num_envs', 0), ('num_envs', 10**5),
     ('gamma', 1.5), ('gamma', -0.1), ('gae_lambda', 2), ('learning_rate', 0),

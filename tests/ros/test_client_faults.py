@@ -273,6 +273,36 @@ def test_a_client_holds_its_first_request_until_discovery_settles():
     assert 0.3 <= time.monotonic() - start < 0.55
 
 
+def test_a_failed_call_forgets_its_servers_and_only_a_failed_one():
+    """`DiscoverySettle.forgetting`: a call that raises one of ``errors`` forgets every
+    server it names (the next call settles again); another error or a success keeps them
+    settled, and `forget()` without keys forgets every server."""
+    from ocm_ros.client import DiscoverySettle
+
+    settle = DiscoverySettle(settle_s=0.3)
+    assert settle.wait_all([('send', lambda: True, lambda: True),
+                            ('result', lambda: True, lambda: True),
+                            ('other', lambda: True, lambda: True)])
+
+    def settles(key: str) -> bool:
+        start = time.monotonic()
+        assert settle.wait_ready(key, lambda: True, lambda: True)
+        return time.monotonic() - start >= 0.3
+
+    with settle.forgetting('send', 'result', errors=TimeoutError):
+        pass
+    with pytest.raises(KeyError):
+        with settle.forgetting('send', 'result', errors=TimeoutError):
+            raise KeyError('not a lost server')
+    assert not settles('send') and not settles('result')
+    with pytest.raises(TimeoutError):
+        with settle.forgetting('send', 'result', errors=TimeoutError):
+            raise TimeoutError('lost')
+    assert settles('send') and settles('result') and not settles('other')
+    settle.forget()
+    assert settles('other')
+
+
 def test_a_session_settles_once_per_client(launch, ros_session):
     """Through a real server: the session's first call waits out the settle, and the
     session remembers the client's server as settled for the calls after it."""

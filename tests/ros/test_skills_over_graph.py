@@ -277,6 +277,12 @@ def _relayed_graph(launch, ros_session):
     return relay, perceived, skills, server
 
 
+#: The test's subscription and the skill server's get the same perception message
+#: independently: a skill sent the moment the test sees it can reach a server that has not
+#: (a run here once placed on the scene before the stale one, which then never confirmed it).
+SERVER_SEES_IT_S = 1.0
+
+
 def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
         launch, ros_session):
     """The perception node reports missing objects (last pose kept) and stale data; the
@@ -289,6 +295,7 @@ def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
     relay['drop'] = 'yellow_cube'
     assert wait_until(lambda: perceived and 'yellow_cube' in perceived[-1].missing_object_ids,
                       30.0)
+    time.sleep(SERVER_SEES_IT_S)
     refused = skills.run_skill('pick', 'red_cube')
     assert refused.error_code == Outcome.INTERNAL_ERROR, refused.error_msg
     assert 'does not see' in refused.error_msg and 'yellow_cube' in refused.error_msg
@@ -299,6 +306,7 @@ def test_graph_skills_are_refused_while_perception_misses_an_object_or_is_stale(
 
     relay['forward'] = False  # the camera and arm state fall silent for perception
     assert wait_until(lambda: perceived[-1].stale, 30.0)
+    time.sleep(SERVER_SEES_IT_S)
     stale = skills.run_skill('place', 'red_cube')
     assert stale.error_code == Outcome.INTERNAL_ERROR, stale.error_msg
     assert 'stale' in stale.error_msg

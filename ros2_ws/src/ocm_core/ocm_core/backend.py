@@ -36,6 +36,11 @@ ENTRY_POINT_GROUP = 'ocm.skill_backends'
 FeedbackFn = Callable[[str, float], None]
 
 
+class BackendUnavailableError(ConnectionError):
+    """A backend's peers (a sim node, a perception node) are missing, gone or disagree: a
+    state of the deployment, answered with its reason, not a defect to trace."""
+
+
 class CancelFlag:
     """Cooperative cancellation: the owner raises it, the skill checks it between phases.
 

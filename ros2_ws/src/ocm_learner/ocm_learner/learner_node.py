@@ -421,12 +421,12 @@ class LearnerNodeConfig:
 def parse_overrides(text: str) -> dict:
     """The ``overrides`` parameter, ``key=value`` pairs separated by ``;`` (the values of
     ``./ocm train --set``), as a dict with num_envs = 1; ValueError when malformed."""
-    from ocm_learner.algos.config import _coerce, parse_assignments
+    from ocm_learner.algos.config import coerce_value, parse_assignments
 
     out = parse_assignments(filter(None, (part.strip() for part in text.split(';'))),
                             'parameter overrides (key=value pairs separated by ";")')
     try:
-        envs = _coerce('num_envs', int, out['num_envs']) if 'num_envs' in out else 1
+        envs = coerce_value('num_envs', int, out['num_envs']) if 'num_envs' in out else 1
     except ValueError as err:
         raise ValueError(f'parameter overrides: {err}') from None
     if envs != 1:
@@ -515,7 +515,7 @@ class LearnerNode(Node):
         self.get_logger().warning(f'{clip_message(reason)}; waiting for the skill server '
                                   'and the reward node')
         # A restarted peer is new to every client: the first calls settle again.
-        self.session._settle.forget()
+        self.session.forget_servers()
         # A killed peer stays in the graph until its lease ends: do not spin on its name.
         if self.stop_requested.wait(0.5) or not self.wait_for_peers():
             raise PeerWaitStopped('stop requested while waiting for the peers')

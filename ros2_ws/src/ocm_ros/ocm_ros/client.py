@@ -20,6 +20,7 @@ action on top.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import threading
 import time
 from typing import Any, Callable, Mapping
@@ -86,13 +87,24 @@ class DiscoverySettle:
             time.sleep(left)
         return True
 
-    def forget(self, key: Any = None) -> None:
-        """The server of ``key`` (None: of every client) counts as new at the next call."""
+    def forget(self, *keys: Any) -> None:
+        """The servers of ``keys`` (none given: of every client) count as new at the next
+        call."""
         with self._lock:
-            if key is None:
+            if not keys:
                 self._ready_since.clear()
-            else:
+            for key in keys:
                 self._ready_since.pop(key, None)
+
+    @contextlib.contextmanager
+    def forgetting(self, *keys: Any, errors: type[BaseException] | tuple = Exception):
+        """A call on the servers of ``keys``: when it raises one of ``errors`` they are
+        forgotten (a failed server may be back, new, before the next call)."""
+        try:
+            yield
+        except errors:
+            self.forget(*keys)
+            raise
 
 
 def _events_executor(context: Context) -> Any:
@@ -403,12 +415,9 @@ class RosSession:
         if not self.wait_until_ready(client, wait_s):
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), wait_s)
-        try:
+        with self._settle.forgetting(client, errors=RosCallError):
             return wait_future(client.call_async(request), timeout_s, f"service '{name}'",
                                ServerWatch(client.service_is_ready, process_alive))
-        except RosCallError:
-            self._settle.forget(client)  # its server may be back before the next call
-            raise
 
     def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
                   wait_s: float = 5.0,
@@ -440,12 +449,9 @@ class RosSession:
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
-        try:
+        with self._settle.forgetting(client, errors=RosCallError):
             return self._send_goal_with(client, name, goal, timeout_s, wait_s, feedback,
                                         process_alive)
-        except RosCallError:
-            self._settle.forget(client)  # its server may be back before the next goal
-            raise
 
     def _send_goal_with(self, client, name, goal, timeout_s, wait_s, feedback,
                         process_alive) -> tuple[int, Any]:
@@ -469,16 +475,24 @@ class RosSession:
             raise
         return response.status, response.result
 
-    def wait_until_ready(self, client: Any, timeout_s: float) -> bool:
+    def wait_until_ready(self, client: Any, timeout_s: float, *more_clients: Any) -> bool:
         """Wait up to ``timeout_s`` for the server of ``client`` (a service or action
         client on this session's node), then let discovery settle (`DiscoverySettle`: a
         goal or request sent at once may lose its response or first feedback). True once
-        ready; the settle is waited once per appearance of the server."""
-        if hasattr(client, 'server_is_ready'):
-            ready, wait = client.server_is_ready, client.wait_for_server
-        else:
-            ready, wait = client.service_is_ready, client.wait_for_service
-        return self._settle.wait_ready(client, ready, lambda: wait(timeout_sec=timeout_s))
+        ready; the settle is waited once per appearance of the server. ``more_clients``
+        (an action's services, which appear together) settle in the same wait."""
+        def readiness(one: Any) -> tuple[Any, Callable[[], bool], Callable[[], bool]]:
+            if hasattr(one, 'server_is_ready'):
+                ready, wait = one.server_is_ready, one.wait_for_server
+            else:
+                ready, wait = one.service_is_ready, one.wait_for_service
+            return one, ready, lambda: wait(timeout_sec=timeout_s)
+        return self._settle.wait_all([readiness(one) for one in (client, *more_clients)])
+
+    def forget_servers(self) -> None:
+        """Every server counts as new at its next call, so the first calls settle again
+        (after a fault: a restarted peer is new to every client)."""
+        self._settle.forget()
 
     def _guarded_feedback(self, feedback: Callable[[Any], None]) -> Callable[[Any], None]:
         """The action client's feedback callback: ``feedback(msg.feedback)``, and an
@@ -500,20 +514,13 @@ class RosSession:
         impl = action_type.Impl
         send = self._client('service', impl.SendGoalService, f'{name}/_action/send_goal')
         results = self._client('service', impl.GetResultService, f'{name}/_action/get_result')
-        if not self._settle.wait_all([
-                (send, send.service_is_ready, lambda: send.wait_for_service(timeout_sec=wait_s)),
-                (results, results.service_is_ready,
-                 lambda: results.wait_for_service(timeout_sec=wait_s))]):
+        if not self.wait_until_ready(send, wait_s, results):
             from rclpy.action import get_action_names_and_types
             self._raise_unavailable('action server', name, action_type,
                                     get_action_names_and_types(self.node), wait_s)
-        try:
+        with self._settle.forgetting(send, results, errors=RosCallError):
             return self._goal_over_services(impl, send, results, name, goal, timeout_s,
                                             wait_s, process_alive)
-        except RosCallError:
-            self._settle.forget(send)
-            self._settle.forget(results)
-            raise
 
     def _goal_over_services(self, impl, send, results, name, goal, timeout_s, wait_s,
                             process_alive) -> tuple[int, Any]:

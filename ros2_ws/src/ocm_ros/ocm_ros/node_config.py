@@ -12,9 +12,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import traceback
 from typing import Any, TypeVar
 
+from ocm_core.fields import field_bound
 from ocm_core.limits import clip_text
 
 T = TypeVar('T')
@@ -25,11 +25,11 @@ def check_value(field: dataclasses.Field, value: Any) -> str | None:
     meta = field.metadata
     if isinstance(value, float) and not math.isfinite(value):
         return f'parameter {field.name} must be a finite number, got {value}'
-    low, high = meta.get('low'), meta.get('high')
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if (low is not None and value < low) or (high is not None and value > high):
-            bounds = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
-            return f'parameter {field.name} must lie in {bounds}, got {value}'
+    bound = field_bound(field)
+    if bound is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
+        reason = bound.reason(field.name, value)
+        if reason is not None:
+            return f'parameter {reason}'
     choices = meta.get('choices')
     if choices is not None and value not in choices:
         return (f'parameter {field.name} must be one of {list(choices)}, '
@@ -151,10 +151,9 @@ def guarded(error_code: int):
             try:
                 result = callback(self, request, response)
             except Exception as err:  # noqa: BLE001 - turned into an error response
-                text = (f'{callback.__name__} failed: {clip_text(err, 200)}'
-                        f'\n{traceback.format_exc(limit=8)[-4000:]}')
-                # A lone surrogate would make the logger itself raise inside the guard.
-                self.get_logger().error(text.encode('utf-8', 'backslashreplace').decode())
+                from ocm_ros.node_runtime import failure_text  # (it imports this module)
+
+                self.get_logger().error(failure_text(callback.__name__, err))
                 return error_response(
                     response, error_code,
                     f'internal error: {type(err).__name__}: {clip_text(err, 200)}')

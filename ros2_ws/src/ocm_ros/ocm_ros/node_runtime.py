@@ -75,6 +75,38 @@ def loggable(text: str) -> str:
     return text.encode('utf-8', 'backslashreplace').decode('utf-8')
 
 
+def failure_text(what: str, err: BaseException) -> str:
+    """The log line of an unexpected exception: what raised, its type and message, and
+    the last frames of the traceback being handled (call it inside ``except``)."""
+    return loggable(f'{what} raised {type(err).__name__}: {clip_text(err, 200)}\n'
+                    f'{traceback.format_exc(limit=8)[-4000:]}')
+
+
+def log_failure(node, what: str, err: BaseException) -> None:
+    """Log `failure_text` on ``node``, unless its context is already down (the exception
+    then comes from the shutdown, and nobody reads the log line)."""
+    if node.context.ok():
+        node.get_logger().error(failure_text(what, err))
+
+
+def finish_goal(node, goal_handle, result, canceled_code: int, what: str,
+                stopping: threading.Event) -> None:
+    """Give an action goal its final state from its ``result``: canceled when it stopped
+    (``result.error_code == canceled_code``) on a cancel request, succeeded on
+    ``result.success``, aborted otherwise. A server going down may refuse the state (rclpy
+    then aborts the goal itself); that is logged only while ``node`` still runs."""
+    try:
+        if result.error_code == canceled_code and goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif result.success:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+    except Exception as err:  # noqa: BLE001 - the server may be going down
+        if node.context.ok() and not stopping.is_set():
+            log_failure(node, f'{what} (goal state)', err)
+
+
 class GoalCancel(CancelFlag):
     """The cancel flag of one request: set by a cancel of *this* goal or by a shutdown.
 
@@ -230,9 +262,7 @@ def run_node(make_node, name: str, args=None, num_threads: int = 3,
             except ExternalShutdownException:
                 break
             except Exception as err:  # noqa: BLE001 - one failed callback ends no node
-                node.get_logger().error(loggable(
-                    f'a callback raised {type(err).__name__}: {clip_text(err, 200)}\n'
-                    f'{traceback.format_exc(limit=8)[-4000:]}'))
+                node.get_logger().error(failure_text('a callback', err))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, FileNotFoundError, ParameterException) as err:
@@ -297,9 +327,7 @@ def _spin_node(make_node, name: str, args) -> None:
             except Exception as err:  # noqa: BLE001 - one failed callback ends no node
                 if not executor.context.ok():
                     break
-                node.get_logger().error(loggable(
-                    f'a callback raised {type(err).__name__}: {clip_text(err, 200)}\n'
-                    f'{traceback.format_exc(limit=8)[-4000:]}'))
+                node.get_logger().error(failure_text('a callback', err))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as err:  # noqa: BLE001 - sorted below; anything else is re-raised

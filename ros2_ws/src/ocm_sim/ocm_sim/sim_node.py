@@ -51,7 +51,6 @@ from dataclasses import dataclass
 import sys
 import threading
 import time
-import traceback
 import uuid
 
 import numpy as np
@@ -75,7 +74,14 @@ from ocm_ros.node_config import (
     guarded,
     serialisation_error,
 )
-from ocm_ros.node_runtime import GoalCancel, loggable, reset_seed, run_node, STOP_TIMEOUT_S
+from ocm_ros.node_runtime import (
+    finish_goal,
+    GoalCancel,
+    log_failure,
+    reset_seed,
+    run_node,
+    STOP_TIMEOUT_S,
+)
 from ocm_ros.qos import LATCHED_STATE_QOS, SENSOR_DATA_QOS
 from ocm_sim import motion
 from ocm_sim import ur5_description as ur5
@@ -623,12 +629,6 @@ class SimNode(Node):
                 self._in_flight -= 1
                 self._idle.notify_all()
 
-    def _log_failure(self, what: str, err: BaseException) -> None:
-        if self.context.ok():
-            self.get_logger().error(loggable(
-                f'{what} raised {type(err).__name__}: {clip_text(err, 200)}\n'
-                f'{traceback.format_exc(limit=8)[-4000:]}'))
-
     def _scene_msg(self, snapshot: WorldSnapshot):
         """The ground-truth SceneState (base frame) of a snapshot."""
         held = (None if snapshot.held_object_id is None
@@ -655,7 +655,7 @@ class SimNode(Node):
             try:
                 result = self._execute_goal(goal_handle)
             except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
-                self._log_failure('follow_joint_trajectory', err)
+                log_failure(self, 'follow_joint_trajectory', err)
                 result = error_response(Trajectory.Result(), Trajectory.Result.INVALID_GOAL,
                                         f'internal error: {type(err).__name__}: '
                                         f'{clip_text(err, 200)}')
@@ -663,17 +663,8 @@ class SimNode(Node):
             if reason is not None:
                 result = error_response(Trajectory.Result(), Trajectory.Result.INVALID_GOAL,
                                         'internal error: result not sendable')
-            try:
-                if (result.error_code == Trajectory.Result.CANCELED
-                        and goal_handle.is_cancel_requested):
-                    goal_handle.canceled()
-                elif result.success:
-                    goal_handle.succeed()
-                else:
-                    goal_handle.abort()
-            except Exception as err:  # noqa: BLE001 - the server may be going down
-                if self.context.ok() and not self._stopping.is_set():
-                    self._log_failure('follow_joint_trajectory (goal state)', err)
+            finish_goal(self, goal_handle, result, Trajectory.Result.CANCELED,
+                        'follow_joint_trajectory', self._stopping)
             return result
 
     def _execute_goal(self, goal_handle):

@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from ocm_core.backend import (
+    BackendUnavailableError,
     CancelFlag,
     check_request,
     FeedbackFn,
@@ -64,7 +65,7 @@ PERCEPTION_GRACE_S = 2.0
 PERCEPTION_SCENE_TOPIC = 'ocm/perception/scene'
 
 
-class GraphUnavailableError(ConnectionError):
+class GraphUnavailableError(BackendUnavailableError):
     """The sim or perception node is missing, gone, or placed another scene."""
 
 

@@ -277,8 +277,13 @@ class RosArm(ArmInterface):
         try:
             return wait_future(client.call_async(request), self.service_timeout_s, what, watch)
         except RosCallError as err:
-            self._settle.forget(client)  # a restarted sim node is new to this client
-            raise ArmConnectionError(str(err)) from err
+            raise self._lost(client, str(err)) from err
+
+    def _lost(self, client, message: str) -> ArmConnectionError:
+        """The error of a call that lost the sim node on ``client``, which then counts as
+        new at its next call (a restarted sim node must settle again)."""
+        self._settle.forget(client)
+        return ArmConnectionError(message)
 
     # -- world ----------------------------------------------------------------------------
     def reset_world(self, seed: int):
@@ -421,8 +426,7 @@ class RosArm(ArmInterface):
                 client.send_goal_async(goal, feedback_callback=lambda _m: self._heard()),
                 self.service_timeout_s, 'trajectory goal', gone)
         except RosCallError as err:
-            self._settle.forget(client)
-            raise ArmConnectionError(str(err)) from err
+            raise self._lost(client, str(err)) from err
         if not handle.accepted:
             raise ArmCommandError('the sim node rejected the trajectory goal')
         result_future = handle.get_result_async()
@@ -453,8 +457,7 @@ class RosArm(ArmInterface):
                 if not self._closed and not self.stopping_reason():
                     handle.cancel_goal_async()
                 result_future.cancel()
-                self._settle.forget(client)  # a restarted sim node is new to this client
-                raise ArmConnectionError(f'the sim node stopped answering during a '
+                raise self._lost(client, f'the sim node stopped answering during a '
                                          f'trajectory: {why}')
             if self._closed:
                 raise ArmConnectionError('the arm interface was closed during a trajectory')

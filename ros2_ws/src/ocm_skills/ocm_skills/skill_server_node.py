@@ -63,7 +63,6 @@ from dataclasses import dataclass
 import re
 import sys
 import threading
-import traceback
 import uuid
 
 import numpy as np
@@ -74,6 +73,7 @@ from rclpy.node import Node
 
 from ocm_core.backend import (
     backend_factories,
+    BackendUnavailableError,
     CancelFlag,
     make_backend,
     SkillResult,
@@ -102,8 +102,10 @@ from ocm_ros.node_config import (
     serialisation_error,
 )
 from ocm_ros.node_runtime import (
+    finish_goal,
     GoalCancel,
     log_at,
+    log_failure,
     loggable,
     reset_seed,
     run_node,
@@ -376,13 +378,6 @@ class SkillServerNode(Node):
                 raise
             del err
 
-    def _log_failure(self, what: str, err: BaseException) -> None:
-        if not self.context.ok():
-            return
-        self.get_logger().error(loggable(
-            f'{what} raised {type(err).__name__}: {clip_text(err, 200)}\n'
-            f'{traceback.format_exc(limit=8)[-4000:]}'))
-
     def _stopped_result(self, skill: str) -> SkillResult:
         return SkillResult(skill, None, Outcome.CANCELED, 'the skill server is shutting down',
                            0.0)
@@ -406,7 +401,7 @@ class SkillServerNode(Node):
                 result = self.backend.execute(skill, object_id, time_budget=budget,
                                               cancel=cancel, feedback=feedback)
             except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
-                self._log_failure(f'{short(skill)}({short(object_id)})', err)
+                log_failure(self, f'{short(skill)}({short(object_id)})', err)
                 result = SkillResult(skill, None, Outcome.INTERNAL_ERROR,
                                      f'internal error: {type(err).__name__}: '
                                      f'{clip_text(err, 200)}', 0.0)
@@ -455,25 +450,15 @@ class SkillServerNode(Node):
         try:
             result_msg = self._execute_goal(goal_handle)
         except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
-            self._log_failure('execute_skill', err)
+            log_failure(self, 'execute_skill', err)
             result_msg = error_response(ExecuteSkill.Result(), int(Outcome.INTERNAL_ERROR),
                                         f'internal error: {type(err).__name__}: '
                                         f'{clip_text(err, 200)}')
         result_msg, reason = sendable_result(result_msg)
         if reason is not None and self.context.ok():
             self.get_logger().error(f'execute_skill: result not sendable: {reason}')
-        try:
-            if (result_msg.error_code == Outcome.CANCELED
-                    and goal_handle.is_cancel_requested):
-                goal_handle.canceled()
-            elif result_msg.success:
-                goal_handle.succeed()
-            else:
-                goal_handle.abort()
-        except Exception as err:  # noqa: BLE001 - the server may be going down
-            # rclpy aborts a goal left active; while shutting down nobody listens anyway.
-            if self.context.ok() and not self._stopping.is_set():
-                self._log_failure('execute_skill (goal state)', err)
+        finish_goal(self, goal_handle, result_msg, int(Outcome.CANCELED), 'execute_skill',
+                    self._stopping)
         return result_msg
 
     def _execute_goal(self, goal_handle):
@@ -555,12 +540,12 @@ class SkillServerNode(Node):
             if first:
                 self._log_ready()
         except Exception as err:  # noqa: BLE001 - report, keep serving
-            if type(err).__name__ == 'GraphUnavailableError':
+            if isinstance(err, BackendUnavailableError):
                 # A peer that is missing or unconfirmed (ocm_skills.graph_backend): a state
                 # of the graph, answered with its reason, not a defect to trace.
                 self.get_logger().warning(loggable(f'reset_world: {clip_text(err, 300)}'))
             else:
-                self._log_failure('reset_world', err)
+                log_failure(self, 'reset_world', err)
             return error_response(response, ResetWorld.Response.FAILED,
                                   f'reset failed: {type(err).__name__}: {clip_text(err, 200)}')
         finally:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import math
 import typing
 
-from ocm_core.fields import doc_field, field_docs
+from ocm_core.fields import Bound, doc_field, field_docs
 from ocm_core.limits import clip_text, MAX_SEED
 
 # Episode budgets of the paper (section V.C): task b 900, c 5000, d 10000; task a 300
@@ -245,34 +245,6 @@ DEFAULT_ALGO = 'ocppo'
 PAPER_ALGO = 'mappo'
 
 
-def _number(value) -> str:
-    """An integer bound in full (9223372036854675807, not 9.22337e+18), others short."""
-    return str(value) if isinstance(value, int) else f'{value:g}'
-
-
-@dataclass(frozen=True)
-class Bound:
-    """Accepted values of a numeric config field: ``low <= value <= high`` (``low <
-    value`` when ``low_open``); None leaves that side open."""
-
-    low: float | None = None
-    high: float | None = None
-    low_open: bool = False
-
-    def describe(self, name: str) -> str:
-        """``'0 < learning_rate <= 1'``: the range as `check` words it."""
-        low = '' if self.low is None else f'{_number(self.low)} {"<" if self.low_open else "<="} '
-        high = '' if self.high is None else f' <= {_number(self.high)}'
-        return f'{low}{name}{high}'
-
-    def check(self, name: str, value) -> None:
-        too_low = self.low is not None and (value <= self.low if self.low_open
-                                            else value < self.low)
-        too_high = self.high is not None and value > self.high
-        if too_low or too_high:
-            raise ValueError(f'{name!r} must be {self.describe(name)}, got {value!r}')
-
-
 #: The accepted range of each numeric field of every learner config, by its standard name
 #: (one table: the configs share their names). A value outside it is refused when the
 #: config is made, with the range, instead of failing deep inside training (num_steps=0
@@ -323,7 +295,7 @@ def describe(cls) -> dict[str, str]:
     return field_docs(cls)
 
 
-def _coerce(name: str, kind, value):
+def coerce_value(name: str, kind, value):
     """Convert `value` (possibly a CLI string) to the annotated type of field `name`."""
     if isinstance(value, str):
         import yaml  # yaml parses 'true', 'null', '[64, 64]' the way users expect
@@ -345,7 +317,7 @@ def _coerce(name: str, kind, value):
             raise ValueError(f'{name!r} expects 1 to {MAX_HIDDEN_LAYERS} values, got '
                              f'{clip_text(value)}')
         # Each element by the integer rule: 64.9 is refused, not truncated to 64.
-        return tuple(_coerce(f'{name}[{i}]', int, v) for i, v in enumerate(value))
+        return tuple(coerce_value(f'{name}[{i}]', int, v) for i, v in enumerate(value))
     base = args[0] if args else kind
     if base is bool:
         if not isinstance(value, bool):
@@ -407,7 +379,7 @@ def make_config(algo: str, overrides: dict | None = None):
         if key not in fields:
             raise ValueError(f'unknown config key {key!r} for {algo}; valid keys: '
                              + ', '.join(fields))
-        values[key] = _coerce(key, hints[key], value)
+        values[key] = coerce_value(key, hints[key], value)
         bound = BOUNDS.get(key)
         if bound is not None and values[key] is not None:
             for item in (values[key] if isinstance(values[key], tuple) else (values[key],)):
@@ -436,7 +408,7 @@ def config_from_dict(algo: str, data: dict):
 
 __all__ = [
     'A3CConfig', 'BOUNDS', 'Bound', 'CONFIGS', 'DEFAULT_ALGO', 'MAPPOConfig', 'OCPPOConfig',
-    'PAPER_ALGO', 'PAPER_EPISODES', 'PPOConfig', 'check_batch', 'config_from_dict',
-    'config_to_dict', 'default_rollout_steps', 'describe', 'make_config', 'paper_episodes',
-    'parse_assignments',
+    'PAPER_ALGO', 'PAPER_EPISODES', 'PPOConfig', 'check_batch', 'coerce_value',
+    'config_from_dict', 'config_to_dict', 'default_rollout_steps', 'describe', 'make_config',
+    'paper_episodes', 'parse_assignments',
 ]
