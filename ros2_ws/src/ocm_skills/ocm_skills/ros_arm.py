@@ -37,7 +37,6 @@ import numpy as np
 import rclpy
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from ocm_core.backend import CancelFlag
@@ -47,6 +46,7 @@ from ocm_interfaces.msg import ArmState
 from ocm_interfaces.srv import ResetWorld, SetSuction
 from ocm_ros.client import (
     DiscoverySettle,
+    EXECUTORS,
     LockedActionClient,
     RosCallError,
     ServerWatch,
@@ -134,7 +134,13 @@ class RosArm(ArmInterface):
                                                 callback_group=self._group)
         self._reset = self.node.create_client(ResetWorld, 'ocm/sim/reset_world',
                                               callback_group=self._group)
-        self._executor = MultiThreadedExecutor(num_threads=2, context=context)
+        # rclpy's EventsExecutor (C++), not its MultiThreadedExecutor: under the sim node's
+        # feedback and arm-state stream the latter re-yields every task its pool has not
+        # started yet, on each spin, and resubmits it; its task list grew to thousands and
+        # the skill server spent 64 % of a core spinning (bench/bench_graph_physics.py,
+        # docs/benchmarks.md). The callbacks here only record and notify; none raises
+        # (the EventsExecutor of rclpy 7.1 dies on a task that raises, ros2/rclpy#1641).
+        self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self.node)
         self._interrupted = threading.Event()
         self._closed = False
