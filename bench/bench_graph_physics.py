@@ -9,7 +9,9 @@ the lockstep scene, ComputeReward) against the same number of steps of an in-pro
 same action RNG over the same episode seeds; resets are not timed.
 
 The bar: graph step <= 1.1x the in-process step (mean wall time). It prints both, the
-ratio, the share of each skill and the load average, and exits 1 when the bar is missed.
+ratio, the share of each skill, the CPU seconds each node process used during the timed
+graph steps (a node that spins idle shows there: the skill server's arm interface once
+used 8.8 CPU s of a 13.7 s run) and the load average, and exits 1 when the bar is missed.
 
     source scripts/env.sh && python bench/bench_graph_physics.py [--steps 60] [--task b]
 """
@@ -57,6 +59,13 @@ def timed_steps(env, steps: int, first_seed: int = 2000) -> tuple[list[float], l
     return times, skills
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (/proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat') as stat:
+        fields = stat.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def by_skill(times: list[float], skills: list[str]) -> str:
     """'skill: n x mean ms' for each skill."""
     groups = defaultdict(list)
@@ -95,7 +104,13 @@ def main(argv=None) -> int:
             graph_env = RosManipulationEnv(args.task, RosBackend(args.task, skills), skills)
             graph_env.reset(seed=1)  # warm-up: the first reset loads the world
             timed_steps(graph_env, args.warmup, first_seed=1000)
+            pids = {name: proc.pid for name, proc in graph.processes.items()}
+            pids['bench client'] = os.getpid()
+            cpu_before = {name: cpu_seconds(pid) for name, pid in pids.items()}
+            wall_before = time.perf_counter()
             graph_times, graph_skills = timed_steps(graph_env, args.steps)
+            graph_wall = time.perf_counter() - wall_before
+            cpu_used = {name: cpu_seconds(pid) - cpu_before[name] for name, pid in pids.items()}
             graph.check()  # no node died meanwhile
     local_env = ManipulationEnv(args.task, backend='physics')
     local_env.reset(seed=1)
@@ -120,6 +135,8 @@ def main(argv=None) -> int:
     print(f'graph / in-process: {ratio:.2f}x, bar <= {RATIO_BAR:g}x: '
           f'{"met" if met else "MISSED"}')
     print(f'graph skills: {by_skill(graph_times, graph_skills)}')
+    print(f'CPU s during the {graph_wall:.1f} s of timed graph steps: '
+          + ', '.join(f'{name} {used:.2f}' for name, used in cpu_used.items()))
     print(f'in-process skills: {by_skill(local_times, local_skills)}')
     for name, times, labels in (('graph', graph_times, graph_skills),
                                 ('in-process', local_times, local_skills)):
