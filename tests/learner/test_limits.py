@@ -48,7 +48,7 @@ def test_node_and_learner_configs_check_ranges_with_one_rule():
     rate, count, name = dataclasses.fields(Config)
     assert field_bound(rate) == Bound(0.0, 10.0, low_open=True) and field_bound(name) is None
     assert check_value(rate, 10.0) is None and check_value(count, 10**9) is None
-    assert check_value(rate, 0.0) == "parameter 'rate' must be 0 < rate <= 10, got 0.0"
+    assert check_value(rate, 0.0) == 'parameter rate must be 0 < rate <= 10, got 0.0'
     assert 'rate <= 10' in check_value(rate, 10.5) and '1 <= count' in check_value(count, 0)
     assert check_value(rate, float('nan')).endswith('must be a finite number, got nan')
     with pytest.raises(ValueError, match=r"'gamma' must be 0 <= gamma <= 1, got 2"):

@@ -319,3 +319,34 @@ def test_a_session_settles_once_per_client(launch, ros_session):
     assert len(settled) == 1
     assert skills.run_skill('move', 'yellow_cube').success
     assert ros_session._settle._ready_since == settled  # no new appearance, no new wait
+
+
+# -- rclpy's own bookkeeping may not raise in an executor task -----------------------------
+def test_a_response_to_a_cancelled_request_is_dropped_not_raised(ros_domain):
+    """rclpy 7.1's ActionClient raises KeyError for a goal response whose sequence number
+    it knows but whose pending future a cancel removed meanwhile; in an executor task that
+    is SIGSEGV under the EventsExecutor (ros2/rclpy#1641), which the arm interface and
+    `RosSession` spin. `LockedActionClient` drops such a response with a warning."""
+    import rclpy
+    from rclpy.action import ActionClient
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    from ocm_interfaces.action import FollowJointTrajectory
+    from ocm_ros.client import LockedActionClient
+
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    try:
+        node = Node('orphan_response_test', context=context, start_parameter_services=False)
+        response = FollowJointTrajectory.Impl.SendGoalService.Response(accepted=True)
+        for client_type, raises in ((ActionClient, KeyError), (LockedActionClient, None)):
+            client = client_type(node, FollowJointTrajectory, f'ocm/test/{client_type.__name__}')
+            client._goal_sequence_number_to_goal_id[7] = client._generate_random_uuid()
+            handling = client.execute({'goal': (7, response)})
+            with pytest.raises(raises or StopIteration):
+                handling.send(None)  # the coroutine runs to its end in one step
+            client.destroy()
+        node.destroy_node()
+    finally:
+        context.try_shutdown()

@@ -37,13 +37,15 @@ class Bound:
         high = '' if self.high is None else f' <= {_number(self.high)}'
         return f'{low}{name}{high}'
 
-    def reason(self, name: str, value: float) -> str | None:
-        """None when ``value`` lies in the range, else why not (with the range)."""
+    def reason(self, name: str, value: float, subject: str | None = None) -> str | None:
+        """None when ``value`` lies in the range, else why not, with the range: "<subject>
+        must be 0 < name <= 1, got 2" (``subject``: ``'name'`` quoted by default)."""
         too_low = self.low is not None and (value <= self.low if self.low_open
                                             else value < self.low)
         too_high = self.high is not None and value > self.high
         if too_low or too_high:
-            return f'{name!r} must be {self.describe(name)}, got {value!r}'
+            subject = repr(name) if subject is None else subject
+            return f'{subject} must be {self.describe(name)}, got {value!r}'
         return None
 
     def check(self, name: str, value: float) -> None:

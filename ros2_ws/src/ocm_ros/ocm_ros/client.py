@@ -296,7 +296,34 @@ class LockedActionClient(ActionClient):
     async def execute(self, taken_data: Any) -> None:
         with self._request_lock:  # a request being sent is recorded once this returns
             pass
-        await super().execute(taken_data)
+        try:
+            await super().execute(taken_data)
+        except Exception as err:  # noqa: BLE001 - see `_never_raise`
+            self._logger.warning(f'action client: a response was not handled: '
+                                 f'{type(err).__name__}: {clip_text(err, 200)}')
+
+    # rclpy's bookkeeping of a request whose future a caller cancelled (a timeout, a server
+    # that died, an interrupt) checks a key and then reads or deletes it from another
+    # thread than the one that removes it: a KeyError in that window would be raised in an
+    # executor task, and rclpy 7.1's EventsExecutor dies with SIGSEGV on a task that raises
+    # (ros2/rclpy#1641). The request is gone either way; these never raise.
+    def _remove_pending_goal_request(self, future: Future) -> None:
+        _never_raise(super()._remove_pending_goal_request, future)
+
+    def _remove_pending_cancel_request(self, future: Future) -> None:
+        _never_raise(super()._remove_pending_cancel_request, future)
+
+    def _remove_pending_result_request(self, future: Future) -> None:
+        _never_raise(super()._remove_pending_result_request, future)
+
+
+def _never_raise(method: Callable[[Future], None], future: Future) -> None:
+    """``method(future)``; the KeyError (or ValueError of a future list) of a request
+    that another thread removed first is ignored."""
+    try:
+        method(future)
+    except (LookupError, ValueError):
+        pass
 
 
 def _type_name(interface: Any) -> str:

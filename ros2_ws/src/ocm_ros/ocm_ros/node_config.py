@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 
 from ocm_core.fields import field_bound
 from ocm_core.limits import clip_text
+from ocm_ros.node_runtime import failure_text
 
 T = TypeVar('T')
 
@@ -27,9 +28,9 @@ def check_value(field: dataclasses.Field, value: Any) -> str | None:
         return f'parameter {field.name} must be a finite number, got {value}'
     bound = field_bound(field)
     if bound is not None and isinstance(value, (int, float)) and not isinstance(value, bool):
-        reason = bound.reason(field.name, value)
+        reason = bound.reason(field.name, value, subject=f'parameter {field.name}')
         if reason is not None:
-            return f'parameter {reason}'
+            return reason
     choices = meta.get('choices')
     if choices is not None and value not in choices:
         return (f'parameter {field.name} must be one of {list(choices)}, '
@@ -151,8 +152,6 @@ def guarded(error_code: int):
             try:
                 result = callback(self, request, response)
             except Exception as err:  # noqa: BLE001 - turned into an error response
-                from ocm_ros.node_runtime import failure_text  # (it imports this module)
-
                 self.get_logger().error(failure_text(callback.__name__, err))
                 return error_response(
                     response, error_code,

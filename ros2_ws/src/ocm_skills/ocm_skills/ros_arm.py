@@ -54,7 +54,6 @@ from ocm_ros.client import (
     wait_future,
 )
 from ocm_ros.msg_conversions import pose_to_arrays
-from ocm_ros.node_runtime import wait_for_dispatched_callbacks
 from ocm_ros.qos import SENSOR_DATA_QOS
 from ocm_sim import ur5_description as ur5
 from ocm_skills.arm_interface import ArmInterface, ExecutionResult, ExecutionStatus
@@ -138,8 +137,9 @@ class RosArm(ArmInterface):
         # feedback and arm-state stream the latter re-yields every task its pool has not
         # started yet, on each spin, and resubmits it; its task list grew to thousands and
         # the skill server spent 64 % of a core spinning (bench/bench_graph_physics.py,
-        # docs/benchmarks.md). The callbacks here only record and notify; none raises
-        # (the EventsExecutor of rclpy 7.1 dies on a task that raises, ros2/rclpy#1641).
+        # docs/benchmarks.md). The EventsExecutor of rclpy 7.1 dies on a task that raises
+        # (ros2/rclpy#1641): the callbacks here only record and notify, and
+        # `LockedActionClient` keeps rclpy's own response handling from raising.
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self.node)
         self._interrupted = threading.Event()
@@ -480,10 +480,12 @@ class RosArm(ArmInterface):
         self._closed = True
         with self._cond:
             self._cond.notify_all()
-        self._spinner.stop_spinning()
-        # Callbacks handed to the executor's threads may still run: destroying the node
-        # under them fails them on a destroyed handle ("exception was never retrieved").
-        wait_for_dispatched_callbacks(self._executor, 2.0)
+        if not self._spinner.stop_spinning():
+            # The spin thread is still inside a callback: the executor and the node stay
+            # (destroying them under a running callback is a use after free in C++).
+            self.node.get_logger().warning('arm interface: closed without destroying its '
+                                           'node; a callback was still running')
+            return
         self._executor.shutdown(timeout_sec=1.0)
         try:
             self._trajectory.destroy()
