@@ -135,8 +135,8 @@ class RosArm(ArmInterface):
                                               callback_group=self._group)
         # rclpy's EventsExecutor (C++), not its MultiThreadedExecutor: under the sim node's
         # feedback and arm-state stream the latter re-yields every task its pool has not
-        # started yet, on each spin, and resubmits it; its task list grew to thousands and
-        # the skill server spent 64 % of a core spinning (bench/bench_graph_physics.py,
+        # started yet, on each spin, and resubmits it; its task list grew and the skill
+        # server spent 8.1 CPU s of a 15 s bench run spinning (bench/bench_graph_physics.py,
         # docs/benchmarks.md). The EventsExecutor of rclpy 7.1 dies on a task that raises
         # (ros2/rclpy#1641): the callbacks here only record and notify, and
         # `LockedActionClient` keeps rclpy's own response handling from raising.
