@@ -137,6 +137,11 @@ def main(argv=None) -> int:
     parser.add_argument('--calls', type=int, default=1000)
     parser.add_argument('--reward-calls', type=int, default=10000)
     parser.add_argument('--executor', choices=('single', 'multi', 'events'), default='events')
+    parser.add_argument('--abstract-world', choices=('skill_server', 'sim_node'),
+                        default='skill_server',
+                        help="who owns the abstract world: the skill server's abstract "
+                        'backend, or sim_node backend:=abstract behind perception_node '
+                        '(skill server backend graph_abstract)')
     parser.add_argument('--server-param', action='append', default=[],
                         help='extra skill-server parameter, e.g. result_timeout_s:=1.0')
     args = parser.parse_args(argv)
@@ -161,8 +166,13 @@ def main(argv=None) -> int:
             return NodeProcess(node_command(package, executable, params=params), env,
                                Path(tmp) / f'{executable}.log')
 
-        server = start('ocm_skills', 'skill_server', 'backend:=abstract', f'task:={TASK}',
-                       *args.server_param)
+        devices = []
+        if args.abstract_world == 'sim_node':
+            devices = [start('ocm_sim', 'sim_node', 'backend:=abstract', f'task:={TASK}'),
+                       start('ocm_perception', 'perception_node', f'task:={TASK}')]
+        server = start('ocm_skills', 'skill_server',
+                       'backend:=' + ('graph_abstract' if devices else 'abstract'),
+                       f'task:={TASK}', *args.server_param)
         reward = start('ocm_learner', 'reward_node', f'task:={TASK}')
         sessions = []
 
@@ -179,7 +189,12 @@ def main(argv=None) -> int:
                     raise SystemExit(f'{name} did not come up:\n{server.output()}\n'
                                      f'{reward.output()}')
             skills = SkillClient(session, timeout_s=30.0)
-            scene = skills.reset_world(seed=1).scene
+            deadline = time.monotonic() + 60.0
+            while not (reply := skills.reset_world(seed=1)).success:
+                if time.monotonic() > deadline:  # the graph backend waits for its peers
+                    raise SystemExit(f'no reset: {reply.error_msg}\n{server.output()}')
+                time.sleep(0.5)
+            scene = reply.scene
             skills.set_task(task=TASK, initial_scene=scene)
             objects = ('red_cube', 'yellow_cube')
 
@@ -223,9 +238,12 @@ def main(argv=None) -> int:
                 session.close()
             server.stop()
             reward.stop()
+            for device in devices:
+                device.stop()
     load_after = os.getloadavg()
 
-    print(f'bench_graph: abstract backend, task {TASK}, {args.calls} calls each, client '
+    print(f'bench_graph: abstract backend (world: {args.abstract_world}), task {TASK}, '
+          f'{args.calls} calls each, client '
           f'executor {args.executor}, skill server params {args.server_param or "default"}; '
           f'load average before {load_before[0]:.2f} '
           f'{load_before[1]:.2f} {load_before[2]:.2f}, after {load_after[0]:.2f} '

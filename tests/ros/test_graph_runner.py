@@ -315,6 +315,17 @@ def test_graph_table_names_every_node_of_each_mode_and_backend():
     abstract = {s.name: s for s in graph_nodes(graph_config_from_strings(
         {'backend': 'abstract', 'skill_backend': 'graph'}))}
     assert abstract['skill_server'].params['backend'] == 'abstract'
+    assert names(mode='train', backend='abstract', abstract_world='sim_node') == [
+        'sim_node', 'perception_node', 'skill_server', 'reward_node', 'learner_node']
+    on_sim = {s.name: s for s in graph_nodes(graph_config_from_strings(
+        {'backend': 'abstract', 'abstract_world': 'sim_node'}))}
+    assert on_sim['sim_node'].params['backend'] == 'abstract'
+    assert '/ocm/sim/run_skill' in on_sim['sim_node'].services
+    assert on_sim['sim_node'].actions == ()
+    assert on_sim['skill_server'].params['backend'] == 'graph_abstract'
+    assert on_sim['skill_server'].after == ('sim_node', 'perception_node')
+    with pytest.raises(ValueError, match='abstract_world must be one of'):
+        graph_config_from_strings({'abstract_world': 'reward_node'})
     with pytest.raises(ValueError, match='deploy mode needs a checkpoint'):
         graph_config_from_strings({'mode': 'deploy'})
     with pytest.raises(ValueError, match='seed must be an integer'):

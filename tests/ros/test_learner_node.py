@@ -5,6 +5,8 @@ runs as a third one and writes its run folder. The same `run_training` in this p
 with the same seed, budget and episode seeding (`episode_seeded_vec_env` over the abstract
 backend), must write the same metrics.csv and updates.csv (wall-clock columns aside) and
 the same final weights. num_envs is 1 on both sides: one skill server has one world.
+The abstract world is owned either by the skill server (the default graph) or by
+``sim_node backend:=abstract`` behind a perception node (``--abstract-world sim_node``).
 """
 from __future__ import annotations
 
@@ -32,10 +34,15 @@ OVERRIDES_DICT = {'num_steps': 16, 'num_minibatches': 2, 'update_epochs': 2,
 CLOCK_COLUMNS = ('wall_time', 'steps_per_second')
 
 
-def _start_graph(launch, ros_session, task=TASK):
+def _start_graph(launch, ros_session, task=TASK, world='skill_server'):
     from ocm_interfaces.srv import ComputeReward, ResetWorld
 
-    launch('ocm_skills', 'skill_server', '--ros-args', '-p', 'backend:=abstract',
+    if world == 'sim_node':
+        launch('ocm_sim', 'sim_node', '--ros-args', '-p', 'backend:=abstract',
+               '-p', f'task:={task}')
+        launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={task}')
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p',
+           f'backend:={"graph_abstract" if world == "sim_node" else "abstract"}',
            '-p', f'task:={task}')
     launch('ocm_learner', 'reward_node', '--ros-args', '-p', f'task:={task}')
     wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
@@ -106,9 +113,10 @@ def _assert_same_run(graph_dir: Path, local_dir: Path) -> None:
     assert any((graph_dir / 'tb').iterdir())
 
 
+@pytest.mark.parametrize('world', ['skill_server', 'sim_node'])
 def test_training_over_the_graph_gives_the_in_process_transitions(launch, ros_session,
-                                                                   tmp_path):
-    _start_graph(launch, ros_session)
+                                                                   tmp_path, world):
+    _start_graph(launch, ros_session, world=world)
     graph_dir = tmp_path / 'graph'
     proc = _learner(launch, f'task:={TASK}', f'seed:={SEED}', f'episodes:={EPISODES}',
                     f'run_dir:={graph_dir}', f'overrides:={OVERRIDES}')

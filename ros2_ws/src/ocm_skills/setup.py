@@ -25,6 +25,7 @@ setup(
         'ocm.skill_backends': [
             'physics = ocm_skills.backends:PhysicsBackend',
             'graph = ocm_skills.graph_backend:GraphBackend',
+            'graph_abstract = ocm_skills.graph_backend:AbstractGraphBackend',
         ],
     },
 )

@@ -17,8 +17,13 @@ both build from), in start order:
 - ``learner_node`` (ocm_learner): trains (``mode train``) or deploys a checkpoint
   (``mode deploy``); absent in ``mode idle``.
 
-On the abstract backend there is no sim_node and no perception_node: the skill server's
-abstract backend owns the abstract world (the paper's virtual environment).
+On the abstract backend (the paper's virtual environment) ``GraphConfig.abstract_world``
+says who owns the abstract world: ``skill_server`` (default; no sim_node and no
+perception_node, the skill server's abstract backend owns it: the fewest round trips,
+and transitions identical to in-process training) or ``sim_node`` (``sim_node
+backend:=abstract`` owns it and publishes its detections and arm state, perception builds
+the scene, and the skill server's ``graph_abstract`` backend asks the sim node for each
+transition: the physics graph's shape at the abstract model's speed).
 
 The runner waits until every node is ready (its services and action servers offered, the
 first scene received), prints progress (a progress bar of the learner's episode reports
@@ -58,6 +63,8 @@ LEARNER_STOP_GRACE_S = {'abstract': 20.0, 'physics': 120.0}
 #: Seconds the runner waits, after a deploying learner exited, for its summary report.
 FINAL_REPORTS_WAIT_S = 3.0
 GRAPH_BACKENDS = ('physics', 'abstract')
+#: Owners of the abstract world on the abstract graph (`GraphConfig.abstract_world`).
+ABSTRACT_WORLDS = ('skill_server', 'sim_node')
 
 
 def default_skill_backend() -> str:
@@ -94,6 +101,9 @@ class GraphConfig:
     """Learner config overrides, ``key=value`` separated by ';'."""
     skill_backend: str = field(default_factory=default_skill_backend)
     """Skill-server backend on the physics graph (see `default_skill_backend`)."""
+    abstract_world: str = 'skill_server'
+    """Abstract graph: who owns the abstract world, 'skill_server' or 'sim_node' (module
+    docstring)."""
     log_dir: str = ''
     """Folder for the nodes' logs; empty: a new ``runs/graph/<timestamp>`` folder."""
     startup_timeout_s: float = 120.0
@@ -107,6 +117,9 @@ class GraphConfig:
         if self.backend not in GRAPH_BACKENDS:
             raise ValueError(f'backend must be one of {", ".join(GRAPH_BACKENDS)}, got '
                              f'{self.backend!r}')
+        if self.abstract_world not in ABSTRACT_WORLDS:
+            raise ValueError(f'abstract_world must be one of {", ".join(ABSTRACT_WORLDS)}, '
+                             f'got {self.abstract_world!r}')
         if self.mode == 'deploy' and not self.checkpoint:
             raise ValueError('deploy mode needs a checkpoint (file or run folder)')
 
@@ -120,6 +133,8 @@ GRAPH_ARGUMENTS = {
     'backend': ('physics', 'physics (sim_node, perception_node) or abstract'),
     'skill_backend': ('', 'skill-server backend of the physics graph (empty: graph if '
                       'installed, else physics)'),
+    'abstract_world': ('skill_server', 'abstract graph: owner of the abstract world, '
+                       'skill_server or sim_node'),
     'seed': ('0', 'seed of the first placement and of the learner'),
     'reward': ('ocm', 'ocm or linear'),
     'algo': ('mappo', 'mappo or ppo (train)'),
@@ -138,7 +153,8 @@ def graph_config_from_strings(values: dict[str, str], **extra) -> 'GraphConfig':
     text = {name: str(values.get(name, default)) for name, (default, _doc)
             in GRAPH_ARGUMENTS.items()}
     kwargs = {name: text[name] for name in ('task', 'mode', 'backend', 'reward', 'algo',
-                                            'run_dir', 'checkpoint', 'overrides')}
+                                            'run_dir', 'checkpoint', 'overrides',
+                                            'abstract_world')}
     for name in ('seed', 'episodes'):
         try:
             kwargs[name] = int(text[name])
@@ -188,11 +204,18 @@ def graph_nodes(config: GraphConfig) -> list[NodeSpec]:
     """
     nodes = []
     physics = config.backend == 'physics'
+    sim_world = physics or config.abstract_world == 'sim_node'
     if physics:
         nodes.append(NodeSpec(
             'sim_node', 'ocm_sim', 'sim_node', {'task': config.task, 'seed': config.seed},
             services=('/ocm/sim/reset_world', '/ocm/arm/set_suction'),
             actions=('/ocm/arm/follow_joint_trajectory',)))
+    elif sim_world:
+        nodes.append(NodeSpec(
+            'sim_node', 'ocm_sim', 'sim_node',
+            {'task': config.task, 'seed': config.seed, 'backend': 'abstract'},
+            services=('/ocm/sim/reset_world', '/ocm/sim/run_skill')))
+    if sim_world:
         nodes.append(NodeSpec(
             'perception_node', 'ocm_perception', 'perception_node',
             {'task': config.task, 'seed': config.seed},
@@ -201,9 +224,10 @@ def graph_nodes(config: GraphConfig) -> list[NodeSpec]:
     nodes.append(NodeSpec(
         'skill_server', 'ocm_skills', 'skill_server',
         {'task': config.task, 'seed': config.seed,
-         'backend': config.skill_backend if physics else 'abstract'},
+         'backend': (config.skill_backend if physics
+                     else 'graph_abstract' if sim_world else 'abstract')},
         services=('/ocm/run_skill', '/ocm/reset_world'), actions=('/ocm/execute_skill',),
-        scene_topic='/ocm/scene', after=('sim_node', 'perception_node') if physics else ()))
+        scene_topic='/ocm/scene', after=('sim_node', 'perception_node') if sim_world else ()))
     nodes.append(NodeSpec(
         'reward_node', 'ocm_learner', 'reward_node',
         {'task': config.task, 'reward': config.reward},
@@ -655,6 +679,10 @@ def _graph_main(argv: list[str]) -> int:
     parser.add_argument('--skill-backend', default=None,
                         help='skill-server backend of the physics graph (default: graph if '
                         'installed, else physics)')
+    parser.add_argument('--abstract-world', default='skill_server', choices=ABSTRACT_WORLDS,
+                        help='abstract backend: who owns the abstract world (skill_server: '
+                        'no sim and perception nodes; sim_node: sim_node backend:=abstract '
+                        'and perception_node as on the physics graph)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
     parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo'))
@@ -676,6 +704,7 @@ def _graph_main(argv: list[str]) -> int:
                          'value cannot hold one')
     config = GraphConfig(
         task=args.task, mode=args.mode, backend=args.backend, seed=args.seed,
+        abstract_world=args.abstract_world,
         reward=args.reward, algo=args.algo, episodes=args.episodes, run_dir=args.run_dir,
         checkpoint=args.checkpoint, overrides=';'.join(args.set),
         log_dir=args.log_dir, max_restarts=args.max_restarts,

@@ -22,6 +22,16 @@ offer (names relative to the node's namespace):
   the joint trajectory controller, position control at every physics step, with feedback,
   per-goal cancel and guarded moves (``stop_on_contact``).
 
+With ``backend:=abstract`` the world is the abstract model's (`ocm_sim.abstract_world`,
+the paper's virtual environment, for fast training over the graph): the same detections,
+arm state (no joints: the model has none), /clock, markers and reset, but the arm is
+skill-level. Instead of the trajectory action and the suction service it serves
+``ocm/sim/run_skill`` (ocm_interfaces/srv/RunSkill): one transition of the model, the
+same checks and outcome codes as in-process, the scene after it in the reply. Each such
+request that reaches the world counts as one command (``commands_done``), whatever its
+outcome. The model has no time: its sim time stands still. No camera images (nothing to
+render).
+
 Every message stamped by this node carries the sim time, which only runs while a command
 runs: the world is at rest between commands, so nothing is simulated that nobody waits
 for (training stays fast), and ``real_time_factor`` paces the physics while it runs. The
@@ -62,11 +72,12 @@ from rclpy.node import Node
 
 from ocm_core import frames
 from ocm_core.fields import doc_field
-from ocm_core.limits import clip_text, EPISODE_MODULUS, MAX_SEED
+from ocm_core.limits import clip_message, clip_text, EPISODE_MODULUS, MAX_SEED
+from ocm_core.markov import Outcome
 from ocm_core.task import load_task
 from ocm_interfaces.action import FollowJointTrajectory
 from ocm_interfaces.msg import ArmState, ObjectDetections
-from ocm_interfaces.srv import ResetWorld, SetSuction
+from ocm_interfaces.srv import ResetWorld, RunSkill, SetSuction
 from ocm_ros.msg_conversions import arrays_to_pose, scene_to_msg
 from ocm_ros.node_config import (
     declare_config,
@@ -85,6 +96,7 @@ from ocm_ros.node_runtime import (
 from ocm_ros.qos import LATCHED_STATE_QOS, SENSOR_DATA_QOS
 from ocm_sim import motion
 from ocm_sim import ur5_description as ur5
+from ocm_sim.abstract_world import AbstractWorld
 from ocm_sim.world import World
 
 Trajectory = FollowJointTrajectory
@@ -125,6 +137,8 @@ READ_TIMEOUT_S = 0.5
 
 #: visualization_msgs Marker types of the object shapes (a holed cube shows as its box).
 MARKER_SHAPES = {'cube': 1, 'cylinder': 3, 'holed_cube': 1}
+#: Worlds of the ``backend`` parameter.
+SIM_BACKENDS = ('physics', 'abstract')
 
 
 @dataclass
@@ -133,6 +147,10 @@ class SimNodeConfig:
 
     task: str = doc_field('b', 'Task whose objects populate the world (a..d or a file).',
                           read_only=True)
+    backend: str = doc_field(
+        'physics', "World: 'physics' (the PyBullet UR5, trajectory and suction interfaces) "
+        "or 'abstract' (the abstract model's transitions, served as ocm/sim/run_skill).",
+        choices=SIM_BACKENDS, read_only=True)
     seed: int = doc_field(0, 'Seed of the initial object placement.', low=0, high=MAX_SEED,
                           read_only=True)
     detection_rate_hz: float = doc_field(
@@ -349,7 +367,12 @@ class SimNode(Node):
         super().__init__('sim_node', **node_kwargs)
         self.config = declare_config(self, SimNodeConfig)
         self.task = load_task(self.config.task)
-        self.world = World(self.task)
+        self.physics = self.config.backend == 'physics'
+        if self.config.publish_images and not self.physics:
+            raise ValueError('parameter publish_images needs backend physics: the abstract '
+                             'world has nothing to render')
+        self.world = World(self.task) if self.physics else AbstractWorld(self.task)
+        self._reset_settle_s = RESET_SETTLE_S if self.physics else 0.0
         self.world_id = uuid.uuid4().hex  # new at every start: names this world
         self.object_ids = self.world.object_ids
         self._specs = {o.id: o for o in self.task.all_objects}
@@ -386,17 +409,22 @@ class SimNode(Node):
             from rosgraph_msgs.msg import Clock as ClockMsg
 
             self.clock_pub = self.create_publisher(ClockMsg, '/clock', SENSOR_DATA_QOS)
-        self.action_server = ActionServer(
-            self, FollowJointTrajectory, 'ocm/arm/follow_joint_trajectory',
-            execute_callback=self._execute, goal_callback=self._on_goal,
-            cancel_callback=self._on_cancel, callback_group=group,
-            result_timeout=float(self.config.result_timeout_s))
+        self.action_server = None
+        if self.physics:
+            self.action_server = ActionServer(
+                self, FollowJointTrajectory, 'ocm/arm/follow_joint_trajectory',
+                execute_callback=self._execute, goal_callback=self._on_goal,
+                cancel_callback=self._on_cancel, callback_group=group,
+                result_timeout=float(self.config.result_timeout_s))
+            self.create_service(SetSuction, 'ocm/arm/set_suction', self._on_set_suction,
+                                callback_group=group)
+        else:
+            self.create_service(RunSkill, 'ocm/sim/run_skill', self._on_run_skill,
+                                callback_group=group)
         self.create_service(ResetWorld, 'ocm/sim/reset_world', self._on_reset_world,
                             callback_group=group)
-        self.create_service(SetSuction, 'ocm/arm/set_suction', self._on_set_suction,
-                            callback_group=group)
         with self._arm_lock, self._world_lock:
-            self.world.reset(seed=self._seed, settle_time=RESET_SETTLE_S)
+            self.world.reset(seed=self._seed, settle_time=self._reset_settle_s)
             self._latest = self._read_world()
         self._publish_markers(self._latest)
         # Wall-clock timers on the steady clock: the sim time stands still between
@@ -408,7 +436,8 @@ class SimNode(Node):
             self._image_pubs = self._create_image_publishers()
             self.create_timer(1.0 / self.config.image_rate_hz, self._on_image_tick,
                               callback_group=MutuallyExclusiveCallbackGroup(), clock=steady)
-        self.get_logger().info(f'sim node ready: task {self.task.name}, seed {self._seed}, '
+        self.get_logger().info(f'sim node ready: task {self.task.name}, '
+                               f'{self.config.backend} world, seed {self._seed}, '
                                f'world {self.world_id}')
 
     # -- world --------------------------------------------------------------------------
@@ -430,7 +459,7 @@ class SimNode(Node):
             positions=np.array([poses[i][0] for i in self.object_ids]).reshape(-1, 3),
             quaternions=np.array([poses[i][1] for i in self.object_ids]).reshape(-1, 4),
             joints=w.joint_positions(), ee_position=ee_position, ee_quaternion=ee_quaternion,
-            suction_on=bool(w.gripper.vacuum), held_object_id=w.held_object_id,
+            suction_on=w.suction_on, held_object_id=w.held_object_id,
             read_no=self._reads)
 
     def _step(self) -> None:
@@ -559,8 +588,9 @@ class SimNode(Node):
         arm.world_id = self.world_id
         arm.episode = snapshot.episode
         arm.commands_done = snapshot.commands_done
-        arm.joint_names = list(ur5.ARM_JOINT_NAMES)
-        arm.joint_positions = [float(v) for v in snapshot.joints]
+        if len(snapshot.joints):  # the abstract world has no joints
+            arm.joint_names = list(ur5.ARM_JOINT_NAMES)
+            arm.joint_positions = [float(v) for v in snapshot.joints]
         arm.ee_pose = arrays_to_pose(snapshot.ee_position, snapshot.ee_quaternion)
         arm.suction_on = snapshot.suction_on
         arm.vacuum_seal = snapshot.held_object_id is not None
@@ -777,6 +807,34 @@ class SimNode(Node):
         response.vacuum_seal = snapshot.held_object_id is not None
         return response
 
+    def _on_run_skill(self, request, response):
+        with self._tracked():
+            return self._run_skill(request, response)
+
+    @guarded(int(Outcome.INTERNAL_ERROR))
+    def _run_skill(self, request, response):
+        """Abstract world: one transition of the model; the scene after it."""
+        if not self._arm_lock.acquire(blocking=False):
+            return error_response(response, int(Outcome.BUSY),
+                                  'the arm is busy with another command; try again later')
+        try:
+            if self._stopping.is_set() or self._closed:
+                return error_response(response, int(Outcome.INTERNAL_ERROR),
+                                      'the sim node is shutting down')
+            timeout_s = float(request.timeout_s)
+            with self._world_lock:
+                result = self.world.run_skill(request.skill, request.object_id or None,
+                                              timeout_s or None)
+            snapshot = self._command_done()
+        finally:
+            self._arm_lock.release()
+        response.success = result.outcome == Outcome.SUCCESS
+        response.error_code = int(result.outcome)
+        response.error_msg = clip_message(result.message)
+        response.duration_s = float(result.duration)
+        response.scene = self._scene_msg(snapshot)
+        return response
+
     def _on_reset_world(self, request, response):
         with self._tracked():
             return self._reset_world(request, response)
@@ -797,8 +855,8 @@ class SimNode(Node):
                 # The settling inside reset is sim time too: the clock never goes back.
                 self._clock_base += self.world.sim_time
                 self.world.real_time_factor = 0.0  # a reset is not watched
-                self.world.reset(seed=new_seed, settle_time=RESET_SETTLE_S)
-                self._clock_base += RESET_SETTLE_S
+                self.world.reset(seed=new_seed, settle_time=self._reset_settle_s)
+                self._clock_base += self._reset_settle_s
                 self._seed = new_seed
                 self._episode = (self._episode + 1) % EPISODE_MODULUS
                 self._latest = snapshot = self._read_world()
@@ -846,7 +904,8 @@ class SimNode(Node):
     def destroy_node(self) -> None:
         self.stop()
         self.wait_idle()
-        self.action_server.destroy()
+        if self.action_server is not None:
+            self.action_server.destroy()
         super().destroy_node()
 
 

@@ -326,6 +326,11 @@ class World:
         """Id of the object on the suction cup, or None."""
         return self.gripper.held_object_id
 
+    @property
+    def suction_on(self) -> bool:
+        """True while the vacuum is switched on."""
+        return bool(self.gripper.vacuum)
+
     def break_grasp(self) -> None:
         """Fault injection: the vacuum hose leaks, the constraint is gone (object falls)."""
         if self.gripper.held_body is not None:

@@ -21,6 +21,11 @@ against a new sim node works again. While the newest perception scene is stale o
 objects, every skill but ``arm_init`` is refused with INTERNAL_ERROR and the reason
 (`GraphBackend.perception_refusal`). It is the entry point ``graph`` of the group
 ``ocm.skill_backends``.
+
+``AbstractGraphBackend`` (entry point ``graph_abstract``) is the same over a sim node
+with the abstract world (``sim_node backend:=abstract``): each skill is one transition of
+the model, asked of the sim node (``ocm/sim/run_skill``) instead of motion; the reset, the
+lockstep, the perception scene and its refusals are the graph backend's.
 """
 from __future__ import annotations
 
@@ -93,14 +98,18 @@ class GraphBackend:
         self.scene_timeout_s = float(scene_timeout_s)
         self.arm = RosArm(context, namespace, node_name='skill_server_arm',
                           heartbeat_timeout_s=heartbeat_timeout_s)
-        self.ik = IKSolver()
-        self.executor = SkillExecutor(self.arm, self.ik, skill_config)
+        self.ik, self.executor = self._make_skills(skill_config)
         self._scenes = threading.Condition()
         self._newest_scene: SceneState | None = None
         self.arm.node.create_subscription(SceneState, PERCEPTION_SCENE_TOPIC, self._on_scene,
                                           LATCHED_STATE_QOS)
         self.scene: Scene | None = None
         self.scene_msg: SceneState | None = None  # the perception message of ``scene``
+
+    def _make_skills(self, skill_config: SkillConfig | None):
+        """(IK solver, skill executor) of the motion skills over the arm."""
+        ik = IKSolver()
+        return ik, SkillExecutor(self.arm, ik, skill_config)
 
     @property
     def true_scene(self) -> Scene | None:
@@ -272,8 +281,7 @@ class GraphBackend:
             return SkillResult(skill, oid, Outcome.CANCELED, 'canceled before it started', 0.0)
         wall0 = time.perf_counter()
         try:
-            result = self.executor.execute(skill, oid, self.scene, cancel=cancel,
-                                           time_budget=time_budget or None, feedback=feedback)
+            result = self._run_skill(skill, oid, time_budget, cancel, feedback)
         except (ArmConnectionError, ArmCommandError) as err:
             # The world is unknown now: forget the scene and the lockstep count, so that
             # no later skill plans on the old scene or takes an arm state from before
@@ -289,6 +297,12 @@ class GraphBackend:
             result.outcome, result.message = Outcome.INTERNAL_ERROR, str(err)
         return result
 
+    def _run_skill(self, skill: str, oid: str | None, time_budget: float | None,
+                   cancel: CancelFlag | None, feedback: FeedbackFn | None) -> SkillResult:
+        """The skill itself, on the checked scene: motion over the arm interface."""
+        return self.executor.execute(skill, oid, self.scene, cancel=cancel,
+                                     time_budget=time_budget or None, feedback=feedback)
+
     def interrupt(self) -> None:
         """End the waits for the sim and perception nodes at once (the owner stops)."""
         self.arm.interrupt()
@@ -298,4 +312,30 @@ class GraphBackend:
     def close(self) -> None:
         """Stop the client node and disconnect the IK's PyBullet client."""
         self.arm.close()
-        self.ik.close()
+        if self.ik is not None:
+            self.ik.close()
+
+
+class AbstractGraphBackend(GraphBackend):
+    """The graph backend over a sim node with the abstract world: skills as the sim
+    node's transitions (``ocm/sim/run_skill``), no motion and no IK (module docstring)."""
+
+    name = 'graph_abstract'
+
+    def _make_skills(self, skill_config: SkillConfig | None):
+        return None, None
+
+    def _run_skill(self, skill: str, oid: str | None, time_budget: float | None,
+                   cancel: CancelFlag | None, feedback: FeedbackFn | None) -> SkillResult:
+        wall0 = time.perf_counter()
+        if feedback is not None:
+            feedback('transition', 0.0)  # the in-process abstract backend's one phase
+        response = self.arm.run_transition(skill, oid or '', time_budget or 0.0)
+        try:
+            outcome = Outcome(int(response.error_code))
+        except ValueError:
+            return SkillResult(skill, oid, Outcome.INTERNAL_ERROR,
+                               f'{skill}: the sim node answered with the unknown code '
+                               f'{response.error_code}', 0.0, time.perf_counter() - wall0)
+        return SkillResult(skill, oid, outcome, response.error_msg,
+                           float(response.duration_s), time.perf_counter() - wall0)

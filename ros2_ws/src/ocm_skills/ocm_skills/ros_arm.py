@@ -8,7 +8,9 @@ by ``ocm_sim.sim_node``:
   (`execute_guarded`), and `wait` as a hold trajectory (the same angles for that long);
 - service ``ocm/arm/set_suction``: the vacuum valve;
 - service ``ocm/sim/reset_world``: a new placement from a seed (`reset_world`);
-- topic ``ocm/arm/state`` (ArmState, sensor QoS): joints, TCP pose, suction, vacuum switch.
+- topic ``ocm/arm/state`` (ArmState, sensor QoS): joints, TCP pose, suction, vacuum switch;
+- service ``ocm/sim/run_skill`` of a sim node with the abstract world (`run_transition`):
+  one transition of the abstract model instead of motion.
 
 Lockstep, never "the latest message, hopefully": the sim node counts completed arm
 commands (``commands_done``). After a command that ran (a trajectory result with final
@@ -43,7 +45,7 @@ from ocm_core.backend import CancelFlag
 from ocm_core.limits import clip_text
 from ocm_interfaces.action import FollowJointTrajectory
 from ocm_interfaces.msg import ArmState
-from ocm_interfaces.srv import ResetWorld, SetSuction
+from ocm_interfaces.srv import ResetWorld, RunSkill, SetSuction
 from ocm_ros.client import (
     DiscoverySettle,
     EXECUTORS,
@@ -133,6 +135,8 @@ class RosArm(ArmInterface):
                                                 callback_group=self._group)
         self._reset = self.node.create_client(ResetWorld, 'ocm/sim/reset_world',
                                               callback_group=self._group)
+        self._transition = self.node.create_client(RunSkill, 'ocm/sim/run_skill',
+                                                   callback_group=self._group)
         # rclpy's EventsExecutor (C++), not its MultiThreadedExecutor: under the sim node's
         # feedback and arm-state stream the latter re-yields every task its pool has not
         # started yet, on each spin, and resubmits it; its task list grew and the skill
@@ -305,6 +309,29 @@ class RosArm(ArmInterface):
         self.state = None
         self._expected = (scene.world_id, int(scene.episode), int(scene.commands_done))
         self._sync('reset_world', new_world=True)
+        return response
+
+    def run_transition(self, skill: str, object_id: str, timeout_s: float = 0.0):
+        """One skill as a transition of the abstract world (``ocm/sim/run_skill``);
+        returns the RunSkill response once the arm state after it has come (lockstep:
+        every request the world answered with its scene counts as a command). Raises
+        `ArmConnectionError` when the sim node is missing or restarted, and
+        `ArmCommandError` when it refused the request unseen (busy, stopping)."""
+        self._check_world()
+        response = self._call(self._transition, RunSkill.Request(
+            skill=skill, object_id=object_id, timeout_s=float(timeout_s)), 'run_skill')
+        scene = response.scene
+        if not scene.world_id:
+            raise ArmCommandError(f'the sim node refused {skill} (code {response.error_code})'
+                                  f': {response.error_msg}')
+        world_id, episode, _count = self._expected
+        if (scene.world_id, int(scene.episode)) != (world_id, episode):
+            raise ArmConnectionError(f'run_skill: the sim node answered for world '
+                                     f'{clip_text(scene.world_id)} episode {scene.episode}, '
+                                     f'expected {clip_text(world_id)} episode {episode}; '
+                                     'reset the world')
+        self._expected = (world_id, episode, int(scene.commands_done))
+        self._sync('run_skill')
         return response
 
     def forget_state(self) -> None:

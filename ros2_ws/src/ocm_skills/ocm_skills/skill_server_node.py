@@ -117,6 +117,9 @@ from ocm_skills.ros_arm import HEARTBEAT_TIMEOUT_S
 #: Backends of the ``backend`` parameter: the installed entry points of
 #: ``ocm.skill_backends`` (abstract, physics).
 BACKENDS = tuple(sorted(backend_factories()))
+#: Backends over the node graph (``ocm_skills.graph_backend``): no world of their own; the
+#: first reset waits for the sim and perception nodes.
+GRAPH_SKILL_BACKENDS = ('graph', 'graph_abstract')
 
 #: Seconds a finished goal's result stays available. Clients ask for the result as soon
 #: as the goal is accepted (rclpy's ActionClient, SkillClient, ``ocm action``): the
@@ -259,7 +262,7 @@ class SkillServerNode(Node):
         if self.config.backend == 'physics':
             kwargs = {'pose_noise_std': self.config.pose_noise_std,
                       'real_time_factor': self.config.real_time_factor}
-        elif self.config.backend == 'graph':
+        elif self.config.backend in GRAPH_SKILL_BACKENDS:
             # The backend's client node lives in this context and namespace, on its own
             # executor thread: a skill waits for the sim inside this node's callbacks.
             kwargs = {'context': self.context, 'namespace': self.get_namespace(),
@@ -289,7 +292,7 @@ class SkillServerNode(Node):
                             callback_group=group)
         self._seed = int(self.config.seed)
         self._episode = 0  # world resets so far; SceneState.episode
-        self._graph = self.config.backend == 'graph'
+        self._graph = self.config.backend in GRAPH_SKILL_BACKENDS
         self._ready = False  # the first reset is done: there is a scene
         self._waiting_reason = None
         self._retry_timer = None

@@ -1,0 +1,244 @@
+"""``sim_node backend:=abstract``: the abstract model's world behind the sim node (issue 10).
+
+Its contract on its own over real DDS (reset, transitions, the state it publishes, bad
+requests), and the skill server's ``graph_abstract`` backend on top of it through a real
+perception node. Training over that graph is compared with in-process training in
+tests/ros/test_learner_node.py.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from harness.processes import wait_for_service, wait_until
+
+pytestmark = pytest.mark.ros
+
+NS = '/ocm'
+TASK = 'b'
+
+
+@pytest.fixture
+def abstract_sim(launch, ros_session):
+    from ocm_interfaces.srv import ResetWorld
+
+    proc = launch('ocm_sim', 'sim_node', '--ros-args', '-p', f'task:={TASK}',
+                  '-p', 'backend:=abstract')
+    wait_for_service(ros_session, ResetWorld, f'{NS}/sim/reset_world')
+    return proc
+
+
+def _reset(session, seed: int):
+    from ocm_interfaces.srv import ResetWorld
+
+    return session.call_service(ResetWorld, f'{NS}/sim/reset_world', ResetWorld.Request(seed=seed))
+
+
+def _transition(session, skill: str, object_id: str = '', timeout_s: float = 0.0):
+    from ocm_interfaces.srv import RunSkill
+
+    return session.call_service(RunSkill, f'{NS}/sim/run_skill', RunSkill.Request(
+        skill=skill, object_id=object_id, timeout_s=timeout_s))
+
+
+def _arm_states(session):
+    from ocm_interfaces.msg import ArmState
+    from ocm_ros.qos import SENSOR_DATA_QOS
+
+    states = []
+    session.node.create_subscription(ArmState, f'{NS}/arm/state', states.append,
+                                     SENSOR_DATA_QOS, callback_group=session.callback_group)
+    return states
+
+
+def test_the_abstract_world_applies_the_model_s_transitions_and_publishes_its_state(
+        abstract_sim, ros_session):
+    """Reset places the task's sample of the seed; each transition is the in-process
+    abstract backend's (same outcomes, same scenes); every answered request counts one
+    command, and the arm state after it goes out at once; no trajectory or suction."""
+    from ocm_core.backend import AbstractBackend
+    from ocm_core.markov import SKILLS
+    from ocm_core.planner import optimal_plan
+    from ocm_core.task import load_task
+    from ocm_ros.msg_conversions import msg_to_scene
+
+    task = load_task(TASK)
+    states = _arm_states(ros_session)
+    reply = _reset(ros_session, 7)
+    assert reply.success, reply.error_msg
+    truth = task.sample_initial_scene(np.random.default_rng(7))
+    np.testing.assert_array_equal(msg_to_scene(reply.scene).positions, truth.positions)
+    model = AbstractBackend(task)
+    model.reset(truth)
+    # A failure first (place with nothing held), then the optimal plan.
+    plan = [('place', task.object_ids[0])] + [
+        (SKILLS[skill], task.object_ids[obj]) for skill, obj in optimal_plan(task)]
+    count = reply.scene.commands_done
+    for skill, oid in plan:
+        got = _transition(ros_session, skill, oid)
+        want = model.execute(skill, oid)
+        count += 1
+        assert (got.error_code, got.success) == (int(want.outcome), want.success), got.error_msg
+        assert got.scene.commands_done == count
+        np.testing.assert_array_equal(msg_to_scene(got.scene).positions, model.scene.positions)
+        assert got.scene.held_object_id == ('' if model.scene.held is None
+                                            else task.object_ids[model.scene.held])
+        assert got.duration_s == 0.0
+    assert reply.scene.world_id and got.scene.world_id == reply.scene.world_id
+    assert wait_until(lambda: any(s.commands_done == count for s in states), 10.0)
+    last = next(s for s in states if s.commands_done == count)
+    assert list(last.joint_names) == [] and list(last.joint_positions) == []
+    assert last.suction_on == (model.scene.held is not None)
+    names = dict(ros_session.node.get_service_names_and_types())
+    assert f'{NS}/sim/run_skill' in names
+    assert f'{NS}/arm/set_suction' not in names
+    assert not any(n.startswith(f'{NS}/arm/follow_joint_trajectory') for n in names)
+
+
+@pytest.mark.parametrize('skill,object_id,timeout_s,code,phrase', [
+    ('fly', 'red_cube', 0.0, 2, 'fly'),
+    ('pick', 'no_such_object', 0.0, 1, 'no_such_object'),
+    ('pick', 'x' * 1_000_000, 0.0, 3, '1000000 characters long'),
+    ('', '', 0.0, 2, ''),
+    ('move', 'red_cube', math.nan, 3, 'finite'),
+    ('move', 'red_cube', math.inf, 3, 'finite'),
+    ('move', 'red_cube', 1e30, 3, 'must lie in'),
+])
+def test_bad_transition_requests_get_a_clear_error_and_the_node_keeps_serving(
+        abstract_sim, ros_session, skill, object_id, timeout_s, code, phrase):
+    assert _reset(ros_session, 1).success
+    bad = _transition(ros_session, skill, object_id, timeout_s)
+    assert not bad.success
+    assert bad.error_code == code, bad.error_msg
+    assert phrase in bad.error_msg
+    assert len(bad.error_msg) <= 1000
+    good = _transition(ros_session, 'move', 'red_cube')
+    assert good.success, good.error_msg
+    assert good.scene.commands_done == bad.scene.commands_done + 1
+    assert abstract_sim.alive()
+
+
+@pytest.mark.parametrize('params,phrase', [
+    (('backend:=abstract', 'publish_images:=true'), 'publish_images needs backend physics'),
+    (('backend:=dream',), 'backend'),
+])
+def test_a_bad_world_parameter_stops_the_sim_node_at_start_with_code_2(launch, params,
+                                                                       phrase):
+    args = ['--ros-args', '-p', f'task:={TASK}']
+    for param in params:
+        args += ['-p', param]
+    proc = launch('ocm_sim', 'sim_node', *args)
+    assert wait_until(lambda: not proc.alive(), 30.0)
+    assert proc.popen.returncode == 2, proc.output()
+    assert phrase in proc.output()
+    assert 'Traceback' not in proc.output()
+
+
+def test_skills_over_the_abstract_sim_and_perception_solve_the_task(launch, ros_session):
+    """The skill server's graph_abstract backend: its ExecuteSkill goals become the sim
+    node's transitions, its scenes are perception's (lockstep by commands_done), and the
+    optimal plan solves the task as in-process."""
+    from ocm_core.markov import scene_reward_terms, SKILLS
+    from ocm_core.planner import optimal_plan
+    from ocm_core.reward import make_reward_fn
+    from ocm_core.task import load_task
+    from ocm_interfaces.action import ExecuteSkill
+    from ocm_interfaces.srv import ResetWorld
+    from ocm_ros.msg_conversions import msg_to_scene
+
+    task = load_task(TASK)
+    launch('ocm_sim', 'sim_node', '--ros-args', '-p', f'task:={TASK}', '-p',
+           'backend:=abstract')
+    launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}')
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'task:={TASK}', '-p',
+           'backend:=graph_abstract')
+    wait_for_service(ros_session, ResetWorld, f'{NS}/reset_world', timeout_s=90.0)
+    reply = None
+
+    def reset_done() -> bool:
+        nonlocal reply
+        reply = ros_session.call_service(ResetWorld, f'{NS}/reset_world',
+                                         ResetWorld.Request(seed=11), timeout_s=30.0)
+        return reply.success
+
+    assert wait_until(reset_done, 60.0, period_s=0.5), reply.error_msg
+    scene = msg_to_scene(reply.scene)
+    np.testing.assert_allclose(
+        scene.positions, task.sample_initial_scene(np.random.default_rng(11)).positions,
+        atol=1e-6)
+    counts = [reply.scene.commands_done]
+    result = None
+    for skill, obj in optimal_plan(task):
+        _status, result = ros_session.send_goal(ExecuteSkill, f'{NS}/execute_skill',
+                                                ExecuteSkill.Goal(skill=SKILLS[skill],
+                                                                  object_id=task.object_ids[obj]),
+                                                timeout_s=30.0)
+        assert result.success, result.error_msg
+        counts.append(result.scene.commands_done)
+    assert counts == list(range(counts[0], counts[0] + len(counts)))
+    reward_fn = make_reward_fn('ocm', task, task.instantiate_target(scene))
+    assert scene_reward_terms(task, reward_fn, msg_to_scene(result.scene)).matched[0]
+    _status, refused = ros_session.send_goal(ExecuteSkill, f'{NS}/execute_skill',
+                                             ExecuteSkill.Goal(skill='place',
+                                                               object_id=task.object_ids[0]),
+                                             timeout_s=30.0)
+    assert not refused.success and refused.error_code == 5, refused.error_msg  # empty cup
+
+
+#: Fuzzed requests per service of the abstract sim node (two streams at once: BUSY too).
+FUZZ_REQUESTS = 150
+
+
+def test_fuzzed_transition_and_reset_requests_get_answers_and_the_node_keeps_serving(
+        abstract_sim, ros_session):
+    """test_fuzz.py's generator and rules on ``ocm/sim/run_skill`` and
+    ``ocm/sim/reset_world``, from two threads at once: every call answered, success agrees
+    with the error code, bounded messages; then the node still serves correctly."""
+    import threading
+
+    from test_fuzz import _run_stream, CALL_TIMEOUT_S, Fuzzer, KNOWN_IDS, SKILLS, Stream
+
+    from ocm_interfaces.srv import ResetWorld, RunSkill
+
+    valid = _reset(ros_session, 1)
+    assert valid.success, valid.error_msg
+
+    def service(srv, name):
+        return lambda request: ros_session.call_service(srv, name, request,
+                                                        timeout_s=CALL_TIMEOUT_S,
+                                                        process_alive=abstract_sim.alive)
+
+    plans = [
+        ('run_skill', lambda f: RunSkill.Request(skill=f.string(SKILLS),
+                                                 object_id=f.string(KNOWN_IDS),
+                                                 timeout_s=f.timeout()),
+         service(RunSkill, f'{NS}/sim/run_skill')),
+        ('reset_world', lambda f: ResetWorld.Request(seed=f.int64()),
+         service(ResetWorld, f'{NS}/sim/reset_world')),
+    ]
+    streams, workers = [], []
+    for index, (name, make, call) in enumerate(plans):
+        fuzzer = Fuzzer(20261216 + index, valid.scene)
+        stream = Stream(name)
+        streams.append(stream)
+        workers.append(threading.Thread(
+            target=_run_stream, args=(stream, lambda f=fuzzer, m=make: m(f), call,
+                                      abstract_sim, FUZZ_REQUESTS), daemon=True))
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(300.0)
+    report = '\n'.join(f'{s.name}: {dict(s.counts)} codes {dict(s.codes)} {s.problems}'
+                       for s in streams)
+    assert not any(w.is_alive() for w in workers), report
+    assert abstract_sim.alive(), f'{report}\n{abstract_sim.output()[-3000:]}'
+    for stream in streams:
+        assert stream.problems == [], report
+        assert stream.counts['success'] + stream.counts['failure'] == FUZZ_REQUESTS, report
+        assert stream.counts['failure'] > 0, report  # the fuzzer did send bad requests
+    reply = _reset(ros_session, 3)
+    assert reply.success and reply.seed == 3, reply.error_msg
+    picked = _transition(ros_session, 'pick', 'yellow_cube')
+    assert picked.success and picked.scene.held_object_id == 'yellow_cube', picked.error_msg
