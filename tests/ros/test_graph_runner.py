@@ -104,6 +104,9 @@ def _node_pid(token: str, executable: str) -> int | None:
         except OSError:
             continue
         # ``python -m ocm_bringup.cli run <pkg> <exe>`` execs <prefix>/lib/<pkg>/<exe>.
+        # Not the runner itself, whose arguments may name a node (--abstract-world sim_node).
+        if 'graph' in argv:
+            continue
         if any(a == executable or a.endswith(f'/{executable}') for a in argv):
             return pid
     return None
@@ -219,6 +222,36 @@ def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_p
     assert f'{budget}/{budget} episodes' in run.output
     assert _episodes(run_dir) == list(range(1, budget + 1))
     assert 'learner_node x' in run.output and 'reward_node x1' in run.output
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_killed_abstract_sim_node_is_restarted_and_training_completes(runner, ros_env,
+                                                                        tmp_path):
+    """The abstract graph with the sim node's world (``--abstract-world sim_node``):
+    SIGKILL of the sim node mid-training. The skill server notices within seconds (the
+    sim left the graph), the learner truncates the episode whose step was lost, the
+    supervisor restarts the sim node, and every episode is in metrics.csv exactly once."""
+    run_dir = tmp_path / 'run'
+    budget = 60
+    run = _train(runner, tmp_path, 'abstract', budget, '--abstract-world', 'sim_node')
+    token = ros_env['OCM_TEST_PROCESS']
+    run.wait_for('episodes, success', 120)
+    assert 'perception_node' in run.output
+    pid = _node_pid(token, 'sim_node')
+    assert pid is not None, 'no sim_node process'
+    os.kill(pid, signal.SIGKILL)
+    run.wait_for('sim_node died (killed by SIGKILL)', 20)
+    run.wait_for('sim_node restarted', 30)
+    code = run.wait(240)
+    assert code == 0, run.output[-4000:]
+    assert (run_dir / 'DONE').exists()
+    assert _episodes(run_dir) == list(range(1, budget + 1))
+    assert 'sim_node x1' in run.output and 'learner_node x' not in run.output, \
+        run.output[-2000:]
+    learner_log = (tmp_path / 'logs' / 'learner_node.log').read_text()
+    assert 'its step lost' in learner_log or 'was lost' in learner_log, learner_log[-3000:]
 
 
 @pytest.mark.ros
