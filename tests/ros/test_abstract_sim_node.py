@@ -87,7 +87,11 @@ def test_the_abstract_world_applies_the_model_s_transitions_and_publishes_its_st
                                             else task.object_ids[model.scene.held])
         assert got.duration_s == 0.0
     assert reply.scene.world_id and got.scene.world_id == reply.scene.world_id
-    assert wait_until(lambda: any(s.commands_done == count for s in states), 10.0)
+    # Every command's state goes out at once (the 15 Hz tick alone would skip counts: the
+    # transitions above take milliseconds each).
+    wanted = set(range(reply.scene.commands_done + 1, count + 1))
+    assert wait_until(lambda: wanted <= {s.commands_done for s in list(states)}, 10.0), \
+        sorted({s.commands_done for s in states})
     last = next(s for s in states if s.commands_done == count)
     assert list(last.joint_names) == [] and list(last.joint_positions) == []
     assert last.suction_on == (model.scene.held is not None)
@@ -95,6 +99,7 @@ def test_the_abstract_world_applies_the_model_s_transitions_and_publishes_its_st
     assert f'{NS}/sim/run_skill' in names
     assert f'{NS}/arm/set_suction' not in names
     assert not any(n.startswith(f'{NS}/arm/follow_joint_trajectory') for n in names)
+    assert ros_session.node.count_publishers('/clock') == 0  # the model has no time
 
 
 @pytest.mark.parametrize('skill,object_id,timeout_s,code,phrase', [
@@ -242,3 +247,110 @@ def test_fuzzed_transition_and_reset_requests_get_answers_and_the_node_keeps_ser
     assert reply.success and reply.seed == 3, reply.error_msg
     picked = _transition(ros_session, 'pick', 'yellow_cube')
     assert picked.success and picked.scene.held_object_id == 'yellow_cube', picked.error_msg
+
+
+@pytest.mark.parametrize('node', ['sim_node', 'skill_server'])
+def test_concurrent_resets_each_get_their_own_seed_and_scene(launch, ros_session, node):
+    """Regression: both nodes filled a reset's reply (seed; the skill server also the
+    scene) after releasing the arm lock, so a reset that ran meanwhile leaked into it:
+    asked for seed 4, the reply said seed 7. Four clients reset at once; every successful
+    reply must carry the seed asked for and that seed's scene (the others are BUSY)."""
+    import threading
+
+    from ocm_core.task import load_task
+    from ocm_interfaces.srv import ResetWorld
+    from ocm_ros.msg_conversions import msg_to_scene
+
+    if node == 'sim_node':
+        launch('ocm_sim', 'sim_node', '--ros-args', '-p', f'task:={TASK}', '-p',
+               'backend:=abstract')
+        name = f'{NS}/sim/reset_world'
+    else:
+        launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'task:={TASK}', '-p',
+               'backend:=abstract')
+        name = f'{NS}/reset_world'
+    wait_for_service(ros_session, ResetWorld, name)
+    task = load_task(TASK)
+    truth = {s: task.sample_initial_scene(np.random.default_rng(s)).positions
+             for s in range(1, 9)}
+    wrong, counts, lock = [], {'ok': 0, 'busy': 0}, threading.Lock()
+
+    def client(k: int) -> None:
+        for i in range(60):
+            seed = 1 + (2 * k + i) % 8
+            reply = ros_session.call_service(ResetWorld, name, ResetWorld.Request(seed=seed),
+                                             timeout_s=20.0)
+            with lock:
+                if not reply.success:
+                    assert reply.error_code == ResetWorld.Response.BUSY, reply.error_msg
+                    counts['busy'] += 1
+                    continue
+                counts['ok'] += 1
+                positions = msg_to_scene(reply.scene).positions
+                if reply.seed != seed or not np.array_equal(positions, truth[seed]):
+                    wrong.append((seed, reply.seed))
+
+    workers = [threading.Thread(target=client, args=(k,)) for k in range(4)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(240.0)
+    assert counts['ok'] > 0
+    assert wrong == [], f'{len(wrong)} of {counts} replies of another reset: {wrong[:5]}'
+
+
+def _graph_skill_server(launch, ros_session, sim_backend: str, skill_backend: str):
+    """sim_node (``sim_backend``), perception_node and a skill server (``skill_backend``)
+    of task b; returns ``reset(seed) -> ResetWorld reply`` on the skill server."""
+    from ocm_interfaces.srv import ResetWorld
+
+    launch('ocm_sim', 'sim_node', '--ros-args', '-p', f'task:={TASK}', '-p',
+           f'backend:={sim_backend}')
+    launch('ocm_perception', 'perception_node', '--ros-args', '-p', f'task:={TASK}')
+    launch('ocm_skills', 'skill_server', '--ros-args', '-p', f'task:={TASK}', '-p',
+           f'backend:={skill_backend}')
+    wait_for_service(ros_session, ResetWorld, f'{NS}/reset_world', timeout_s=90.0)
+    wait_for_service(ros_session, ResetWorld, f'{NS}/sim/reset_world', timeout_s=90.0)
+    return lambda seed: ros_session.call_service(ResetWorld, f'{NS}/reset_world',
+                                                 ResetWorld.Request(seed=seed), timeout_s=60.0)
+
+
+@pytest.mark.parametrize('sim_backend,skill_backend,phrase', [
+    ('abstract', 'graph', 'backend:=graph_abstract'),
+    ('physics', 'graph_abstract', 'runs the physics world'),
+])
+def test_a_skill_backend_that_does_not_fit_the_sim_world_fails_its_reset_saying_why(
+        launch, ros_session, sim_backend, skill_backend, phrase):
+    reset = _graph_skill_server(launch, ros_session, sim_backend, skill_backend)
+    reply = None
+
+    def refused() -> bool:
+        nonlocal reply
+        reply = reset(2)
+        return not reply.success and phrase in reply.error_msg
+
+    assert wait_until(refused, 60.0, period_s=0.5), reply.error_msg
+
+
+def test_a_transition_another_client_slipped_in_fails_the_step_not_the_lockstep(
+        launch, ros_session):
+    """The skill server counts the sim node's commands: a reply that counts more than its
+    own one (another client called ocm/sim/run_skill meanwhile) fails the step with the
+    reason, instead of taking a scene with a foreign transition in it as this step's."""
+    from ocm_interfaces.action import ExecuteSkill
+
+    reset = _graph_skill_server(launch, ros_session, 'abstract', 'graph_abstract')
+    assert wait_until(lambda: reset(4).success, 60.0, period_s=0.5)
+    assert _transition(ros_session, 'move', 'red_cube').success  # the foreign command
+    _status, result = ros_session.send_goal(ExecuteSkill, f'{NS}/execute_skill',
+                                            ExecuteSkill.Goal(skill='move',
+                                                              object_id='yellow_cube'),
+                                            timeout_s=30.0)
+    assert not result.success and result.error_code == 14, result.error_msg
+    assert 'another client' in result.error_msg
+    assert reset(5).success  # a reset serves skills again
+    _status, result = ros_session.send_goal(ExecuteSkill, f'{NS}/execute_skill',
+                                            ExecuteSkill.Goal(skill='pick',
+                                                              object_id='yellow_cube'),
+                                            timeout_s=30.0)
+    assert result.success, result.error_msg

@@ -359,6 +359,8 @@ def test_graph_table_names_every_node_of_each_mode_and_backend():
     assert on_sim['skill_server'].after == ('sim_node', 'perception_node')
     with pytest.raises(ValueError, match='abstract_world must be one of'):
         graph_config_from_strings({'abstract_world': 'reward_node'})
+    with pytest.raises(ValueError, match='abstract_world applies to the abstract backend'):
+        graph_config_from_strings({'abstract_world': 'sim_node'})  # physics by default
     with pytest.raises(ValueError, match='deploy mode needs a checkpoint'):
         graph_config_from_strings({'mode': 'deploy'})
     with pytest.raises(ValueError, match='seed must be an integer'):

@@ -84,7 +84,8 @@ class GraphConfig:
     mode: str = 'idle'
     """'train', 'deploy' (both with a learner node) or 'idle' (no learner)."""
     backend: str = 'physics'
-    """'physics' (sim_node, perception, PyBullet UR5) or 'abstract' (skill server only)."""
+    """'physics' (sim_node, perception, PyBullet UR5) or 'abstract' (the abstract model;
+    ``abstract_world`` says which node owns it)."""
     seed: int = 0
     """Seed of the first object placement and of the learner."""
     reward: str = 'ocm'
@@ -120,6 +121,9 @@ class GraphConfig:
         if self.abstract_world not in ABSTRACT_WORLDS:
             raise ValueError(f'abstract_world must be one of {", ".join(ABSTRACT_WORLDS)}, '
                              f'got {self.abstract_world!r}')
+        if self.backend != 'abstract' and self.abstract_world != 'skill_server':
+            raise ValueError('abstract_world applies to the abstract backend only (the '
+                             'physics graph always has sim_node own the world)')
         if self.mode == 'deploy' and not self.checkpoint:
             raise ValueError('deploy mode needs a checkpoint (file or run folder)')
 

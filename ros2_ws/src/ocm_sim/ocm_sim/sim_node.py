@@ -29,7 +29,8 @@ skill-level. Instead of the trajectory action and the suction service it serves
 ``ocm/sim/run_skill`` (ocm_interfaces/srv/RunSkill): one transition of the model, the
 same checks and outcome codes as in-process, the scene after it in the reply. Each such
 request that reaches the world counts as one command (``commands_done``), whatever its
-outcome. The model has no time: its sim time stands still. No camera images (nothing to
+outcome. The model has no time: its stamps stay at 0 and it publishes no /clock (a clock
+standing at 0 would freeze every node with use_sim_time). No camera images (nothing to
 render).
 
 Every message stamped by this node carries the sim time, which only runs while a command
@@ -157,7 +158,8 @@ class SimNodeConfig:
         15.0, 'Rate (Hz, wall clock) of the detections, the arm state and /clock.',
         low=0.5, high=200.0, read_only=True)
     publish_clock: bool = doc_field(True, 'Publish the sim time on /clock (this node is the '
-                                    'time source).', read_only=True)
+                                    'time source; physics world only: the abstract model '
+                                    'has no time).', read_only=True)
     publish_images: bool = doc_field(False, 'Render and publish the Kinect2 RGB and depth '
                                      'images with their CameraInfo.', read_only=True)
     image_rate_hz: float = doc_field(2.0, 'Rate (Hz, wall clock) of the camera images.',
@@ -405,7 +407,7 @@ class SimNode(Node):
         self.arm_state_pub = self.create_publisher(ArmState, 'ocm/arm/state', SENSOR_DATA_QOS)
         self.markers_pub = self._create_markers_publisher()
         self.clock_pub = None
-        if self.config.publish_clock:
+        if self.config.publish_clock and self.physics:  # the abstract model has no time
             from rosgraph_msgs.msg import Clock as ClockMsg
 
             self.clock_pub = self.create_publisher(ClockMsg, '/clock', SENSOR_DATA_QOS)
@@ -823,9 +825,14 @@ class SimNode(Node):
                                       'the sim node is shutting down')
             timeout_s = float(request.timeout_s)
             with self._world_lock:
-                result = self.world.run_skill(request.skill, request.object_id or None,
+                # One hold for the transition, its count and the reading: a detection tick
+                # in between would show the new world under the old count.
+                result = self.world.run_skill(request.skill, request.object_id,
                                               timeout_s or None)
-            snapshot = self._command_done()
+                self._commands_done = (self._commands_done + 1) % COUNTER_MODULUS
+                self._latest = snapshot = self._read_world()
+            self._publish_state(snapshot)
+            self._publish_markers(snapshot)
         finally:
             self._arm_lock.release()
         response.success = result.outcome == Outcome.SUCCESS
@@ -848,6 +855,9 @@ class SimNode(Node):
             return error_response(response, ResetWorld.Response.BUSY,
                                   'the arm is busy with another command; try again later')
         try:
+            # Under the arm lock: -1 means the seed after the last reset, and a reset that
+            # finished meanwhile may have changed it since the check above.
+            new_seed, _reason = reset_seed(int(request.seed), self._seed)
             if self._stopping.is_set() or self._closed:
                 return error_response(response, ResetWorld.Response.FAILED,
                                       'the sim node is shutting down')
@@ -865,7 +875,7 @@ class SimNode(Node):
         self._publish_state(snapshot)
         self._publish_markers(snapshot)
         response.success = True
-        response.seed = self._seed
+        response.seed = new_seed  # not self._seed: another reset may have run since
         response.scene = self._scene_msg(snapshot)
         return response
 

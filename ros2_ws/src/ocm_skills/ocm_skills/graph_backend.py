@@ -224,6 +224,7 @@ class GraphBackend:
         except (ArmConnectionError, ArmCommandError) as err:
             raise GraphUnavailableError(f'reset: {err}') from err
         try:
+            self._check_world_kind()
             self._check_placed(initial_scene, reply)
             try:
                 self._take_scene('reset')
@@ -239,6 +240,13 @@ class GraphBackend:
             raise
         self._refresh_scene()
         return self.scene
+
+    def _check_world_kind(self) -> None:
+        """The sim node must run the world these skills need: a physics one (joints)."""
+        if not self.arm.state.joint_names:
+            raise GraphUnavailableError(
+                'reset: the sim node runs the abstract world (no joints to move); its skills '
+                'are transitions: start the skill server with backend:=graph_abstract')
 
     def _check_placed(self, initial_scene: Scene, reply) -> None:
         try:
@@ -324,6 +332,13 @@ class AbstractGraphBackend(GraphBackend):
 
     def _make_skills(self, skill_config: SkillConfig | None):
         return None, None
+
+    def _check_world_kind(self) -> None:
+        if self.arm.state.joint_names:
+            raise GraphUnavailableError(
+                'reset: the sim node runs the physics world (it reports joints), which has '
+                'no transitions to ask for: start it with backend:=abstract, or the skill '
+                'server with backend:=graph')
 
     def _run_skill(self, skill: str, oid: str | None, time_budget: float | None,
                    cancel: CancelFlag | None, feedback: FeedbackFn | None) -> SkillResult:

@@ -314,9 +314,11 @@ class RosArm(ArmInterface):
     def run_transition(self, skill: str, object_id: str, timeout_s: float = 0.0):
         """One skill as a transition of the abstract world (``ocm/sim/run_skill``);
         returns the RunSkill response once the arm state after it has come (lockstep:
-        every request the world answered with its scene counts as a command). Raises
-        `ArmConnectionError` when the sim node is missing or restarted, and
-        `ArmCommandError` when it refused the request unseen (busy, stopping)."""
+        every request the world answered with its scene counts as a command, so the
+        reply must count exactly one more than the state before it). Raises
+        `ArmConnectionError` when the sim node is missing or restarted or another client
+        commanded it meanwhile, and `ArmCommandError` when it refused the request unseen
+        (busy, stopping)."""
         self._check_world()
         response = self._call(self._transition, RunSkill.Request(
             skill=skill, object_id=object_id, timeout_s=float(timeout_s)), 'run_skill')
@@ -324,13 +326,17 @@ class RosArm(ArmInterface):
         if not scene.world_id:
             raise ArmCommandError(f'the sim node refused {skill} (code {response.error_code})'
                                   f': {response.error_msg}')
-        world_id, episode, _count = self._expected
+        world_id, episode, count = self._expected
         if (scene.world_id, int(scene.episode)) != (world_id, episode):
             raise ArmConnectionError(f'run_skill: the sim node answered for world '
                                      f'{clip_text(scene.world_id)} episode {scene.episode}, '
                                      f'expected {clip_text(world_id)} episode {episode}; '
                                      'reset the world')
-        self._expected = (world_id, episode, int(scene.commands_done))
+        if int(scene.commands_done) != count + 1:
+            raise ArmConnectionError(f'run_skill: the sim node counts {scene.commands_done} '
+                                     f'commands, expected {count + 1}: another client '
+                                     'commanded it meanwhile; reset the world')
+        self._expected = (world_id, episode, count + 1)
         self._sync('run_skill')
         return response
 
@@ -353,6 +359,10 @@ class RosArm(ArmInterface):
     def joint_positions(self) -> np.ndarray:
         state = self._require_state()
         names = list(state.joint_names)
+        if not names:
+            raise ArmCommandError('the sim node reports no joints: it runs the abstract world '
+                                  '(sim_node backend:=abstract), whose skills are '
+                                  'transitions (skill backend graph_abstract), not motion')
         values = np.asarray(state.joint_positions, dtype=float)
         if names == list(ur5.ARM_JOINT_NAMES):
             return values.copy()

@@ -531,6 +531,9 @@ class SkillServerNode(Node):
         if not self._arm_lock.acquire(blocking=False):
             return self._busy(response)
         try:
+            # Under the arm lock: -1 means the seed after the last reset, and a reset that
+            # finished meanwhile may have changed it since the check above.
+            new_seed, _reason = reset_seed(int(request.seed), self._seed)
             if self._stopping.is_set():
                 return error_response(response, ResetWorld.Response.FAILED,
                                       'the skill server is shutting down')
@@ -539,7 +542,10 @@ class SkillServerNode(Node):
             self._episode = (self._episode + 1) % EPISODE_MODULUS
             first = not self._ready
             self._ready = True
-            self._publish_scene()
+            # The scene of this reset, taken under the arm lock: once it is released another
+            # reset or a skill may change the world before this reply goes out.
+            scene_msg = self._scene_msg()
+            self._publish_scene(scene_msg)
             if first:
                 self._log_ready()
         except Exception as err:  # noqa: BLE001 - report, keep serving
@@ -554,8 +560,8 @@ class SkillServerNode(Node):
         finally:
             self._arm_lock.release()
         response.success = True
-        response.seed = self._seed
-        response.scene = self._scene_msg()
+        response.seed = new_seed
+        response.scene = scene_msg
         return response
 
     # -- shutdown -----------------------------------------------------------------------
