@@ -120,6 +120,17 @@ def _train(runner, tmp_path, backend: str, episodes: int, *extra: str) -> 'Runne
                   str(tmp_path / 'logs'), *SMALL, *extra)
 
 
+def _kill_and_see_restart(run: 'Runner', token: str, node: str) -> int:
+    """SIGKILL the test's ``node`` process and wait for the runner to report it dead and
+    restarted; returns the killed pid."""
+    pid = _node_pid(token, node)
+    assert pid is not None, f'no {node} process'
+    os.kill(pid, signal.SIGKILL)
+    run.wait_for(f'{node} died (killed by SIGKILL)', 20)
+    run.wait_for(f'{node} restarted', 30)
+    return pid
+
+
 def _episodes(run_dir: Path) -> list[int]:
     with open(run_dir / 'metrics.csv', newline='') as fh:
         return [int(row['episode']) for row in csv.DictReader(fh)]
@@ -202,11 +213,7 @@ def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_p
     token = ros_env['OCM_TEST_PROCESS']
     run.wait_for('episodes, success', 120)
     for node in ('reward_node', 'learner_node'):
-        pid = _node_pid(token, node)
-        assert pid is not None, f'no {node} process'
-        os.kill(pid, signal.SIGKILL)
-        run.wait_for(f'{node} died (killed by SIGKILL)', 20)
-        run.wait_for(f'{node} restarted', 30)
+        pid = _kill_and_see_restart(run, token, node)
         assert wait_until(lambda n=node, p=pid: _node_pid(token, n) not in (None, p), 30.0)
         if node == 'reward_node':
             learner = _node_pid(token, 'learner_node')
@@ -239,11 +246,7 @@ def test_a_killed_abstract_sim_node_is_restarted_and_training_completes(runner, 
     token = ros_env['OCM_TEST_PROCESS']
     run.wait_for('episodes, success', 120)
     assert 'perception_node' in run.output
-    pid = _node_pid(token, 'sim_node')
-    assert pid is not None, 'no sim_node process'
-    os.kill(pid, signal.SIGKILL)
-    run.wait_for('sim_node died (killed by SIGKILL)', 20)
-    run.wait_for('sim_node restarted', 30)
+    _kill_and_see_restart(run, token, 'sim_node')
     code = run.wait(240)
     assert code == 0, run.output[-4000:]
     assert (run_dir / 'DONE').exists()
@@ -270,11 +273,7 @@ def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, r
     run.wait_for('episodes, success', 240)
     assert wait_until(lambda: (run_dir / 'metrics.csv').exists()
                       and len(_episodes(run_dir)) >= 1, 240.0), run.output[-3000:]
-    pid = _node_pid(token, 'sim_node')
-    assert pid is not None, 'no sim_node process'
-    os.kill(pid, signal.SIGKILL)
-    run.wait_for('sim_node died (killed by SIGKILL)', 20)
-    run.wait_for('sim_node restarted', 30)
+    _kill_and_see_restart(run, token, 'sim_node')
     code = run.wait(360)
     assert code == 0, run.output[-4000:]
     assert (run_dir / 'DONE').exists()

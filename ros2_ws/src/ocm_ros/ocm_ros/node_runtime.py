@@ -30,6 +30,7 @@ running one), ``idle`` (no callback of its own runs), ``stop()`` and ``wait_idle
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import signal
 import sys
@@ -105,6 +106,38 @@ def finish_goal(node, goal_handle, result, canceled_code: int, what: str,
     except Exception as err:  # noqa: BLE001 - the server may be going down
         if node.context.ok() and not stopping.is_set():
             log_failure(node, f'{what} (goal state)', err)
+
+
+class CallbackTracker:
+    """Counts a node's callbacks that run now, so that its shutdown can wait for them
+    (the ``idle`` and ``wait_idle()`` that `run_node` asks of a node)."""
+
+    def __init__(self) -> None:
+        self._running = 0
+        self._changed = threading.Condition()
+
+    @contextlib.contextmanager
+    def tracked(self):
+        """Count the callback run inside this block."""
+        with self._changed:
+            self._running += 1
+        try:
+            yield
+        finally:
+            with self._changed:
+                self._running -= 1
+                self._changed.notify_all()
+
+    @property
+    def idle(self) -> bool:
+        """True when no tracked callback runs."""
+        with self._changed:
+            return self._running == 0
+
+    def wait_idle(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+        """Wait until no tracked callback runs; False after ``timeout_s``."""
+        with self._changed:
+            return self._changed.wait_for(lambda: self._running == 0, timeout_s)
 
 
 class GoalCancel(CancelFlag):

@@ -24,7 +24,7 @@ offer (names relative to the node's namespace):
 
 With ``backend:=abstract`` the world is the abstract model's (`ocm_sim.abstract_world`,
 the paper's virtual environment, for fast training over the graph): the same detections,
-arm state (no joints: the model has none), /clock, markers and reset, but the arm is
+arm state (no joints: the model has none), markers and reset, but the arm is
 skill-level. Instead of the trajectory action and the suction service it serves
 ``ocm/sim/run_skill`` (ocm_interfaces/srv/RunSkill): one transition of the model, the
 same checks and outcome codes as in-process, the scene after it in the reply. Each such
@@ -57,7 +57,6 @@ that runs a command holds it step by step and serves the publishers' reads betwe
 """
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 import sys
 import threading
@@ -87,6 +86,7 @@ from ocm_ros.node_config import (
     serialisation_error,
 )
 from ocm_ros.node_runtime import (
+    CallbackTracker,
     finish_goal,
     GoalCancel,
     log_failure,
@@ -384,8 +384,7 @@ class SimNode(Node):
         self._jobs = WorldJobs(self._world_lock)
         self._stopping = threading.Event()
         self._closed = False
-        self._in_flight = 0
-        self._idle = threading.Condition()
+        self._callbacks = CallbackTracker()  # idle, wait_idle
         self._episode = 0
         self._commands_done = 0
         self._clock_base = 0.0  # sim time simulated before the last reset
@@ -485,10 +484,16 @@ class SimNode(Node):
                     return True
         return False
 
-    def _command_done(self) -> WorldSnapshot:
+    def _command_done(self, command=None) -> WorldSnapshot:
         """Count a finished arm command and publish the world after it: at once, not at
-        the next tick (a client waits in lockstep for the state of this command)."""
+        the next tick (a client waits in lockstep for the state of this command).
+
+        ``command()``, when given, is the command itself, run in the same hold of the world
+        lock as its count and the reading: a detection tick in between would show the new
+        world under the old count (the abstract world's transitions)."""
         with self._world_lock:
+            if command is not None:
+                command()
             self._commands_done = (self._commands_done + 1) % COUNTER_MODULUS
             self._latest = snapshot = self._read_world()
         self._publish_state(snapshot)
@@ -542,7 +547,7 @@ class SimNode(Node):
         self._safe_publish(self.markers_pub, markers)
 
     def _on_detection_tick(self) -> None:
-        with self._tracked():
+        with self._callbacks.tracked():
             if self._stopping.is_set() or self._closed:
                 return
             try:
@@ -604,7 +609,7 @@ class SimNode(Node):
             self._safe_publish(self.clock_pub, ClockMsg(clock=stamp))
 
     def _on_image_tick(self) -> None:
-        with self._tracked():
+        with self._callbacks.tracked():
             if self._stopping.is_set() or self._closed:
                 return
 
@@ -649,18 +654,6 @@ class SimNode(Node):
         self._safe_publish(info_pub, info)
 
     # -- helpers ------------------------------------------------------------------------
-    @contextlib.contextmanager
-    def _tracked(self):
-        """Count a running callback, so that shutdown can wait for it (`wait_idle`)."""
-        with self._idle:
-            self._in_flight += 1
-        try:
-            yield
-        finally:
-            with self._idle:
-                self._in_flight -= 1
-                self._idle.notify_all()
-
     def _scene_msg(self, snapshot: WorldSnapshot):
         """The ground-truth SceneState (base frame) of a snapshot."""
         held = (None if snapshot.held_object_id is None
@@ -683,7 +676,7 @@ class SimNode(Node):
         return CancelResponse.ACCEPT
 
     def _execute(self, goal_handle):
-        with self._tracked():
+        with self._callbacks.tracked():
             try:
                 result = self._execute_goal(goal_handle)
             except Exception as err:  # noqa: BLE001 - answered as an error, keep serving
@@ -784,7 +777,7 @@ class SimNode(Node):
 
     # -- services -----------------------------------------------------------------------
     def _on_set_suction(self, request, response):
-        with self._tracked():
+        with self._callbacks.tracked():
             return self._set_suction(request, response)
 
     @guarded(SetSuction.Response.FAILED)
@@ -810,7 +803,7 @@ class SimNode(Node):
         return response
 
     def _on_run_skill(self, request, response):
-        with self._tracked():
+        with self._callbacks.tracked():
             return self._run_skill(request, response)
 
     @guarded(int(Outcome.INTERNAL_ERROR))
@@ -823,16 +816,10 @@ class SimNode(Node):
             if self._stopping.is_set() or self._closed:
                 return error_response(response, int(Outcome.INTERNAL_ERROR),
                                       'the sim node is shutting down')
-            timeout_s = float(request.timeout_s)
-            with self._world_lock:
-                # One hold for the transition, its count and the reading: a detection tick
-                # in between would show the new world under the old count.
-                result = self.world.run_skill(request.skill, request.object_id,
-                                              timeout_s or None)
-                self._commands_done = (self._commands_done + 1) % COUNTER_MODULUS
-                self._latest = snapshot = self._read_world()
-            self._publish_state(snapshot)
-            self._publish_markers(snapshot)
+            results = []
+            snapshot = self._command_done(lambda: results.append(self.world.run_skill(
+                request.skill, request.object_id, float(request.timeout_s) or None)))
+            result = results[0]
         finally:
             self._arm_lock.release()
         response.success = result.outcome == Outcome.SUCCESS
@@ -843,7 +830,7 @@ class SimNode(Node):
         return response
 
     def _on_reset_world(self, request, response):
-        with self._tracked():
+        with self._callbacks.tracked():
             return self._reset_world(request, response)
 
     @guarded(ResetWorld.Response.FAILED)
@@ -887,8 +874,7 @@ class SimNode(Node):
     @property
     def idle(self) -> bool:
         """True when none of this node's callbacks runs."""
-        with self._idle:
-            return self._in_flight == 0
+        return self._callbacks.idle
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
         """Cancel the running command, then close the world under both locks."""
@@ -908,8 +894,7 @@ class SimNode(Node):
 
     def wait_idle(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
         """Wait until no callback of this node runs (see the skill server's)."""
-        with self._idle:
-            return self._idle.wait_for(lambda: self._in_flight == 0, timeout_s)
+        return self._callbacks.wait_idle(timeout_s)
 
     def destroy_node(self) -> None:
         self.stop()

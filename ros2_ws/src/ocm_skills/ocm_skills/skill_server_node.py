@@ -58,7 +58,6 @@ callback returns, and only then does the context go down; the process exits with
 """
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 import re
 import sys
@@ -102,6 +101,7 @@ from ocm_ros.node_config import (
     serialisation_error,
 )
 from ocm_ros.node_runtime import (
+    CallbackTracker,
     finish_goal,
     GoalCancel,
     log_at,
@@ -275,8 +275,7 @@ class SkillServerNode(Node):
         self._arm_lock = threading.Lock()
         self._stopping = threading.Event()  # set once: no new skill starts
         self._closed = False  # the backend is closed (under the arm lock)
-        self._in_flight = 0  # callbacks running now (see wait_idle)
-        self._idle = threading.Condition()
+        self._callbacks = CallbackTracker()  # callbacks running now (see wait_idle)
         # The callbacks that may run for long (a skill, a reset); every other callback
         # of this node is quick (`quick_callback`). The execute callback runs as a task.
         group = self.long_callbacks = ReentrantCallbackGroup()
@@ -316,7 +315,7 @@ class SkillServerNode(Node):
 
     def _on_retry_reset(self) -> None:
         """Graph backend: the first reset, retried until the sim and perception answer."""
-        with self._tracked():
+        with self._callbacks.tracked():
             if self._ready or self._stopping.is_set():
                 if self._retry_timer is not None:
                     self._retry_timer.cancel()
@@ -341,18 +340,6 @@ class SkillServerNode(Node):
             self._log_ready()
 
     # -- helpers ------------------------------------------------------------------------
-    @contextlib.contextmanager
-    def _tracked(self):
-        """Count a running callback, so that shutdown can wait for it (`wait_idle`)."""
-        with self._idle:
-            self._in_flight += 1
-        try:
-            yield
-        finally:
-            with self._idle:
-                self._in_flight -= 1
-                self._idle.notify_all()
-
     def _reset_backend(self, seed: int) -> None:
         """Objects placed anew by the task's sampler from ``seed``, arm home; the seed
         also seeds the backend's perception noise."""
@@ -446,7 +433,7 @@ class SkillServerNode(Node):
 
     def _execute(self, goal_handle):
         """Run one goal. Whatever happens, the goal ends with a result that can be sent."""
-        with self._tracked():
+        with self._callbacks.tracked():
             return self._execute_tracked(goal_handle)
 
     def _execute_tracked(self, goal_handle):
@@ -504,7 +491,7 @@ class SkillServerNode(Node):
 
     # -- services -----------------------------------------------------------------------
     def _on_run_skill(self, request, response):
-        with self._tracked():
+        with self._callbacks.tracked():
             return self._run_skill(request, response)
 
     @guarded(int(Outcome.INTERNAL_ERROR))
@@ -520,7 +507,7 @@ class SkillServerNode(Node):
         return response
 
     def _on_reset_world(self, request, response):
-        with self._tracked():
+        with self._callbacks.tracked():
             return self._reset_world(request, response)
 
     @guarded(ResetWorld.Response.FAILED)
@@ -572,8 +559,7 @@ class SkillServerNode(Node):
     @property
     def idle(self) -> bool:
         """True when none of this node's callbacks runs."""
-        with self._idle:
-            return self._in_flight == 0
+        return self._callbacks.idle
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
         """Start no new skill, cancel the running one, then close the backend.
@@ -607,8 +593,7 @@ class SkillServerNode(Node):
         executor under a goal that is still finishing makes rclpy fail on a destroyed
         handle, so the node waits here first.
         """
-        with self._idle:
-            return self._idle.wait_for(lambda: self._in_flight == 0, timeout_s)
+        return self._callbacks.wait_idle(timeout_s)
 
     def quick_callback(self, entity) -> bool:
         """True for an entity whose callbacks never wait for long: all but the skills and
