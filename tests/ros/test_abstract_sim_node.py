@@ -107,6 +107,8 @@ def test_the_abstract_world_applies_the_model_s_transitions_and_publishes_its_st
     ('pick', 'no_such_object', 0.0, 1, 'no_such_object'),
     ('pick', 'x' * 1_000_000, 0.0, 3, '1000000 characters long'),
     ('', '', 0.0, 2, ''),
+    # Regression: the id was passed as `object_id or None`, so '' read "unknown object 'None'".
+    ('move', '', 0.0, 1, "unknown object ''"),
     ('move', 'red_cube', math.nan, 3, 'finite'),
     ('move', 'red_cube', math.inf, 3, 'finite'),
     ('move', 'red_cube', 1e30, 3, 'must lie in'),
@@ -127,7 +129,7 @@ def test_bad_transition_requests_get_a_clear_error_and_the_node_keeps_serving(
 
 @pytest.mark.parametrize('params,phrase', [
     (('backend:=abstract', 'publish_images:=true'), 'publish_images needs backend physics'),
-    (('backend:=dream',), 'backend'),
+    (('backend:=dream',), "parameter backend must be one of ['physics', 'abstract'], got 'dream'"),
 ])
 def test_a_bad_world_parameter_stops_the_sim_node_at_start_with_code_2(launch, params,
                                                                        phrase):
@@ -354,3 +356,102 @@ def test_a_transition_another_client_slipped_in_fails_the_step_not_the_lockstep(
                                                               object_id='yellow_cube'),
                                             timeout_s=30.0)
     assert result.success, result.error_msg
+
+
+def test_every_published_arm_state_shows_the_world_after_the_commands_it_counts(
+        launch, ros_session):
+    """Regression: the transition and its count took the world lock in two holds, so a
+    detection tick in between published the world after command n labelled n - 1. With
+    ticks at 200 Hz and 300 transitions that move the TCP each time, every arm state of
+    count k must show the TCP the model has after k commands."""
+    from ocm_core.backend import AbstractBackend
+    from ocm_core.task import load_task
+    from ocm_interfaces.srv import ResetWorld
+    from ocm_ros.msg_conversions import msg_to_scene, pose_to_arrays
+
+    launch('ocm_sim', 'sim_node', '--ros-args', '-p', f'task:={TASK}', '-p',
+           'backend:=abstract', '-p', 'detection_rate_hz:=200.0')
+    wait_for_service(ros_session, ResetWorld, f'{NS}/sim/reset_world')
+    states = _arm_states(ros_session)
+    reply = _reset(ros_session, 9)
+    task = load_task(TASK)
+    model = AbstractBackend(task)
+    model.reset(msg_to_scene(reply.scene))
+    start = reply.scene.commands_done
+    tcp = {start: model.scene.ee_position.copy()}
+    for k in range(300):
+        oid = ('red_cube', 'yellow_cube')[k % 2]
+        assert _transition(ros_session, 'move', oid).success
+        model.execute('move', oid)
+        tcp[start + k + 1] = model.scene.ee_position.copy()
+    assert wait_until(lambda: any(s.commands_done == start + 300 for s in list(states)), 10.0)
+    seen = [s for s in list(states) if s.world_id == reply.scene.world_id
+            and s.episode == reply.scene.episode and s.commands_done >= start]
+    wrong = [s.commands_done for s in seen
+             if not np.allclose(pose_to_arrays(s.ee_pose)[0], tcp[s.commands_done])]
+    assert len(seen) > 300  # ticks came in between the commands' own states
+    assert wrong == [], f'{len(wrong)} of {len(seen)} arm states show another count'
+
+
+class _ResetRightAfterRelease:
+    """The node's arm lock, which starts another reset the moment it is released (once):
+    the interleaving that concurrent clients hit only sometimes, made certain."""
+
+    def __init__(self, lock, node, seed: int) -> None:
+        self._lock, self._node, self._seed = lock, node, seed
+        self.replies = []
+
+    def acquire(self, *args, **kwargs):
+        return self._lock.acquire(*args, **kwargs)
+
+    def release(self) -> None:
+        from ocm_interfaces.srv import ResetWorld
+
+        self._lock.release()
+        if not self.replies:
+            self.replies.append(None)  # the inner reset releases too: once only
+            self.replies[0] = self._node._on_reset_world(ResetWorld.Request(seed=self._seed),
+                                                         ResetWorld.Response())
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+@pytest.mark.parametrize('node_name', ['sim_node', 'skill_server'])
+def test_a_reset_reply_is_of_its_own_reset_when_another_runs_right_after_the_lock(
+        ros_domain, node_name):
+    """Regression, deterministic: another reset right after this one released the arm
+    lock made this reply carry the other's seed (both nodes) and scene (skill server)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+
+    from ocm_core.task import load_task
+    from ocm_interfaces.srv import ResetWorld
+    from ocm_ros.msg_conversions import msg_to_scene
+
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    try:
+        if node_name == 'sim_node':
+            from ocm_sim.sim_node import SimNode as NodeClass
+        else:
+            from ocm_skills.skill_server_node import SkillServerNode as NodeClass
+        node = NodeClass(context=context, parameter_overrides=[
+            Parameter('task', value=TASK), Parameter('backend', value='abstract')])
+        try:
+            node._arm_lock = other = _ResetRightAfterRelease(node._arm_lock, node, seed=7)
+            reply = node._on_reset_world(ResetWorld.Request(seed=4), ResetWorld.Response())
+            assert other.replies[0].success and other.replies[0].seed == 7
+            task = load_task(TASK)
+            assert reply.success and reply.seed == 4, (reply.seed, reply.error_msg)
+            np.testing.assert_array_equal(
+                msg_to_scene(reply.scene).positions,
+                task.sample_initial_scene(np.random.default_rng(4)).positions)
+        finally:
+            node.destroy_node()
+    finally:
+        context.try_shutdown()
