@@ -8,6 +8,7 @@ tests/ros/test_learner_node.py.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -100,6 +101,42 @@ def test_the_abstract_world_applies_the_model_s_transitions_and_publishes_its_st
     assert f'{NS}/arm/set_suction' not in names
     assert not any(n.startswith(f'{NS}/arm/follow_joint_trajectory') for n in names)
     assert ros_session.node.count_publishers('/clock') == 0  # the model has no time
+
+
+def test_markers_go_out_after_a_command_only_when_an_object_moved(abstract_sim, ros_session):
+    """A reset always sends the markers; after a command they go out again only when an
+    object moved (a move of the empty arm sends none, a pick lifts the object: markers
+    with its new pose). Regression: every command built and sent them (0.4 ms each)."""
+    from visualization_msgs.msg import MarkerArray
+
+    from ocm_core.task import load_task
+    from ocm_ros.msg_conversions import msg_to_scene
+    from ocm_ros.qos import LATCHED_STATE_QOS
+
+    task = load_task(TASK)
+    markers: list = []
+    ros_session.node.create_subscription(MarkerArray, f'{NS}/sim/markers', markers.append,
+                                         LATCHED_STATE_QOS,
+                                         callback_group=ros_session.callback_group)
+    assert wait_until(lambda: markers, 10.0)  # the latched start-up markers
+    reply = _reset(ros_session, 3)
+    assert reply.success, reply.error_msg
+    assert wait_until(lambda: len(markers) >= 2, 10.0)
+    after_reset = len(markers)
+    held = task.object_ids[0]
+    for object_id in task.object_ids:
+        moved = _transition(ros_session, 'move', object_id)
+        assert moved.success, moved.error_msg
+    picked = _transition(ros_session, 'pick', held)
+    assert picked.success, picked.error_msg
+    k = task.object_ids.index(held)
+    lifted = msg_to_scene(picked.scene).positions[k]
+    assert lifted[2] > msg_to_scene(reply.scene).positions[k][2] + 0.01
+    assert wait_until(lambda: len(markers) > after_reset, 10.0)
+    time.sleep(0.5)  # the session spins in its own thread: late markers would arrive
+    assert len(markers) == after_reset + 1, 'the moves of the empty arm sent markers'
+    pose = markers[-1].markers[k].pose.position
+    np.testing.assert_allclose([pose.x, pose.y, pose.z], lifted, atol=1e-9)
 
 
 @pytest.mark.parametrize('skill,object_id,timeout_s,code,phrase', [

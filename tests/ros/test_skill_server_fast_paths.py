@@ -4,11 +4,11 @@
   on): the quick callbacks (goal, cancel and result requests, parameters) run in the spin
   thread, the skills in the pool, so a BUSY answer and a cancel still arrive while a
   physics goal holds the arm, and feedback and results are as before.
-- `KeptResultsActionServer`: regression: rclpy's ActionServer registers every kept
-  goal's result future with the server and the executor walks them all on every action
-  event (0.2 ms per event with 400 goals kept, growing with ``result_timeout_s``); here
-  none is registered, and every result still arrives, also for a result request sent
-  before the goal has finished.
+- `ocm_ros.action_server.KeptResultsActionServer`: regression: rclpy's ActionServer
+  registers every kept goal's result future with the server and the executor walks them
+  all on every action event (0.2 ms per event with 400 goals kept, growing with
+  ``result_timeout_s``); here none is registered, and every result still arrives, also
+  for a result request sent before the goal has finished.
 - ``log_at``: the per-skill line still reaches /rosout at INFO (WARN for a failure) from
   the skill server's logger, naming its call site.
 """
@@ -24,10 +24,9 @@ from ocm_ros.client import SkillClient, wait_future
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture
-def quick_server(ros_domain):
-    """A physics skill server in this process on `quick_inline_executor` (as run_node
-    spins it), with a gate on the physics step: while the gate is closed, a skill that
+def _quick_server(ros_domain, backend: str):
+    """A skill server in this process on `quick_inline_executor` (as run_node spins it);
+    on physics with a gate on the physics step: while the gate is closed, a skill that
     has started holds the arm."""
     import rclpy
     from rclpy.context import Context
@@ -39,7 +38,7 @@ def quick_server(ros_domain):
     context = Context()
     rclpy.init(context=context, domain_id=ros_domain)
     node = SkillServerNode(context=context, parameter_overrides=[
-        Parameter('backend', value='physics'), Parameter('task', value='b'),
+        Parameter('backend', value=backend), Parameter('task', value='b'),
         # Results kept longer than any stall: the tests count them.
         Parameter('result_timeout_s', value=60.0)])
     executor = quick_inline_executor(3, context=context)
@@ -57,7 +56,8 @@ def quick_server(ros_domain):
     thread.start()
     gate = threading.Event()
     gate.set()
-    node.backend.arm.step_hooks.append(lambda _world: gate.wait(60.0))
+    if backend == 'physics':
+        node.backend.arm.step_hooks.append(lambda _world: gate.wait(60.0))
 
     class Server:
         def __init__(self):
@@ -76,6 +76,17 @@ def quick_server(ros_domain):
         executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
         context.try_shutdown()
+
+
+@pytest.fixture
+def quick_server(ros_domain):
+    """The physics skill server of `_quick_server`, with its gate."""
+    yield from _quick_server(ros_domain, 'physics')
+
+
+@pytest.fixture
+def quick_abstract_server(ros_domain):
+    yield from _quick_server(ros_domain, 'abstract')
 
 
 class Goal:
@@ -168,6 +179,78 @@ def test_kept_results_are_not_registered_and_every_result_arrives(quick_server,
     response = wait_future(pending, 120.0, 'result')
     assert response.status == GoalStatus.STATUS_SUCCEEDED, response.result.error_msg
     assert response.result.success and response.result.scene.held_object_id == 'yellow_cube'
+
+
+def test_a_result_is_sent_by_the_thread_that_sets_it_not_by_a_new_executor_task(
+        quick_server, ros_session):
+    """Regression: rclpy's result future handed its done callback (the result response)
+    to the executor as a new task: a wake-up of the spin thread and a hand-off to the pool
+    per goal. Now the response goes out at once, for a result request that waits on a
+    running goal and for one that comes after its goal finished."""
+    from action_msgs.msg import GoalStatus
+
+    executor = quick_server.node.executor
+    created = []
+    create_task = executor.create_task
+
+    def counting_create_task(callback, *args, **kwargs):
+        created.append(getattr(getattr(callback, 'func', callback), '__name__', ''))
+        return create_task(callback, *args, **kwargs)
+
+    executor.create_task = counting_create_task
+    try:
+        quick_server.gate.clear()
+        goal = Goal(ros_session, 'pick', 'yellow_cube')
+        assert goal.first_feedback.wait(60.0)
+        waiting = goal.handle.get_result_async()
+        time.sleep(0.3)
+        assert not waiting.done()
+        quick_server.gate.set()
+        response = wait_future(waiting, 120.0, 'result')
+        late = wait_future(goal.handle.get_result_async(), 30.0, 'late result')
+    finally:
+        executor.create_task = create_task
+    for answer in (response, late):
+        assert answer.status == GoalStatus.STATUS_SUCCEEDED, answer.result.error_msg
+        assert answer.result.scene.held_object_id == 'yellow_cube'
+    assert '_execute_goal' in created  # the count sees the server's tasks
+    assert '_send_result_response' not in created
+
+
+def test_on_the_abstract_backend_every_callback_runs_in_the_spin_thread(
+        quick_abstract_server, ros_session):
+    """The abstract model's skills take microseconds: their execute callbacks, RunSkill
+    and resets run in the spin thread (no task for the pool, no hand-off), and the
+    answers are the usual ones, BUSY too when the arm is taken."""
+    from action_msgs.msg import GoalStatus
+
+    from ocm_interfaces.action import ExecuteSkill
+
+    node = quick_abstract_server.node
+    ran_in = []
+    original_execute = node._execute_tracked
+
+    def execute(goal_handle):
+        ran_in.append(threading.current_thread())
+        return original_execute(goal_handle)
+
+    node._execute_tracked = execute
+    skills = SkillClient(ros_session, timeout_s=60.0, goals_via_services=True)
+    assert skills.reset_world(seed=4).success
+    assert skills.execute('pick', 'yellow_cube').success
+    placed = skills.execute('place', 'red_cube')
+    assert placed.success, placed.error_msg
+    assert skills.run_skill('arm_init').success
+    assert ran_in == [quick_abstract_server.spin_thread] * 2
+    assert node.quick_callback(next(iter(node.services)))
+    assert node._arm_lock.acquire(timeout=10.0)  # the arm is taken: BUSY, no deadlock
+    try:
+        status, busy = Goal(ros_session, 'move', 'red_cube').result(30.0)
+    finally:
+        node._arm_lock.release()
+    assert status == GoalStatus.STATUS_ABORTED
+    assert busy.error_code == ExecuteSkill.Result.BUSY, busy.error_msg
+    assert skills.execute('arm_init').success
 
 
 def test_the_per_skill_line_reaches_rosout(launch, ros_session):

@@ -65,7 +65,7 @@ import uuid
 
 import numpy as np
 import pybullet as pb
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action import CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -78,6 +78,7 @@ from ocm_core.task import load_task
 from ocm_interfaces.action import FollowJointTrajectory
 from ocm_interfaces.msg import ArmState, ObjectDetections
 from ocm_interfaces.srv import ResetWorld, RunSkill, SetSuction
+from ocm_ros.action_server import KeptResultsActionServer
 from ocm_ros.msg_conversions import arrays_to_pose, scene_to_msg
 from ocm_ros.node_config import (
     declare_config,
@@ -138,6 +139,10 @@ READ_TIMEOUT_S = 0.5
 
 #: visualization_msgs Marker types of the object shapes (a holed cube shows as its box).
 MARKER_SHAPES = {'cube': 1, 'cylinder': 3, 'holed_cube': 1}
+#: After a command the markers go out again only if an object moved more than this
+#: (m, or quaternion component): building them is 0.4 ms, most commands move the arm
+#: alone, and RViz keeps the latched ones.
+MARKER_MOVE_TOLERANCE = 1e-4
 #: Worlds of the ``backend`` parameter.
 SIM_BACKENDS = ('physics', 'abstract')
 
@@ -394,13 +399,19 @@ class SimNode(Node):
         self._reads = 0  # world reads (WorldSnapshot.read_no), under the world lock
         self._publish_lock = threading.Lock()  # the state publishers and their seq counters
         self._last_published_read = -1
+        self._markers_lock = threading.Lock()  # the markers publisher, `_markers_shown`
+        self._markers_shown: WorldSnapshot | None = None  # the reading the markers show
         self._camera = None
         if self.config.publish_images:
             from ocm_sim.camera import overhead_kinect
 
             self._camera = overhead_kinect(self.config.image_scale)
 
-        group = ReentrantCallbackGroup()
+        # Commands that step the physics or reset the world (long) run in the thread pool;
+        # the action server's own requests, the parameter services and the abstract
+        # world's transitions (quick) run in the spin thread (`quick_callback`).
+        group = self.long_callbacks = ReentrantCallbackGroup()
+        self.quick_callbacks = ReentrantCallbackGroup()
         self.detections_pub = self.create_publisher(ObjectDetections, 'ocm/camera/detections',
                                                     SENSOR_DATA_QOS)
         self.arm_state_pub = self.create_publisher(ArmState, 'ocm/arm/state', SENSOR_DATA_QOS)
@@ -412,16 +423,16 @@ class SimNode(Node):
             self.clock_pub = self.create_publisher(ClockMsg, '/clock', SENSOR_DATA_QOS)
         self.action_server = None
         if self.physics:
-            self.action_server = ActionServer(
+            self.action_server = KeptResultsActionServer(
                 self, FollowJointTrajectory, 'ocm/arm/follow_joint_trajectory',
                 execute_callback=self._execute, goal_callback=self._on_goal,
-                cancel_callback=self._on_cancel, callback_group=group,
+                cancel_callback=self._on_cancel, callback_group=self.quick_callbacks,
                 result_timeout=float(self.config.result_timeout_s))
             self.create_service(SetSuction, 'ocm/arm/set_suction', self._on_set_suction,
                                 callback_group=group)
         else:
             self.create_service(RunSkill, 'ocm/sim/run_skill', self._on_run_skill,
-                                callback_group=group)
+                                callback_group=self.quick_callbacks)
         self.create_service(ResetWorld, 'ocm/sim/reset_world', self._on_reset_world,
                             callback_group=group)
         with self._arm_lock, self._world_lock:
@@ -497,7 +508,7 @@ class SimNode(Node):
             self._commands_done = (self._commands_done + 1) % COUNTER_MODULUS
             self._latest = snapshot = self._read_world()
         self._publish_state(snapshot)
-        self._publish_markers(snapshot)
+        self._publish_markers(snapshot, only_if_moved=True)
         return snapshot
 
     # -- publishers ---------------------------------------------------------------------
@@ -524,7 +535,24 @@ class SimNode(Node):
             if self.context.ok():
                 raise
 
-    def _publish_markers(self, snapshot: WorldSnapshot) -> None:
+    def _publish_markers(self, snapshot: WorldSnapshot, only_if_moved: bool = False) -> None:
+        """Publish the objects as markers, unless a later reading went out already or,
+        ``only_if_moved``, no object moved since the last markers
+        (`MARKER_MOVE_TOLERANCE`)."""
+        with self._markers_lock:
+            shown = self._markers_shown
+            if shown is not None and snapshot.read_no < shown.read_no:
+                return
+            if (only_if_moved and shown is not None and shown.episode == snapshot.episode
+                    and np.allclose(shown.positions, snapshot.positions, rtol=0.0,
+                                    atol=MARKER_MOVE_TOLERANCE)
+                    and np.allclose(shown.quaternions, snapshot.quaternions, rtol=0.0,
+                                    atol=MARKER_MOVE_TOLERANCE)):
+                return
+            self._markers_shown = snapshot
+            self._publish_markers_locked(snapshot)
+
+    def _publish_markers_locked(self, snapshot: WorldSnapshot) -> None:
         from visualization_msgs.msg import Marker, MarkerArray
 
         markers = MarkerArray()
@@ -896,6 +924,15 @@ class SimNode(Node):
         """Wait until no callback of this node runs (see the skill server's)."""
         return self._callbacks.wait_idle(timeout_s)
 
+    def quick_callback(self, entity) -> bool:
+        """True for an entity whose callbacks never wait for long (``run_node``'s
+        ``inline``: they run in the spin thread, no hand-off to the thread pool): the
+        trajectory action's goal, cancel and result requests (its execute callback is a
+        task and goes to the pool), the abstract world's transitions and the parameter
+        services. Motion, suction, resets and the camera ticks stay in the pool."""
+        group = entity.callback_group
+        return group is self.quick_callbacks or group is self.default_callback_group
+
     def destroy_node(self) -> None:
         self.stop()
         self.wait_idle()
@@ -905,7 +942,7 @@ class SimNode(Node):
 
 
 def main(args=None) -> None:
-    run_node(SimNode, 'sim_node', args, num_threads=4)
+    run_node(SimNode, 'sim_node', args, num_threads=4, inline=lambda node: node.quick_callback)
 
 
 if __name__ == '__main__':

@@ -65,7 +65,7 @@ import threading
 import uuid
 
 import numpy as np
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action import CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
@@ -93,6 +93,7 @@ from ocm_core.markov import Outcome
 from ocm_interfaces.action import ExecuteSkill
 from ocm_interfaces.msg import SceneState
 from ocm_interfaces.srv import ResetWorld, RunSkill
+from ocm_ros.action_server import KeptResultsActionServer
 from ocm_ros.msg_conversions import scene_to_msg
 from ocm_ros.node_config import (
     declare_config,
@@ -201,51 +202,6 @@ def sendable_result(result_msg, error_code: int = int(Outcome.INTERNAL_ERROR)):
     return fallback, reason
 
 
-class _GoalIdBytes(np.ndarray):
-    """A goal id's 16 bytes (a uint8 array) whose ``str`` is that of a list.
-
-    rclpy 7.1's ActionServer formats the goal id into its debug lines whether debug is
-    on or not, five times per goal, and numpy's ``str`` of an array costs about 50 µs.
-    """
-
-    def __str__(self) -> str:
-        return str(self.tolist())
-
-    def __format__(self, spec: str) -> str:
-        return format(str(self), spec)
-
-
-class KeptResultsActionServer(ActionServer):
-    """rclpy's ActionServer, minus two costs per goal that its result is no part of.
-
-    Kept results: rclpy 7.1 registers the result future of every goal it keeps
-    (``result_timeout_s``) with the server, and the executor sets itself on each of them
-    every time it takes the server's data (a goal, a result request, an expiry): with the
-    2 s of goals kept at a few hundred goals a second, 0.2 ms per take and 0.3 ms of
-    every goal (py-spy, ``bench/profile_skill_server.py``), growing with the retention.
-    Here a future gets the executor once, when it is registered: the same reference.
-
-    Goal ids: with its debug lines off, the goal ids of the goal and result requests it
-    takes are `_GoalIdBytes`, which its unconditional debug formatting turns into text in
-    1 µs instead of 50 µs (0.3 ms per goal). With debug on, they stay as they are.
-    """
-
-    def take_data(self):
-        data = super().take_data()
-        if not self._logger.is_enabled_for(LoggingSeverity.DEBUG):
-            for kind in ('goal', 'result'):
-                if kind in data:
-                    goal_id = data[kind][1].goal_id
-                    goal_id.uuid = goal_id.uuid.view(_GoalIdBytes)
-        return data
-
-    def add_future(self, future) -> None:
-        future._set_executor(self._node.executor)
-
-    def remove_future(self, future) -> None:
-        """Nothing registered: nothing to remove."""
-
-
 class SkillServerNode(Node):
     """Thin ROS wrapper around a skill backend (`ocm_core.backend.SkillBackend`).
 
@@ -279,12 +235,16 @@ class SkillServerNode(Node):
         # The callbacks that may run for long (a skill, a reset); every other callback
         # of this node is quick (`quick_callback`). The execute callback runs as a task.
         group = self.long_callbacks = ReentrantCallbackGroup()
+        # The abstract model's skills and resets take microseconds: with that backend
+        # every callback, the goals' execute callbacks too, runs in the spin thread.
+        self._all_quick = self.config.backend == 'abstract'
         self.scene_pub = self.create_publisher(SceneState, 'ocm/scene', LATCHED_STATE_QOS)
         self.action_server = KeptResultsActionServer(
             self, ExecuteSkill, 'ocm/execute_skill', execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
             callback_group=ReentrantCallbackGroup(),
-            result_timeout=float(self.config.result_timeout_s))
+            result_timeout=float(self.config.result_timeout_s),
+            execute_inline=lambda: self._all_quick)
         self.create_service(RunSkill, 'ocm/run_skill', self._on_run_skill,
                             callback_group=group)
         self.create_service(ResetWorld, 'ocm/reset_world', self._on_reset_world,
@@ -597,8 +557,9 @@ class SkillServerNode(Node):
 
     def quick_callback(self, entity) -> bool:
         """True for an entity whose callbacks never wait for long: all but the skills and
-        resets (``run_node``'s ``inline``: they run in the spin thread, no hand-off)."""
-        return entity.callback_group is not self.long_callbacks
+        resets, and on the abstract backend all (``run_node``'s ``inline``: they run in
+        the spin thread, no hand-off)."""
+        return self._all_quick or entity.callback_group is not self.long_callbacks
 
     def destroy_node(self) -> None:
         self.stop()

@@ -1,0 +1,89 @@
+"""rclpy's ActionServer without the costs per goal that its result is no part of.
+
+Shared by the skill server (ExecuteSkill) and the sim node (its joint-trajectory
+controller): both serve a goal per command, hundreds a second in training and motion, and
+rclpy 7.1's per-goal bookkeeping grew with every kept goal.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from rclpy.action import ActionServer
+from rclpy.logging import LoggingSeverity
+from rclpy.task import Task
+
+
+class _GoalIdBytes(np.ndarray):
+    """A goal id's 16 bytes (a uint8 array) whose ``str`` is that of a list.
+
+    rclpy 7.1's ActionServer formats the goal id into its debug lines whether debug is
+    on or not, five times per goal, and numpy's ``str`` of an array costs about 50 µs.
+    """
+
+    def __str__(self) -> str:
+        return str(self.tolist())
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self), spec)
+
+
+class KeptResultsActionServer(ActionServer):
+    """rclpy's ActionServer, minus three costs per goal that its result is no part of.
+
+    Kept results: rclpy 7.1 registers the result future of every goal it keeps
+    (``result_timeout_s``) with the server, and the executor sets itself on each of them
+    every time it takes the server's data (a goal, a result request, an expiry): with the
+    2 s of goals kept at a few hundred goals a second, 0.2 ms per take and 0.3 ms of
+    every goal (py-spy, ``bench/profile_skill_server.py``), growing with the retention.
+    Here no result future is registered.
+
+    The result response: a result future with an executor hands its done callback (the
+    result response of a waiting result request) to that executor as a new task, so the
+    result waited for a wake-up of the spin thread and, on a MultiThreadedExecutor, a
+    hand-off to its pool (``bench/bench_arm_commands.py`` times it on the sim node's
+    trajectory action). Without an executor the future sends it at once, from the thread
+    that sets the result (the end of the execute callback) or that takes a request for a
+    goal already finished.
+
+    Quick goals (``execute_inline() -> True``, e.g. the abstract model's transitions,
+    microseconds each): the execute callback runs at once in the thread that accepted
+    the goal (the spin thread of `ocm_ros.node_runtime.quick_inline_executor`) instead of
+    as a new task for the thread pool, a wake-up and a hand-off less per goal.
+
+    Goal ids: with its debug lines off, the goal ids of the goal and result requests it
+    takes are `_GoalIdBytes`, which its unconditional debug formatting turns into text in
+    1 µs instead of 50 µs (0.3 ms per goal). With debug on, they stay as they are.
+    """
+
+    def __init__(self, *args, execute_inline: Callable[[], bool] | None = None,
+                 **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._execute_inline = execute_inline
+
+    def notify_execute(self, goal_handle, execute_callback) -> None:
+        if self._execute_inline is None or not self._execute_inline():
+            super().notify_execute(goal_handle, execute_callback)
+            return
+        execute_callback = execute_callback or self._execute_callback
+        if execute_callback is None:
+            return
+        # rclpy's own task, run to its end here: the callback is a plain function, and
+        # `_execute_goal` catches what it raises (an empty result, as in the pool).
+        Task(self._execute_goal, (execute_callback, goal_handle),
+             executor=self._node.executor)()
+
+    def take_data(self):
+        data = super().take_data()
+        if not self._logger.is_enabled_for(LoggingSeverity.DEBUG):
+            for kind in ('goal', 'result'):
+                if kind in data:
+                    goal_id = data[kind][1].goal_id
+                    goal_id.uuid = goal_id.uuid.view(_GoalIdBytes)
+        return data
+
+    def add_future(self, future) -> None:
+        """Not registered, and no executor: its done callbacks run when it is set."""
+
+    def remove_future(self, future) -> None:
+        """Nothing registered: nothing to remove."""
