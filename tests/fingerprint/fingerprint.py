@@ -1,8 +1,11 @@
 """Fingerprints of seeded behaviour, recorded before the architecture move (issue 9).
 
-A fingerprint is what the same command must reproduce bit for bit after code moves:
+A fingerprint is what the same command must reproduce after code moves:
 - short MAPPO and PPO trainings on tasks a and b: the hash of ``metrics.csv`` without its
-  wall-clock column and the hash of the final actor and critic weights;
+  wall-clock column (bit for bit) and a summary of the final actor and critic weights
+  (`weight_summary`, compared with `WEIGHT_RTOL` by `fingerprint_differences`): another
+  CPU rounds torch's kernels differently in the last bits (the machine of 2026-12-22
+  reproduced every metrics row and not one weights hash of the reference);
 - the scripted optimal plan of every task on a few seeds, in the abstract and the physics
   backend: the rounded object positions after each step, hashed, and each step's outcome.
 
@@ -32,12 +35,18 @@ PLAN_SEEDS = (0, 1)
 DECIMALS = {'abstract': 9, 'physics': 4}
 
 
+#: Relative tolerance of the weight summaries: last-bit float differences between CPUs
+#: stay far below it, a change of behaviour (another update, another loss) far above.
+WEIGHT_RTOL = 1e-5
+
+
 def _sha(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()[:16]
 
 
 def training_fingerprint(task: str, algo: str, episodes: int, seed: int = 0) -> dict:
-    """{'metrics': hash of metrics.csv minus wall_time, 'weights': hash of the nets}."""
+    """{'episodes': rows, 'metrics': hash of metrics.csv minus wall_time, 'weights':
+    `weight_summary` of the final actor and critic}."""
     import torch
 
     from ocm_learner.algos.checkpoint import load_checkpoint
@@ -53,12 +62,33 @@ def training_fingerprint(task: str, algo: str, episodes: int, seed: int = 0) -> 
         for row in rows:
             buf.write(','.join(f'{k}={row[k]}' for k in sorted(row)) + '\n')
         learner = load_checkpoint(run / 'checkpoints' / 'final.pt')['learner']
-        digest = hashlib.sha256()
-        for part in ('actor', 'critic'):
-            for tensor in learner[part].values():  # definition order, names may change
-                digest.update(tensor.detach().cpu().to(torch.float64).numpy().tobytes())
+        tensors = [tensor.detach().cpu().to(torch.float64).numpy()
+                   for part in ('actor', 'critic')
+                   for tensor in learner[part].values()]  # definition order
         return {'episodes': len(rows), 'metrics': _sha(buf.getvalue().encode()),
-                'weights': digest.hexdigest()[:16]}
+                'weights': weight_summary(tensors)}
+
+
+def weight_summary(tensors) -> list[list[float]]:
+    """Per tensor (in order): [sum, sum of squares, first value, last value]."""
+    return [[float(t.sum()), float((t * t).sum()), float(t.flat[0]), float(t.flat[-1])]
+            for t in tensors]
+
+
+def fingerprint_differences(got: dict, want: dict) -> list[str]:
+    """What differs between two training fingerprints (empty: the same): episodes and
+    metrics exactly, the weight summaries within `WEIGHT_RTOL`."""
+    out = [f'{key}: {got.get(key)!r} != {want[key]!r}' for key in ('episodes', 'metrics')
+           if got.get(key) != want[key]]
+    a, b = got.get('weights'), want['weights']
+    if not isinstance(a, list) or len(a) != len(b):
+        out.append(f'weights: {a!r} has another shape than {b!r}')
+    elif not np.allclose(np.asarray(a, float), np.asarray(b, float), rtol=WEIGHT_RTOL,
+                         atol=1e-9):
+        worst = np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))
+                       / np.maximum(np.abs(np.asarray(b, float)), 1e-9))
+        out.append(f'weights: summaries differ (largest relative difference {worst:.3g})')
+    return out
 
 
 def _make_env(task: str, backend: str):
@@ -106,8 +136,14 @@ def compute(physics: bool = True) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--write', action='store_true', help=f'record {REFERENCE.name}')
+    parser.add_argument('--trainings-only', action='store_true',
+                        help='with --write: record the trainings, keep the plans')
     args = parser.parse_args(argv)
-    result = compute()
+    if args.trainings_only:
+        result = json.loads(REFERENCE.read_text())
+        result['trainings'] = compute(physics=False)['trainings']
+    else:
+        result = compute()
     text = json.dumps(result, indent=1, sort_keys=True) + '\n'
     if args.write:
         REFERENCE.write_text(text)

@@ -9,6 +9,7 @@ import json
 import pytest
 
 from fingerprint.fingerprint import (
+    fingerprint_differences,
     plan_fingerprint,
     PLAN_TASKS,
     REFERENCE,
@@ -22,7 +23,8 @@ REF = json.loads(REFERENCE.read_text())
 @pytest.mark.parametrize('task,algo,episodes', TRAININGS,
                          ids=[f'{t}-{a}' for t, a, _ in TRAININGS])
 def test_training_reproduces_its_fingerprint(task, algo, episodes):
-    assert training_fingerprint(task, algo, episodes) == REF['trainings'][f'{task}/{algo}']
+    got = training_fingerprint(task, algo, episodes)
+    assert fingerprint_differences(got, REF['trainings'][f'{task}/{algo}']) == []
 
 
 @pytest.mark.parametrize('backend', ['abstract', 'physics'])

@@ -195,10 +195,11 @@ def test_default_learner_resumes_on_the_same_curve(tmp_path):
 
 def test_paper_configuration_reproduces_its_fingerprint():
     """Same seed, same curve as before issue 12 (the recorded b/mappo fingerprint)."""
-    from fingerprint.fingerprint import REFERENCE, training_fingerprint
+    from fingerprint.fingerprint import fingerprint_differences, REFERENCE, training_fingerprint
 
     ref = json.loads(REFERENCE.read_text())['trainings']['b/mappo']
-    assert training_fingerprint('b', 'mappo', ref['episodes']) == ref
+    assert fingerprint_differences(training_fingerprint('b', 'mappo', ref['episodes']),
+                                   ref) == []
 
 
 def test_rollouts_hold_whole_episodes_unless_the_task_keeps_running_after_success():
