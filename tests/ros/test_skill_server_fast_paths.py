@@ -217,40 +217,42 @@ def test_a_result_is_sent_by_the_thread_that_sets_it_not_by_a_new_executor_task(
     assert '_send_result_response' not in created
 
 
-def test_on_the_abstract_backend_every_callback_runs_in_the_spin_thread(
+def test_on_the_abstract_backend_runskill_and_resets_run_in_the_spin_thread(
         quick_abstract_server, ros_session):
-    """The abstract model's skills take microseconds: their execute callbacks, RunSkill
-    and resets run in the spin thread (no task for the pool, no hand-off), and the
-    answers are the usual ones, BUSY too when the arm is taken."""
-    from action_msgs.msg import GoalStatus
-
+    """The abstract model's skills take microseconds: RunSkill and resets run in the spin
+    thread (no hand-off to the pool), with the usual answers, BUSY too when the arm is
+    taken. A goal's execute callback stays a task of the pool, so that a cancel sent
+    right behind its goal is taken first (test_skill_server_robustness)."""
     from ocm_interfaces.action import ExecuteSkill
 
     node = quick_abstract_server.node
     ran_in = []
-    original_execute = node._execute_tracked
+    execute, reset = node.backend.execute, node.backend.reset
 
-    def execute(goal_handle):
-        ran_in.append(threading.current_thread())
-        return original_execute(goal_handle)
+    def recording(method):
+        def run(*args, **kwargs):
+            ran_in.append(threading.current_thread())
+            return method(*args, **kwargs)
+        return run
 
-    node._execute_tracked = execute
+    node.backend.execute, node.backend.reset = recording(execute), recording(reset)
     skills = SkillClient(ros_session, timeout_s=60.0, goals_via_services=True)
     assert skills.reset_world(seed=4).success
-    assert skills.execute('pick', 'yellow_cube').success
-    placed = skills.execute('place', 'red_cube')
+    assert skills.run_skill('pick', 'yellow_cube').success
+    placed = skills.run_skill('place', 'red_cube')
     assert placed.success, placed.error_msg
-    assert skills.run_skill('arm_init').success
-    assert ran_in == [quick_abstract_server.spin_thread] * 2
-    assert node.quick_callback(next(iter(node.services)))
+    assert ran_in == [quick_abstract_server.spin_thread] * 3
+    assert skills.execute('arm_init').success
+    assert ran_in[-1] is not quick_abstract_server.spin_thread  # the goal: in the pool
     assert node._arm_lock.acquire(timeout=10.0)  # the arm is taken: BUSY, no deadlock
     try:
-        status, busy = Goal(ros_session, 'move', 'red_cube').result(30.0)
+        busy_service = skills.run_skill('move', 'red_cube')
+        busy_reset = skills.reset_world(seed=5)
     finally:
         node._arm_lock.release()
-    assert status == GoalStatus.STATUS_ABORTED
-    assert busy.error_code == ExecuteSkill.Result.BUSY, busy.error_msg
-    assert skills.execute('arm_init').success
+    for answer in (busy_service, busy_reset):
+        assert answer.error_code == ExecuteSkill.Result.BUSY, answer.error_msg
+    assert skills.run_skill('arm_init').success
 
 
 def test_the_per_skill_line_reaches_rosout(launch, ros_session):

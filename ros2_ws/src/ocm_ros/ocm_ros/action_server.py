@@ -6,12 +6,9 @@ rclpy 7.1's per-goal bookkeeping grew with every kept goal.
 """
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 from rclpy.action import ActionServer
 from rclpy.logging import LoggingSeverity
-from rclpy.task import Task
 
 
 class _GoalIdBytes(np.ndarray):
@@ -46,32 +43,10 @@ class KeptResultsActionServer(ActionServer):
     that sets the result (the end of the execute callback) or that takes a request for a
     goal already finished.
 
-    Quick goals (``execute_inline() -> True``, e.g. the abstract model's transitions,
-    microseconds each): the execute callback runs at once in the thread that accepted
-    the goal (the spin thread of `ocm_ros.node_runtime.quick_inline_executor`) instead of
-    as a new task for the thread pool, a wake-up and a hand-off less per goal.
-
     Goal ids: with its debug lines off, the goal ids of the goal and result requests it
     takes are `_GoalIdBytes`, which its unconditional debug formatting turns into text in
     1 µs instead of 50 µs (0.3 ms per goal). With debug on, they stay as they are.
     """
-
-    def __init__(self, *args, execute_inline: Callable[[], bool] | None = None,
-                 **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._execute_inline = execute_inline
-
-    def notify_execute(self, goal_handle, execute_callback) -> None:
-        if self._execute_inline is None or not self._execute_inline():
-            super().notify_execute(goal_handle, execute_callback)
-            return
-        execute_callback = execute_callback or self._execute_callback
-        if execute_callback is None:
-            return
-        # rclpy's own task, run to its end here: the callback is a plain function, and
-        # `_execute_goal` catches what it raises (an empty result, as in the pool).
-        Task(self._execute_goal, (execute_callback, goal_handle),
-             executor=self._node.executor)()
 
     def take_data(self):
         data = super().take_data()
