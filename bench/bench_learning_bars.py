@@ -106,6 +106,28 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
             'update': t_upd[0], 'eval': t_eval[0], 'curve': curve}
 
 
+def machine() -> str:
+    """CPU model, cores and vector ISA: the curves are the same for a seed on one
+    machine, not across CPUs (float rounding of other kernels; docs/learners.md)."""
+    import os
+    import platform
+
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        with open('/proc/cpuinfo') as info:
+            for line in info:
+                key, _, value = line.partition(':')
+                if key.strip() == 'model name':
+                    model = value.strip()
+                elif key.strip() == 'flags':
+                    flags = set(value.split())
+                    break
+    except OSError:
+        pass
+    isa = [f for f in ('avx512f', 'avx2', 'fma') if f in flags]
+    return f'{model}, {os.cpu_count()} cores, {" ".join(isa) or "no AVX2"}'
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--task', default='b')
@@ -124,6 +146,7 @@ def main(argv=None):
     from ocm_learner.algos.config import parse_assignments
 
     overrides = parse_assignments(args.sets)
+    print(f'machine: {machine()}', flush=True)
     rows = []
     with tempfile.TemporaryDirectory():
         for seed in args.seeds:
