@@ -156,6 +156,19 @@ def test_busy_and_cancel_answered_while_a_goal_holds_the_arm(quick_server, ros_s
     assert ran_in['execute'] is not quick_server.spin_thread  # the skill: in the pool
 
 
+def _held_pick_result(server, ros_session):
+    """A pick held at the physics gate whose result is requested while it runs (the
+    request waits on the server), then let go: (the goal, its result response)."""
+    server.gate.clear()
+    goal = Goal(ros_session, 'pick', 'yellow_cube')
+    assert goal.first_feedback.wait(60.0)
+    pending = goal.handle.get_result_async()
+    time.sleep(0.3)
+    assert not pending.done()
+    server.gate.set()
+    return goal, wait_future(pending, 120.0, 'result')
+
+
 def test_kept_results_are_not_registered_and_every_result_arrives(quick_server,
                                                                   ros_session):
     """Regression: rclpy's ActionServer put every kept goal's result future into the
@@ -169,14 +182,7 @@ def test_kept_results_are_not_registered_and_every_result_arrives(quick_server,
     assert len(server._result_futures) == 5  # kept for result_timeout_s
     assert server._futures == []
     # A result request that waits on the server for a running goal still gets it.
-    quick_server.gate.clear()
-    goal = Goal(ros_session, 'pick', 'yellow_cube')
-    assert goal.first_feedback.wait(60.0)
-    pending = goal.handle.get_result_async()
-    time.sleep(0.3)
-    assert not pending.done()
-    quick_server.gate.set()
-    response = wait_future(pending, 120.0, 'result')
+    _goal, response = _held_pick_result(quick_server, ros_session)
     assert response.status == GoalStatus.STATUS_SUCCEEDED, response.result.error_msg
     assert response.result.success and response.result.scene.held_object_id == 'yellow_cube'
 
@@ -199,14 +205,7 @@ def test_a_result_is_sent_by_the_thread_that_sets_it_not_by_a_new_executor_task(
 
     executor.create_task = counting_create_task
     try:
-        quick_server.gate.clear()
-        goal = Goal(ros_session, 'pick', 'yellow_cube')
-        assert goal.first_feedback.wait(60.0)
-        waiting = goal.handle.get_result_async()
-        time.sleep(0.3)
-        assert not waiting.done()
-        quick_server.gate.set()
-        response = wait_future(waiting, 120.0, 'result')
+        goal, response = _held_pick_result(quick_server, ros_session)
         late = wait_future(goal.handle.get_result_async(), 30.0, 'late result')
     finally:
         executor.create_task = create_task
