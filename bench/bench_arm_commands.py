@@ -43,7 +43,10 @@ def hold(q: np.ndarray, seconds: float):
 
 
 def time_commands(arm, commands: int, phases: dict | None = None) -> dict[str, np.ndarray]:
-    """Wall seconds of ``commands`` commands of each kind on ``arm`` (after `WARMUP`)."""
+    """Wall seconds of ``commands`` commands of each kind on ``arm`` (after `WARMUP`);
+    a command that does not end DONE stops the bench (``set_gripper`` raises itself)."""
+    from ocm_skills.arm_interface import ExecutionStatus
+
     out = {}
     for seconds in HOLDS_S:
         times = []
@@ -52,8 +55,10 @@ def time_commands(arm, commands: int, phases: dict | None = None) -> dict[str, n
                 phases['active'] = f'hold {seconds:.3f} s' if k >= WARMUP else None
             trajectory = hold(arm.joint_positions(), seconds)
             t0 = time.perf_counter()
-            arm.execute_trajectory(trajectory)
+            result = arm.execute_trajectory(trajectory)
             times.append(time.perf_counter() - t0)
+            if result.status is not ExecutionStatus.DONE:  # a refused goal is no command
+                raise RuntimeError(f'hold of {seconds} s ended {result.status.value}')
         out[f'hold {seconds:.3f} s'] = np.array(times[WARMUP:])
     if phases is not None:
         phases['active'] = None
@@ -67,7 +72,9 @@ def time_commands(arm, commands: int, phases: dict | None = None) -> dict[str, n
 
 
 def record_phases(arm, phases: dict) -> None:
-    """Time each goal of ``arm``'s trajectory client: sent -> accepted -> result."""
+    """Time each goal of ``arm``'s trajectory client: sent -> accepted -> result, from the
+    futures `RosArm` itself waits on (no request of its own: one result request per goal,
+    as without the bench)."""
     client = arm._trajectory
     send = client.send_goal_async
 
@@ -75,14 +82,20 @@ def record_phases(arm, phases: dict) -> None:
         sent = time.perf_counter()
         future = send(goal, **kwargs)
 
-        def accepted(done):
+        def accepted(done):  # runs before RosArm sees the handle (added first)
             handle, kind = done.result(), phases.get('active')
             if kind is None or handle is None or not handle.accepted:
                 return
             at = time.perf_counter()
             phases.setdefault(kind, {'goal': [], 'result': []})['goal'].append(at - sent)
-            handle.get_result_async().add_done_callback(
-                lambda _r: phases[kind]['result'].append(time.perf_counter() - at))
+            get_result = handle.get_result_async
+
+            def timed_get_result():
+                result = get_result()
+                result.add_done_callback(
+                    lambda _r: phases[kind]['result'].append(time.perf_counter() - at))
+                return result
+            handle.get_result_async = timed_get_result
         future.add_done_callback(accepted)
         return future
     client.send_goal_async = timed_send

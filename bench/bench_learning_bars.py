@@ -128,6 +128,21 @@ def machine() -> str:
     return f'{model}, {os.cpu_count()} cores, {" ".join(isa) or "no AVX2"}'
 
 
+def commit() -> str | None:
+    """The checkout's commit, '+' when it has changes; None outside a git checkout."""
+    from pathlib import Path
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=here,
+                              capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(['git', 'diff', '--quiet', 'HEAD'], cwd=here).returncode
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ('+' if dirty else '')
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--task', default='b')
@@ -146,7 +161,7 @@ def main(argv=None):
     from ocm_learner.algos.config import parse_assignments
 
     overrides = parse_assignments(args.sets)
-    print(f'machine: {machine()}', flush=True)
+    print(f'machine: {machine()}; commit {commit()}', flush=True)
     rows = []
     with tempfile.TemporaryDirectory():
         for seed in args.seeds:
@@ -175,7 +190,7 @@ def main(argv=None):
         'best_median': statistics.median(r['best'] for r in rows),
         'final_median': statistics.median(r['final'] for r in rows),
         'wall_median': statistics.median(walls), 'wall_min': min(walls),
-        'wall_max': max(walls),
+        'wall_max': max(walls), 'machine': machine(), 'commit': commit(),
     }
     print(f"median over {len(rows)} seeds: episodes to {args.target:.0%} "
           f"{summary['reached_median']} (min {summary['reached_min']}, max "

@@ -3,9 +3,9 @@
 A fingerprint is what the same command must reproduce after code moves:
 - short MAPPO and PPO trainings on tasks a and b: the hash of ``metrics.csv`` without its
   wall-clock column (bit for bit) and a summary of the final actor and critic weights
-  (`weight_summary`, compared with `WEIGHT_RTOL` by `fingerprint_differences`): another
-  CPU rounds torch's kernels differently in the last bits (the machine of 2026-12-22
-  reproduced every metrics row and not one weights hash of the reference);
+  (`weight_summary`, compared within `WEIGHT_TOLERANCE` by `fingerprint_differences`):
+  another CPU rounds torch's kernels differently in the last bits (the machine of
+  2026-12-22 reproduced every metrics row and not one weights hash of the reference);
 - the scripted optimal plan of every task on a few seeds, in the abstract and the physics
   backend: the rounded object positions after each step, hashed, and each step's outcome.
 
@@ -35,9 +35,12 @@ PLAN_SEEDS = (0, 1)
 DECIMALS = {'abstract': 9, 'physics': 4}
 
 
-#: Relative tolerance of the weight summaries: last-bit float differences between CPUs
-#: stay far below it, a change of behaviour (another update, another loss) far above.
-WEIGHT_RTOL = 1e-5
+#: Tolerance of the weight summaries, relative to each tensor's norm (a sum that nearly
+#: cancels, or one small weight, is no scale of its own). Measured on the reference runs
+#: (review of 2026-12-22): torch's non-vectorised kernels (ATEN_CPU_CAPABILITY=default, a
+#: stand-in for another CPU) moved them by up to 6.9e-6, a learning rate 1e-4 larger by
+#: 2.3e-4 while every metrics row stayed the same.
+WEIGHT_TOLERANCE = 3e-5
 
 
 def _sha(data: bytes) -> str:
@@ -77,17 +80,28 @@ def weight_summary(tensors) -> list[list[float]]:
 
 def fingerprint_differences(got: dict, want: dict) -> list[str]:
     """What differs between two training fingerprints (empty: the same): episodes and
-    metrics exactly, the weight summaries within `WEIGHT_RTOL`."""
+    metrics exactly, the weight summaries within `WEIGHT_TOLERANCE`."""
     out = [f'{key}: {got.get(key)!r} != {want[key]!r}' for key in ('episodes', 'metrics')
            if got.get(key) != want[key]]
     a, b = got.get('weights'), want['weights']
-    if not isinstance(a, list) or len(a) != len(b):
+    if not isinstance(a, list) or np.shape(a) != np.shape(b):
         out.append(f'weights: {a!r} has another shape than {b!r}')
-    elif not np.allclose(np.asarray(a, float), np.asarray(b, float), rtol=WEIGHT_RTOL,
-                         atol=1e-9):
-        worst = np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))
-                       / np.maximum(np.abs(np.asarray(b, float)), 1e-9))
-        out.append(f'weights: summaries differ (largest relative difference {worst:.3g})')
+        return out
+    worst = float(np.max(weight_deviation(np.asarray(a, float), np.asarray(b, float))))
+    if not worst <= WEIGHT_TOLERANCE:
+        out.append(f'weights: summaries differ by {worst:.3g} of their tensor norm (limit '
+                   f'{WEIGHT_TOLERANCE:g})')
+    return out
+
+
+def weight_deviation(got: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """(T, 4) summaries -> (T, 4) differences: the sums of squares relative to their
+    own, the sum, first and last value relative to the tensor's norm (sqrt of the sum of
+    squares; 1 for an all-zero tensor)."""
+    norm = np.sqrt(np.maximum(want[:, 1], 0.0))
+    norm = np.where(norm > 0.0, norm, 1.0)
+    out = np.abs(got - want) / norm[:, None]
+    out[:, 1] = np.abs(got[:, 1] - want[:, 1]) / np.where(want[:, 1] > 0.0, want[:, 1], 1.0)
     return out
 
 

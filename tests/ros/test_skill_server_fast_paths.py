@@ -187,7 +187,7 @@ def test_kept_results_are_not_registered_and_every_result_arrives(quick_server,
     assert response.result.success and response.result.scene.held_object_id == 'yellow_cube'
 
 
-def test_a_result_is_sent_by_the_thread_that_sets_it_not_by_a_new_executor_task(
+def test_a_result_response_needs_no_new_executor_task(
         quick_server, ros_session):
     """Regression: rclpy's result future handed its done callback (the result response)
     to the executor as a new task: a wake-up of the spin thread and a hand-off to the pool
@@ -252,6 +252,16 @@ def test_on_the_abstract_backend_runskill_and_resets_run_in_the_spin_thread(
     for answer in (busy_service, busy_reset):
         assert answer.error_code == ExecuteSkill.Result.BUSY, answer.error_msg
     assert skills.run_skill('arm_init').success
+
+
+def test_a_result_response_that_cannot_be_sent_is_logged_not_raised(quick_server):
+    """Regression: the result response now runs inside ``set_result`` or the take of a
+    result request; rclpy's caught RCLError only, so anything else raised there."""
+    from rclpy.task import Future
+
+    broken = Future()
+    broken.set_exception(RuntimeError('the handle is gone'))
+    quick_server.node.action_server._send_result_response(None, broken)  # no raise
 
 
 def test_the_per_skill_line_reaches_rosout(launch, ros_session):

@@ -10,6 +10,8 @@ import numpy as np
 from rclpy.action import ActionServer
 from rclpy.logging import LoggingSeverity
 
+from ocm_core.limits import clip_text
+
 
 class _GoalIdBytes(np.ndarray):
     """A goal id's 16 bytes (a uint8 array) whose ``str`` is that of a list.
@@ -56,6 +58,17 @@ class KeptResultsActionServer(ActionServer):
                     goal_id = data[kind][1].goal_id
                     goal_id.uuid = goal_id.uuid.view(_GoalIdBytes)
         return data
+
+    def _send_result_response(self, request_header, future) -> None:
+        """rclpy's, which catches RCLError only; here it runs inside ``set_result`` (the
+        end of an execute callback) or the take of a result request, where anything
+        raised would be lost as a warning or end the server's take of that batch: a
+        response that cannot be sent (a handle gone at shutdown, ...) is logged."""
+        try:
+            super()._send_result_response(request_header, future)
+        except Exception as err:  # noqa: BLE001 - see the docstring
+            self._logger.warning(f'result response not sent: {type(err).__name__}: '
+                                 f'{clip_text(err, 200)}')
 
     def add_future(self, future) -> None:
         """Not registered, and no executor: its done callbacks run when it is set."""

@@ -198,8 +198,9 @@ def wait_for_dispatched_callbacks(executor, timeout_s: float = STOP_TIMEOUT_S) -
 def spin_until_answered(executor, node, timeout_s: float = STOP_TIMEOUT_S) -> None:
     """Spin on until the node's callbacks have returned and their answers are sent.
 
-    rclpy sends an action result from a task it creates once the execute callback has
-    returned, so the executor must run a little longer than the callback itself.
+    An action result may still be on its way once the execute callback has returned
+    (rclpy's ActionServer sends it from a task it creates; `KeptResultsActionServer` from
+    the thread that sets it), so the executor runs a little longer than the callback.
     """
     deadline = time.monotonic() + timeout_s
     while not node.idle and time.monotonic() < deadline and executor.context.ok():

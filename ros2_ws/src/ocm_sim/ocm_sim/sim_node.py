@@ -11,7 +11,8 @@ offer (names relative to the node's namespace):
 - topic ``/clock`` (rosgraph_msgs/Clock, SENSOR_DATA_QOS) with the sim time, at the same
   rate, when ``publish_clock`` is true;
 - topic ``ocm/sim/markers`` (visualization_msgs/MarkerArray, LATCHED_STATE_QOS): one
-  marker per object (shape, size, colour) in ``base_link``, after every reset and command;
+  marker per object (shape, size, colour) in ``base_link``, at start, after every reset
+  and after every command that moved an object (`MARKER_MOVE_TOLERANCE`);
 - with ``publish_images``: ``ocm/camera/rgb/image_raw`` (rgb8), ``ocm/camera/depth/
   image_raw`` (32FC1, metres) and ``ocm/camera/rgb/camera_info``, at ``image_rate_hz``;
 - service ``ocm/sim/reset_world`` (ocm_interfaces/srv/ResetWorld): objects placed anew by
