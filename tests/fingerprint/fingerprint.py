@@ -36,10 +36,11 @@ DECIMALS = {'abstract': 9, 'physics': 4}
 
 
 #: Tolerance of the weight summaries, relative to each tensor's norm (a sum that nearly
-#: cancels, or one small weight, is no scale of its own). Measured on the reference runs
-#: (review of 2026-12-22): torch's non-vectorised kernels (ATEN_CPU_CAPABILITY=default, a
-#: stand-in for another CPU) moved them by up to 6.9e-6, a learning rate 1e-4 larger by
-#: 2.3e-4 while every metrics row stayed the same.
+#: cancels, or one small weight, is no scale of its own). Measured 2026-12-22 with
+#: `weight_deviation` on the reference runs: torch's non-vectorised kernels
+#: (ATEN_CPU_CAPABILITY=default, a stand-in for another CPU) moved them by up to 6.9e-6
+#: (a/ppo), a learning rate 1e-4 larger (b/mappo, learning_rate=0.0010001) by 2.1e-4
+#: while every metrics row stayed the same.
 WEIGHT_TOLERANCE = 3e-5
 
 

@@ -411,7 +411,7 @@ class SimNode(Node):
         # Commands that step the physics or reset the world (long) run in the thread pool;
         # the action server's own requests, the parameter services and the abstract
         # world's transitions (quick) run in the spin thread (`quick_callback`).
-        group = self.long_callbacks = ReentrantCallbackGroup()
+        group = ReentrantCallbackGroup()
         self.quick_callbacks = ReentrantCallbackGroup()
         self.detections_pub = self.create_publisher(ObjectDetections, 'ocm/camera/detections',
                                                     SENSOR_DATA_QOS)
