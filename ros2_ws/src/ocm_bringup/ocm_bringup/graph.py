@@ -721,10 +721,12 @@ def _graph_main(argv: list[str]) -> int:
 def _idle(config: GraphConfig) -> int:
     with graph_session(config) as (session, graph):
         graph.start(session)
-        print(f'ocm graph up ({", ".join(graph.nodes)}; task {config.task}, '
-              f'{config.backend} backend, mode idle); logs in {graph.log_dir}. '
-              'Ctrl-C stops it.', flush=True)
+        # The announcement is inside the try: a stop signal sent the moment its line is
+        # read can land before print returns, and is still the idle graph's normal end.
         try:
+            print(f'ocm graph up ({", ".join(graph.nodes)}; task {config.task}, '
+                  f'{config.backend} backend, mode idle); logs in {graph.log_dir}. '
+                  'Ctrl-C stops it.', flush=True)
             while True:
                 graph.check()
                 time.sleep(0.2)
