@@ -50,7 +50,7 @@ def _timed(obj, name, bucket):
 def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
     import torch
 
-    from ocm_learner.algos.ocppo import greedy_success, ObjectCentricPPO
+    from ocm_learner.algos.ocppo import BatchedGreedyEvaluator, ObjectCentricPPO
     from ocm_learner.algos.onpolicy import OnPolicyRunner
     from ocm_learner.seeding import seed_everything
     from ocm_learner.train import _make_vec_env, resolve_config
@@ -70,6 +70,7 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
     log = _RewardLogger()
     runner = OnPolicyRunner(learner, vec, cfg, log, seed, cfg.total_episodes)
     runner.reset()
+    evaluator = BatchedGreedyEvaluator(task, mask_actions=cfg.mask_actions)
     curve, reached, best = [], None, -1.0
     state = {'next': eval_every}
 
@@ -80,7 +81,7 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
         while state['next'] <= r.episodes:
             state['next'] += eval_every
         t = time.perf_counter()
-        s = greedy_success(learner.actor, task, mask_actions=cfg.mask_actions)
+        s = evaluator.success(learner.actor)
         t_eval[0] += time.perf_counter() - t
         curve.append((r.episodes, s))
         best = max(best, s)
@@ -90,7 +91,7 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
     t0 = time.perf_counter()
     runner.run(lambda: until_target and reached is not None, on_update)
     wall = time.perf_counter() - t0
-    final = greedy_success(learner.actor, task, mask_actions=cfg.mask_actions)
+    final = evaluator.success(learner.actor)
     vec.close()
     try:  # docs/metrics.md; the learning time is relative to the run's own curve
         from ocm_experiment.metrics import paper_learning_time

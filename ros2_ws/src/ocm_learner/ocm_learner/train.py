@@ -412,6 +412,7 @@ class _GreedySelector:
         self.best_episode = int(state.get('best_episode', -1))
         self.best_state = state.get('best_state')
         self.reached_stop = bool(state.get('reached_stop', False))
+        self.evaluator = None
         if not state and self.path.exists():
             self.path.unlink()
 
@@ -421,10 +422,13 @@ class _GreedySelector:
                 'reached_stop': self.reached_stop}
 
     def _evaluate(self, runner, learner) -> None:
-        from .algos.ocppo import greedy_success
+        if self.evaluator is None:  # built at the first evaluation, then reused
+            from .algos.ocppo import BatchedGreedyEvaluator
 
-        success = greedy_success(learner.actor, self.task, self.cfg.eval_episodes,
-                                 self.cfg.eval_seed, self.reward, self.cfg.mask_actions)
+            self.evaluator = BatchedGreedyEvaluator(
+                self.task, self.cfg.eval_episodes, self.cfg.eval_seed, self.reward,
+                self.cfg.mask_actions)
+        success = self.evaluator.success(learner.actor)
         new = not self.path.exists()
         with open(self.path, 'a') as fh:
             if new:

@@ -10,8 +10,8 @@
 - the 'interleaved' critic schedule: every actor minibatch step is followed by a critic
   step on the same minibatch, for `update_epochs` epochs (no separate critic epochs).
 
-`greedy_success` evaluates the greedy policy on seeded episodes in the batched env: the
-training loop calls it every `eval_interval` episodes and keeps the best weights
+`BatchedGreedyEvaluator` evaluates the greedy policy on seeded episodes in the batched env:
+the training loop calls it every `eval_interval` episodes and keeps the best weights
 (checkpoints chosen by greedy success, not by training reward).
 """
 
@@ -43,31 +43,56 @@ def make_actor(n_objects: int, config_dict: dict) -> JointActor:
                       config_dict['encoder'] == 'attention', config_dict['activation'])
 
 
-@torch.no_grad()
+class BatchedGreedyEvaluator:
+    """Success rate of a greedy (argmax) masked policy on ``episodes`` seeded episodes
+    (episode k from ``seed + k``, the scenes of `train.evaluate_checkpoint`), all stepped
+    at once in the batched abstract env with token observations.
+
+    Built once per training run: the env and its seeded first scenes (sampling them is
+    most of one evaluation's cost) are made here, and each `success` starts from a copy.
+    Ended episodes are not reset (``autoreset=False``). An evaluation consumes no global
+    RNG (argmax; the env's generators are not drawn from after the first reset).
+    """
+
+    def __init__(self, task, episodes: int = 100, seed: int = 10_000, reward: str = 'ocm',
+                 mask_actions: bool = True):
+        """`mask_actions`: act with the env's masks (as the policy was trained;
+        `policy.Policy` does the same)."""
+        from ..envs.batched import BatchedAbstractEnv
+
+        self.env = BatchedAbstractEnv(task, int(episodes), reward=reward,
+                                      observation='tokens', autoreset=False)
+        self.mask_actions = bool(mask_actions)
+        self._first_obs, first_info = self.env.reset(seed=int(seed))
+        self._first_mask = np.asarray(first_info['action_mask'], dtype=bool).copy()
+        self._first_state = self.env.get_state()
+
+    @torch.no_grad()
+    def success(self, actor) -> float:
+        """Fraction of the episodes that the greedy policy of `actor` completes."""
+        env = self.env
+        env.set_state(self._first_state)
+        obs, action_mask = self._first_obs, self._first_mask
+        done = np.zeros(env.num_envs, dtype=bool)
+        success = np.zeros(env.num_envs, dtype=bool)
+        for _ in range(env.task.max_steps):
+            o = torch.as_tensor(obs, dtype=torch.float32)
+            mask = torch.as_tensor(action_mask) if self.mask_actions else None
+            actions, _ = actor.act(o, mask, deterministic=True)
+            obs, _, term, trunc, info = env.step(actor.env_actions(actions))
+            action_mask = np.asarray(info['action_mask'], dtype=bool)
+            ended = (np.asarray(term) | np.asarray(trunc)) & ~done
+            if ended.any():
+                final = info['final_info']['success']
+                success[ended] = np.asarray(final, dtype=bool)[ended]
+            done |= ended
+            if done.all():
+                break
+        return float(success.mean())
+
+
 def greedy_success(actor, task, episodes: int = 100, seed: int = 10_000,
                    reward: str = 'ocm', mask_actions: bool = True) -> float:
-    """Success rate of the greedy (argmax) masked policy of `actor` on `episodes` seeded
-    episodes (episode k from seed + k, the scenes of `train.evaluate_checkpoint`), all
-    stepped at once in the batched abstract env with token observations. Consumes no
-    global RNG (argmax; the env has its own generators). `mask_actions`: act with the
-    env's masks (as the policy was trained; `policy.Policy` does the same)."""
-    from ..envs.batched import BatchedAbstractEnv
-
-    env = BatchedAbstractEnv(task, int(episodes), reward=reward, observation='tokens')
-    obs, info = env.reset(seed=int(seed))
-    done = np.zeros(env.num_envs, dtype=bool)
-    success = np.zeros(env.num_envs, dtype=bool)
-    for _ in range(env.task.max_steps):
-        o = torch.as_tensor(obs, dtype=torch.float32)
-        mask = (torch.as_tensor(np.asarray(info['action_mask'], dtype=bool))
-                if mask_actions else None)
-        actions, _ = actor.act(o, mask, deterministic=True)
-        obs, _, term, trunc, info = env.step(actor.env_actions(actions))
-        ended = (np.asarray(term) | np.asarray(trunc)) & ~done
-        if ended.any():
-            final = info['final_info']['success']
-            success[ended] = np.asarray(final, dtype=bool)[ended]
-        done |= ended
-        if done.all():
-            break
-    return float(success.mean())
+    """One `BatchedGreedyEvaluator` evaluation of `actor` (build the evaluator once when
+    evaluating again and again)."""
+    return BatchedGreedyEvaluator(task, episodes, seed, reward, mask_actions).success(actor)

@@ -44,12 +44,17 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
     GLOBAL_DIM), ``ocm_core.tokens``); actions (B, 2) (skill, object) or (B,) flat;
     infos: the ``markov.step_result`` keys as arrays (+ ``_key`` masks), ``action_mask``
     (B, 4, N) (flat: (B, 4 N)), and on autoreset ``final_obs`` / ``final_info``.
+
+    ``autoreset=False`` (evaluation over a fixed set of episodes): an ended sub-env is not
+    reset. It stays in its end state, ``final_obs`` / ``final_info`` are reported as with
+    autoreset, and what further steps of it give means nothing: the caller ignores them.
+    No generator is drawn from after ``reset``.
     """
 
     metadata = {'autoreset_mode': gym.vector.AutoresetMode.SAME_STEP}
 
     def __init__(self, task='a', num_envs=1, reward='ocm', flat=False, max_steps=None,
-                 observation='paper'):
+                 observation='paper', autoreset=True):
         task = load_task(task)
         if max_steps is not None:
             from dataclasses import replace
@@ -63,6 +68,7 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         self.types = task_types(task)
         self.reward_kind = reward
         self.flat = bool(flat)
+        self.autoreset = bool(autoreset)
         self.num_envs = int(num_envs)
         n = self.n_objects = task.n_objects
         self.single_observation_space = make_observation_space(n, observation)
@@ -217,9 +223,10 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
             final_info['action_mask'] = np.where(
                 done.reshape(-1, *([1] * (mask.ndim - 1))), mask, False)
             final_info['_action_mask'] = done.copy()
-            for i in np.flatnonzero(done):
-                self._reset_one(i)
-            obs = self._obs()
+            if self.autoreset:
+                for i in np.flatnonzero(done):
+                    self._reset_one(i)
+                obs = self._obs()
         keep = ~done
         for k, v in step_info.items():
             infos[k] = np.where(keep.reshape(-1, *([1] * (v.ndim - 1))), v, np.zeros_like(v))

@@ -1,0 +1,86 @@
+"""Greedy evaluation (checkpoint choice and the learning bars of issue 12): the evaluator
+that is built once and reused gives what one env per seeded episode gives, every time."""
+
+import numpy as np
+import pytest
+import torch
+
+from ocm_learner.algos.object_centric import joint_mask, joint_to_env
+from ocm_learner.algos.ocppo import BatchedGreedyEvaluator, greedy_success
+from ocm_learner.envs import BatchedAbstractEnv, ManipulationEnv
+
+
+class ScriptedActor:
+    """A deterministic policy with the actor's interface that succeeds on some episodes
+    only: among the valid joint actions it takes the one picked by a hash of the
+    observation row, so episodes end in successes, failures and step limits."""
+
+    def __init__(self, n_objects: int, salt: int):
+        self.n_objects, self.salt = n_objects, salt
+
+    def act(self, obs, mask, deterministic=True):
+        assert deterministic
+        valid = joint_mask(mask).numpy()
+        keys = np.round(np.abs(obs.numpy()).sum(-1) * 1e3).astype(np.int64) + self.salt
+        chosen = [np.flatnonzero(row)[key % row.sum()] for row, key in zip(valid, keys)]
+        return torch.as_tensor(chosen)[:, None], None
+
+    def env_actions(self, actions):
+        return joint_to_env(actions.numpy()[:, 0], self.n_objects)
+
+
+def reference_success(actor, task, episodes, seed):
+    """The same evaluation the slow way: one env per episode, each from ``seed + k``."""
+    wins = 0
+    for k in range(episodes):
+        env = ManipulationEnv(task, observation='tokens')
+        obs, info = env.reset(seed=seed + k)
+        for _ in range(env.task.max_steps):
+            mask = torch.as_tensor(np.asarray(info['action_mask'], dtype=bool))[None]
+            actions, _ = actor.act(torch.as_tensor(obs, dtype=torch.float32)[None], mask)
+            skill, obj = actor.env_actions(actions)[0]
+            obs, _, term, trunc, info = env.step(np.array([skill, obj]))
+            if term or trunc:
+                wins += bool(info['success'])
+                break
+        env.close()
+    return wins / episodes
+
+
+@pytest.mark.parametrize('task', ['a', 'b'])
+def test_the_reused_evaluator_gives_the_per_episode_success_every_time(task):
+    episodes, seed = 16, 500
+    evaluator = BatchedGreedyEvaluator(task, episodes, seed)
+    n = evaluator.env.n_objects
+    found = []
+    for salt in (1, 2):
+        actor = ScriptedActor(n, salt)
+        expected = reference_success(actor, task, episodes, seed)
+        # Twice in a row: the second starts from the same scenes, not from the first's end.
+        assert evaluator.success(actor) == expected
+        assert evaluator.success(actor) == expected
+        assert greedy_success(actor, task, episodes, seed) == expected
+        found.append(expected)
+    # The scripted policies are a real check only if some episodes succeed and some fail.
+    assert all(0.0 < s < 1.0 for s in found), found
+
+
+def test_without_autoreset_an_ended_episode_stays_ended_and_no_generator_is_drawn():
+    env = BatchedAbstractEnv('b', 3, observation='tokens', autoreset=False)
+    env.reset(seed=7)
+    generators = [r.bit_generator.state for r in env.rngs]
+    # arm_init everywhere: every episode ends at the step limit.
+    for _ in range(env.task.max_steps):
+        _, _, term, trunc, info = env.step(np.zeros((3, 2), dtype=np.int64))
+    assert (term | trunc).all() and 'final_info' in info
+    ended_at = env.pos.copy(), env.steps.copy()
+    env.step(np.zeros((3, 2), dtype=np.int64))
+    assert np.array_equal(env.pos, ended_at[0])  # not a new scene
+    assert (env.steps == ended_at[1] + 1).all()
+    assert [r.bit_generator.state for r in env.rngs] == generators
+    # With autoreset (the default) the same run starts new episodes.
+    env = BatchedAbstractEnv('b', 3, observation='tokens')
+    env.reset(seed=7)
+    for _ in range(env.task.max_steps):
+        env.step(np.zeros((3, 2), dtype=np.int64))
+    assert (env.steps == 0).all()
