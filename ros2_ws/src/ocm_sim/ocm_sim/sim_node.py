@@ -209,6 +209,12 @@ class WorldSnapshot:
     held_object_id: str | None
     read_no: int = 0  # reads of the world before this one: orders the snapshots
 
+    def older_than(self, other: 'WorldSnapshot | None') -> bool:
+        """Whether ``other`` is a later reading of the world. The detection tick and a
+        command's end both publish readings: none that is older than one already sent
+        goes out, or commands_done would run backwards."""
+        return other is not None and self.read_no < other.read_no
+
 
 class WorldClosedError(RuntimeError):
     """The world was closed (the node is stopping)."""
@@ -399,7 +405,7 @@ class SimNode(Node):
         self._arm_seq = 0
         self._reads = 0  # world reads (WorldSnapshot.read_no), under the world lock
         self._publish_lock = threading.Lock()  # the state publishers and their seq counters
-        self._last_published_read = -1
+        self._state_shown: WorldSnapshot | None = None  # the reading last published
         self._markers_lock = threading.Lock()  # the markers publisher, `_markers_shown`
         self._markers_shown: WorldSnapshot | None = None  # the reading the markers show
         self._camera = None
@@ -542,7 +548,7 @@ class SimNode(Node):
         (`MARKER_MOVE_TOLERANCE`)."""
         with self._markers_lock:
             shown = self._markers_shown
-            if shown is not None and snapshot.read_no < shown.read_no:
+            if snapshot.older_than(shown):
                 return
             if (only_if_moved and shown is not None and shown.episode == snapshot.episode
                     and np.allclose(shown.positions, snapshot.positions, rtol=0.0,
@@ -582,7 +588,7 @@ class SimNode(Node):
             try:
                 snapshot = self._jobs.call(self._read_world)
                 with self._publish_lock:  # a command's end may have read a newer one
-                    if self._latest is None or snapshot.read_no > self._latest.read_no:
+                    if self._latest is None or self._latest.older_than(snapshot):
                         self._latest = snapshot
             except TimeoutError:
                 snapshot = self._latest  # a render holds the world: send the last reading
@@ -592,12 +598,11 @@ class SimNode(Node):
 
     def _publish_state(self, snapshot: WorldSnapshot) -> None:
         """Publish the detections, the arm state and /clock of ``snapshot``, unless a
-        later reading went out already (the tick and a command's end both publish: an
-        older reading after a newer one would make commands_done run backwards)."""
+        later reading went out already (`WorldSnapshot.older_than`)."""
         with self._publish_lock:
-            if snapshot.read_no < self._last_published_read:
+            if snapshot.older_than(self._state_shown):
                 return
-            self._last_published_read = snapshot.read_no
+            self._state_shown = snapshot
             self._publish_state_locked(snapshot)
 
     def _publish_state_locked(self, snapshot: WorldSnapshot) -> None:
