@@ -1,5 +1,6 @@
 """Greedy evaluation (checkpoint choice and the learning bars of issue 12): the evaluator
-that is built once and reused gives what one env per seeded episode gives, every time."""
+that is built once and reused, and cuts episodes that loop, gives what one env per
+seeded episode run to its end gives, every time."""
 
 import numpy as np
 import pytest
@@ -63,6 +64,33 @@ def test_the_reused_evaluator_gives_the_per_episode_success_every_time(task):
         found.append(expected)
     # The scripted policies are a real check only if some episodes succeed and some fail.
     assert all(0.0 < s < 1.0 for s in found), found
+
+
+class ArmInitActor:
+    """Always arm_init: the arm goes home and stays there, a loop from the first step."""
+
+    def __init__(self, n_objects: int):
+        self.n_objects = n_objects
+
+    def act(self, obs, mask, deterministic=True):
+        return torch.zeros((len(obs), 1), dtype=torch.int64), None
+
+    def env_actions(self, actions):
+        return joint_to_env(actions.numpy()[:, 0], self.n_objects)
+
+
+def test_an_episode_that_loops_is_a_failure_at_once_on_tasks_that_end_on_success():
+    evaluator = BatchedGreedyEvaluator('d', 20, 500)
+    assert evaluator.env.task.terminate_on_success
+    actor = ArmInitActor(evaluator.env.n_objects)
+    assert evaluator.success(actor) == 0.0 == reference_success(actor, 'd', 20, 500)
+    assert evaluator.steps_run <= 2 < evaluator.env.task.max_steps
+    # Task a goes on after a match (terminate_on_success false): no cut there, a matched
+    # state at the step limit is a success however the episode got there.
+    evaluator = BatchedGreedyEvaluator('a', 20, 500)
+    assert not evaluator.env.task.terminate_on_success
+    evaluator.success(ArmInitActor(evaluator.env.n_objects))
+    assert evaluator.steps_run == evaluator.env.task.max_steps
 
 
 def test_without_autoreset_an_ended_episode_stays_ended_and_no_generator_is_drawn():

@@ -52,6 +52,12 @@ class BatchedGreedyEvaluator:
     most of one evaluation's cost) are made here, and each `success` starts from a copy.
     Ended episodes are not reset (``autoreset=False``). An evaluation consumes no global
     RNG (argmax; the env's generators are not drawn from after the first reset).
+
+    An episode that meets one of its states again is a failure, counted at once: the env
+    is deterministic and the greedy actor acts on the observation alone, so it would go
+    round that loop to the step limit, never reaching a matched state (that would have
+    ended it). Untrained policies loop after 1-3 steps. Only for tasks that end on success
+    (``terminate_on_success``); otherwise every episode runs to its end.
     """
 
     def __init__(self, task, episodes: int = 100, seed: int = 10_000, reward: str = 'ocm',
@@ -66,6 +72,7 @@ class BatchedGreedyEvaluator:
         self._first_obs, first_info = self.env.reset(seed=int(seed))
         self._first_mask = np.asarray(first_info['action_mask'], dtype=bool).copy()
         self._first_state = self.env.get_state()
+        self.steps_run = 0  # env steps of the last evaluation
 
     @torch.no_grad()
     def success(self, actor) -> float:
@@ -75,17 +82,27 @@ class BatchedGreedyEvaluator:
         obs, action_mask = self._first_obs, self._first_mask
         done = np.zeros(env.num_envs, dtype=bool)
         success = np.zeros(env.num_envs, dtype=bool)
+        cut_loops = bool(env.task.terminate_on_success)
+        seen = [{env.episode_state_key(i)} for i in range(env.num_envs)] if cut_loops else []
+        self.steps_run = 0
         for _ in range(env.task.max_steps):
             o = torch.as_tensor(obs, dtype=torch.float32)
             mask = torch.as_tensor(action_mask) if self.mask_actions else None
             actions, _ = actor.act(o, mask, deterministic=True)
             obs, _, term, trunc, info = env.step(actor.env_actions(actions))
+            self.steps_run += 1
             action_mask = np.asarray(info['action_mask'], dtype=bool)
             ended = (np.asarray(term) | np.asarray(trunc)) & ~done
             if ended.any():
                 final = info['final_info']['success']
                 success[ended] = np.asarray(final, dtype=bool)[ended]
             done |= ended
+            for i in np.flatnonzero(~done) if cut_loops else ():
+                key = env.episode_state_key(i)
+                if key in seen[i]:
+                    done[i] = True  # a loop: a failure (success stays False)
+                else:
+                    seen[i].add(key)
             if done.all():
                 break
         return float(success.mean())

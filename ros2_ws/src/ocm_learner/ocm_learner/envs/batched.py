@@ -145,6 +145,13 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
     def action_masks(self):
         return self._shape_mask(self._mask())
 
+    def episode_state_key(self, i: int) -> bytes:
+        """The bytes of all that decides sub-env i's future (its state arrays but the
+        step count): equal keys, equal futures under the same actions. Steps are
+        deterministic here; the generators only sample new episodes."""
+        return b''.join(np.ascontiguousarray(getattr(self, k)[i]).tobytes()
+                        for k in _STATE_ARRAYS if k != 'steps')
+
     def close(self, **kwargs):
         """Nothing to release (arrays only). Overrides VectorEnv.close, whose ``closed``
         flag this env's gripper array (``self.closed``) shadows."""
