@@ -112,3 +112,21 @@ def test_without_autoreset_an_ended_episode_stays_ended_and_no_generator_is_draw
     for _ in range(env.task.max_steps):
         env.step(np.zeros((3, 2), dtype=np.int64))
     assert (env.steps == 0).all()
+
+
+class InputMutatingActor(ScriptedActor):
+    """Acts, then scribbles over the observation and mask it was given."""
+
+    def act(self, obs, mask, deterministic=True):
+        chosen = super().act(obs, mask, deterministic)
+        obs.mul_(0.0)
+        mask.fill_(False)
+        return chosen
+
+
+def test_an_actor_that_writes_into_its_inputs_does_not_change_later_evaluations():
+    evaluator = BatchedGreedyEvaluator('b', 16, 500)
+    actor = ScriptedActor(evaluator.env.n_objects, 1)
+    before = evaluator.success(actor)
+    evaluator.success(InputMutatingActor(evaluator.env.n_objects, 1))
+    assert evaluator.success(actor) == before > 0.0

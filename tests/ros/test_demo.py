@@ -166,15 +166,18 @@ def test_graph_runner_stops_its_nodes_on_sigterm(ros_env, tmp_path):
         f'graph left processes behind: {find_marked_processes(token)}'
 
 
-# Runs the graph runner with a stdout whose write of the "up" line raises SIGTERM in the
-# runner itself: the signal lands inside that print, as it can when a reader sends it the
-# moment the line arrives (CI saw exit 130 so, once, in
-# test_graph_runner_writes_node_logs_to_runs_graph_by_default).
+# Runs the graph runner with a stdout whose write of a line named in OCM_SIGNAL_ON_LINES
+# ('|'-separated) raises SIGTERM in the runner itself: the signal lands inside that print,
+# as it can when a reader sends it the moment the line arrives (CI saw exit 130 so, once,
+# in test_graph_runner_writes_node_logs_to_runs_graph_by_default).
 _SIGTERM_INSIDE_THE_UP_LINE = """
+import os
 import signal
 import sys
 
 from ocm_bringup import graph
+
+LINES = os.environ['OCM_SIGNAL_ON_LINES'].split('|')
 
 
 class SignalOnUpLine:
@@ -183,7 +186,7 @@ class SignalOnUpLine:
 
     def write(self, text):
         written = self.inner.write(text)
-        if 'ocm graph up' in text:
+        if any(line in text for line in LINES):
             self.inner.flush()
             signal.raise_signal(signal.SIGTERM)  # its handler runs before this returns
         return written
@@ -197,16 +200,23 @@ sys.exit(graph.main(sys.argv[1:]))
 """
 
 
+@pytest.mark.parametrize('lines', [
+    # The idle graph printed its "up" line before it entered the loop whose
+    # KeyboardInterrupt is its normal end: a SIGTERM sent as soon as the line was read
+    # could land in between, and the runner exited 130 ("interrupted") instead of 0.
+    'ocm graph up',
+    # A second signal before the stop held the signals (here inside the print in the
+    # except) raised a second KeyboardInterrupt there (exit 130; a little later, in the
+    # stop's finally, it skipped the stop). Now it only hurries the stop.
+    'ocm graph up|stopping the graph',
+])
 def test_a_sigterm_that_lands_inside_the_up_line_still_stops_the_idle_graph_cleanly(
-        ros_env, tmp_path):
-    """The idle graph printed its "up" line before it entered the loop whose
-    KeyboardInterrupt is its normal end: a SIGTERM sent as soon as the line was read could
-    land in between, and the runner exited 130 ("interrupted") instead of 0."""
+        ros_env, tmp_path, lines):
     proc = subprocess.run(
         [sys.executable, '-c', _SIGTERM_INSIDE_THE_UP_LINE, 'graph', '--task', 'b',
          '--backend', 'abstract', '--log-dir', str(tmp_path)],
-        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        timeout=120, start_new_session=True)
+        env={**ros_env, 'OCM_SIGNAL_ON_LINES': lines}, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, timeout=120, start_new_session=True)
     assert 'ocm graph up' in proc.stdout, proc.stdout[-3000:]
     assert proc.returncode == 0, proc.stdout[-3000:]
     assert 'stopping the graph' in proc.stdout and 'interrupted' not in proc.stdout

@@ -199,6 +199,32 @@ def test_a_second_ctrl_c_while_the_runner_stops_still_stops_every_node(runner, r
         f'left behind: {find_marked_processes(token)}'
 
 
+def test_only_the_runner_s_first_stop_signal_raises_and_a_later_one_hurries_the_stop():
+    """A second signal between the first one's KeyboardInterrupt and the stop that holds
+    the signals (`StopSignals`) used to raise again there and skip the stop, leaving every
+    node running. Now it is kept, and the stop starts hurried."""
+    from ocm_bringup.processes import install_runner_signals, STOP_SIGNALS, StopSignals
+
+    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    try:
+        install_runner_signals()
+        with StopSignals() as signals:
+            assert not signals.hurried()  # no signal yet
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGTERM)
+        signal.raise_signal(signal.SIGINT)  # before the stop: neither raises nor is lost
+        with StopSignals() as signals:
+            assert signals.hurried()
+        install_runner_signals()  # a new run: the first signal raises again
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGHUP)
+        with StopSignals() as signals:
+            assert not signals.hurried()
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.timeout(240)

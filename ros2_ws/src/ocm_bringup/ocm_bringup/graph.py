@@ -913,23 +913,16 @@ def _demo_main(argv: list[str]) -> int:
     return 0
 
 
-def _raise_keyboard_interrupt(signum, _frame) -> None:
-    # SIGTERM / SIGHUP stop the graph like Ctrl-C does, so the nodes are stopped too.
-    raise KeyboardInterrupt(f'signal {signum}')
-
-
 def main(argv: list[str] | None = None) -> int:
     """``ocm graph ...`` or ``ocm demo ...``."""
-    import signal
-
+    from ocm_bringup.processes import install_runner_signals
     from ocm_learner.train import ConfigError
 
     argv = list(sys.argv[1:] if argv is None else argv)
     command, rest = (argv[0], argv[1:]) if argv else ('graph', [])
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, _raise_keyboard_interrupt)
-    # Started from a background shell, SIGINT arrives ignored; Ctrl-C must still work.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # SIGTERM / SIGHUP stop the graph as Ctrl-C does, so the nodes are stopped too; and
+    # started from a background shell, SIGINT arrives ignored: Ctrl-C must still work.
+    install_runner_signals()
     try:
         if command == 'demo':
             return _demo_main(rest)

@@ -17,6 +17,29 @@ from typing import Callable
 #: Signals that stop the runner; during a stop they only hurry it (`StopSignals`).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
+_stop_raised = threading.Event()  # the runner's first stop signal was raised
+_early_hurry = threading.Event()  # a later one came before `StopSignals` took over
+
+
+def install_runner_signals() -> None:
+    """The runner's SIGINT / SIGTERM / SIGHUP handler (main thread): the first signal
+    raises KeyboardInterrupt, which starts the stop. A later one that lands before
+    `StopSignals` holds the signals (in an ``except`` or a ``finally`` on the way there)
+    is not raised into the start of the stop, which it would skip, leaving the nodes
+    running: it is kept, and the stop is hurried as by a signal during it."""
+    _stop_raised.clear()
+    _early_hurry.clear()
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, _on_runner_signal)
+
+
+def _on_runner_signal(signum, _frame) -> None:
+    if _stop_raised.is_set():
+        _early_hurry.set()  # no print here: a handler may run inside the main's print
+        return
+    _stop_raised.set()
+    raise KeyboardInterrupt(f'signal {signum}')
+
 
 class StopSignals:
     """While a graph stops, SIGINT / SIGTERM / SIGHUP no longer raise KeyboardInterrupt
@@ -39,6 +62,8 @@ class StopSignals:
         if threading.current_thread() is threading.main_thread():
             for sig in STOP_SIGNALS:
                 self._saved[sig] = signal.signal(sig, self._on_signal)
+        if _early_hurry.is_set():  # a second signal came before these handlers
+            self._hurried.set()
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -79,7 +79,7 @@ class BatchedGreedyEvaluator:
         """Fraction of the episodes that the greedy policy of `actor` completes."""
         env = self.env
         env.set_state(self._first_state)
-        obs, action_mask = self._first_obs, self._first_mask
+        obs, action_mask = self._first_obs.copy(), self._first_mask.copy()  # kept intact
         done = np.zeros(env.num_envs, dtype=bool)
         success = np.zeros(env.num_envs, dtype=bool)
         cut_loops = bool(env.task.terminate_on_success)
