@@ -210,7 +210,7 @@ sys.exit(graph.main(sys.argv[1:]))
     # stop's finally, it skipped the stop). Now it only hurries the stop.
     'ocm graph up|stopping the graph',
 ])
-def test_a_sigterm_that_lands_inside_the_up_line_still_stops_the_idle_graph_cleanly(
+def test_sigterms_that_land_inside_the_runner_s_prints_still_stop_the_idle_graph_cleanly(
         ros_env, tmp_path, lines):
     proc = subprocess.run(
         [sys.executable, '-c', _SIGTERM_INSIDE_THE_UP_LINE, 'graph', '--task', 'b',

@@ -199,10 +199,13 @@ def test_a_second_ctrl_c_while_the_runner_stops_still_stops_every_node(runner, r
         f'left behind: {find_marked_processes(token)}'
 
 
-def test_only_the_runner_s_first_stop_signal_raises_and_a_later_one_hurries_the_stop():
+def test_a_runner_signal_right_after_the_first_hurries_the_stop_and_later_ones_raise(
+        monkeypatch):
     """A second signal between the first one's KeyboardInterrupt and the stop that holds
     the signals (`StopSignals`) used to raise again there and skip the stop, leaving every
-    node running. Now it is kept, and the stop starts hurried."""
+    node running. Now it is kept, and the stop starts hurried. After the stop, or once the
+    window has passed (a KeyboardInterrupt swallowed somewhere), signals raise again."""
+    from ocm_bringup import processes
     from ocm_bringup.processes import install_runner_signals, STOP_SIGNALS, StopSignals
 
     saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
@@ -215,12 +218,20 @@ def test_only_the_runner_s_first_stop_signal_raises_and_a_later_one_hurries_the_
         signal.raise_signal(signal.SIGINT)  # before the stop: neither raises nor is lost
         with StopSignals() as signals:
             assert signals.hurried()
-        install_runner_signals()  # a new run: the first signal raises again
+            signal.raise_signal(signal.SIGINT)  # during the stop: hurries it, as before
+        # After the stop the process hears signals again.
         with pytest.raises(KeyboardInterrupt):
             signal.raise_signal(signal.SIGHUP)
         with StopSignals() as signals:
             assert not signals.hurried()
+        # A KeyboardInterrupt that no stop followed: after the window, signals raise again.
+        monkeypatch.setattr(processes, 'STOP_START_WINDOW_S', 0.0)
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
     finally:
+        install_runner_signals()  # no state left for the tests after this one
         for sig, handler in saved.items():
             signal.signal(sig, handler)
 

@@ -17,27 +17,41 @@ from typing import Callable
 #: Signals that stop the runner; during a stop they only hurry it (`StopSignals`).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
-_stop_raised = threading.Event()  # the runner's first stop signal was raised
-_early_hurry = threading.Event()  # a later one came before `StopSignals` took over
+#: After the runner's stop signal raised, this long a later one only hurries the stop that
+#: the KeyboardInterrupt is on its way to (`StopSignals` normally takes over within
+#: milliseconds); after it, or once a stop has begun, a signal raises again, so that a
+#: KeyboardInterrupt swallowed somewhere (a ``__del__``) cannot leave the runner deaf.
+STOP_START_WINDOW_S = 2.0
+
+
+class _RunnerSignalState:
+    """Plain attributes, no locks: a signal handler that waited on a lock the interrupted
+    main thread holds would deadlock it."""
+
+    raised_at: float | None = None  # monotonic time the last stop signal raised
+    early_hurry = False  # a signal came within the window, before `StopSignals`
 
 
 def install_runner_signals() -> None:
-    """The runner's SIGINT / SIGTERM / SIGHUP handler (main thread): the first signal
-    raises KeyboardInterrupt, which starts the stop. A later one that lands before
-    `StopSignals` holds the signals (in an ``except`` or a ``finally`` on the way there)
-    is not raised into the start of the stop, which it would skip, leaving the nodes
-    running: it is kept, and the stop is hurried as by a signal during it."""
-    _stop_raised.clear()
-    _early_hurry.clear()
+    """The runner's SIGINT / SIGTERM / SIGHUP handler (main thread): a signal raises
+    KeyboardInterrupt, which starts the stop. One that lands within
+    `STOP_START_WINDOW_S` after that, before `StopSignals` holds the signals (in an
+    ``except`` or a ``finally`` on the way there), is not raised into the start of the
+    stop, which it would skip, leaving the nodes running: it is kept, and the stop is
+    hurried as by a signal during it."""
+    _RunnerSignalState.raised_at = None
+    _RunnerSignalState.early_hurry = False
     for sig in STOP_SIGNALS:
         signal.signal(sig, _on_runner_signal)
 
 
 def _on_runner_signal(signum, _frame) -> None:
-    if _stop_raised.is_set():
-        _early_hurry.set()  # no print here: a handler may run inside the main's print
+    now = time.monotonic()
+    raised_at = _RunnerSignalState.raised_at
+    if raised_at is not None and now - raised_at < STOP_START_WINDOW_S:
+        _RunnerSignalState.early_hurry = True  # no print: it may run inside the main's print
         return
-    _stop_raised.set()
+    _RunnerSignalState.raised_at = now
     raise KeyboardInterrupt(f'signal {signum}')
 
 
@@ -45,25 +59,29 @@ class StopSignals:
     """While a graph stops, SIGINT / SIGTERM / SIGHUP no longer raise KeyboardInterrupt
     (which would end the stop half-way and leave nodes running): they set `hurried`, and
     the waits that take ``hurry=stop_signals.hurried`` end at once. Only the main thread
-    can handle signals; elsewhere this does nothing.
+    can handle signals; elsewhere this does nothing. A runner signal that came just
+    before (`install_runner_signals`) starts it hurried; after it, signals raise again.
     """
 
     def __init__(self) -> None:
-        self._hurried = threading.Event()
+        self._hurried = False  # a plain flag: set in a signal handler (no lock)
         self._saved: dict = {}
 
     def hurried(self) -> bool:
-        return self._hurried.is_set()
+        return self._hurried
 
     def _on_signal(self, _signum, _frame) -> None:
-        self._hurried.set()  # no print here: a handler may run inside the main's print
+        self._hurried = True  # no print here: a handler may run inside the main's print
 
     def __enter__(self) -> 'StopSignals':
         if threading.current_thread() is threading.main_thread():
             for sig in STOP_SIGNALS:
                 self._saved[sig] = signal.signal(sig, self._on_signal)
-        if _early_hurry.is_set():  # a second signal came before these handlers
-            self._hurried.set()
+            if _RunnerSignalState.early_hurry:  # a second signal came before these
+                self._hurried = True
+            # The stop has begun: the runner's next signal (after it) raises again.
+            _RunnerSignalState.raised_at = None
+            _RunnerSignalState.early_hurry = False
         return self
 
     def __exit__(self, *exc: object) -> None:
