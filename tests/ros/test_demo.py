@@ -223,3 +223,79 @@ def test_sigterms_that_land_inside_the_runner_s_prints_still_stop_the_idle_graph
     token = ros_env['OCM_TEST_PROCESS']
     assert wait_until(lambda: not find_marked_processes(token), 10.0), \
         f'graph left processes behind: {find_marked_processes(token)}'
+
+
+# Runs the graph runner with a SIGTERM raised in the runner the moment its first node's
+# process exists: inside subprocess.Popen, before the runner has recorded the process.
+_SIGTERM_RIGHT_AFTER_A_NODE_STARTS = """
+import signal
+import subprocess
+import sys
+
+from ocm_bringup import graph
+
+_popen_init = subprocess.Popen.__init__
+
+
+def popen_init(self, args, *rest, **kwargs):
+    _popen_init(self, args, *rest, **kwargs)
+    if 'ocm_bringup.cli' in args and not getattr(popen_init, 'fired', False):
+        popen_init.fired = True
+        print(f'node pid {self.pid}', flush=True)
+        signal.raise_signal(signal.SIGTERM)  # its handler runs before this returns
+
+
+subprocess.Popen.__init__ = popen_init
+sys.exit(graph.main(sys.argv[1:]))
+"""
+
+
+def test_a_stop_signal_right_after_a_node_process_starts_still_stops_that_node(ros_env,
+                                                                              tmp_path):
+    """The runner recorded a node's process only after Popen returned. A SIGTERM in
+    between raised there: the stop did not know the node, which runs in its own session,
+    and it outlived the runner. Now the signal waits until the process is recorded."""
+    proc = subprocess.run(
+        [sys.executable, '-c', _SIGTERM_RIGHT_AFTER_A_NODE_STARTS, 'graph', '--task', 'b',
+         '--backend', 'abstract', '--log-dir', str(tmp_path)],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        timeout=120, start_new_session=True)
+    assert re.search(r'node pid \d+', proc.stdout), proc.stdout[-3000:]
+    assert proc.returncode == 130 and 'interrupted' in proc.stdout, proc.stdout[-3000:]
+    assert 'ocm graph up' not in proc.stdout  # stopped during the start, as it was asked
+    token = ros_env['OCM_TEST_PROCESS']
+    assert wait_until(lambda: not find_marked_processes(token), 10.0), \
+        f'graph left processes behind: {find_marked_processes(token)}'
+
+
+def test_a_reader_that_goes_away_mid_training_stops_every_node_and_ends_141(ros_env,
+                                                                           tmp_path):
+    """``ocm graph --mode train ... | head -1``: the next progress line met a closed pipe,
+    and the stop's own 'stopping the learner' line raised BrokenPipeError again, half-way
+    into the stop: the learner and every other node were left running. Now the stop's
+    lines cannot end it, and the runner ends as a shell tool would (141, no traceback)."""
+    stderr_path = tmp_path / 'stderr.txt'
+    with open(stderr_path, 'w') as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'ocm_bringup.cli', 'graph', '--task', 'b', '--backend',
+             'abstract', '--mode', 'train', '--episodes', '400', '--run-dir',
+             str(tmp_path / 'run'), '--log-dir', str(tmp_path / 'logs')],
+            env=ros_env, stdout=subprocess.PIPE, stderr=stderr, text=True,
+            start_new_session=True)
+    try:
+        line = ''
+        while 'ocm graph up' not in line:
+            line = proc.stdout.readline()
+            assert line, f'graph runner exited before it was up: {stderr_path.read_text()}'
+        assert len(find_marked_processes(ros_env['OCM_TEST_PROCESS'])) >= 4  # learner too
+        proc.stdout.close()  # the reader goes away; the runner's next line meets no one
+        code = proc.wait(120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    errors = stderr_path.read_text()
+    assert code == 141, errors[-3000:]
+    assert 'Traceback' not in errors, errors[-3000:]
+    token = ros_env['OCM_TEST_PROCESS']
+    assert wait_until(lambda: not find_marked_processes(token), 10.0), \
+        f'graph left processes behind: {find_marked_processes(token)}'

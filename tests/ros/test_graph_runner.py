@@ -236,6 +236,39 @@ def test_a_runner_signal_right_after_the_first_hurries_the_stop_and_later_ones_r
             signal.signal(sig, handler)
 
 
+def test_stop_signals_in_a_deferred_block_reach_the_runner_s_handler_as_it_ends():
+    """`stop_signals_deferred` (around a node's start and its record): nothing raises
+    inside, the first signal raises as the block ends, a second right behind it hurries
+    the stop that follows, and the handlers of before are back."""
+    from ocm_bringup.processes import (
+        install_runner_signals,
+        STOP_SIGNALS,
+        stop_signals_deferred,
+        StopSignals,
+    )
+
+    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    try:
+        install_runner_signals()
+        runner_handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+        reached = []
+        with pytest.raises(KeyboardInterrupt):
+            with stop_signals_deferred():
+                signal.raise_signal(signal.SIGTERM)
+                signal.raise_signal(signal.SIGINT)
+                reached.append('the end of the block')
+        assert reached == ['the end of the block']
+        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == runner_handlers
+        with StopSignals() as signals:
+            assert signals.hurried()  # the second one
+        with stop_signals_deferred():
+            pass  # no signal: nothing raises
+    finally:
+        install_runner_signals()
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.timeout(240)

@@ -298,17 +298,23 @@ class Graph:
 
     # -- start and readiness ------------------------------------------------------------
     def _spawn(self, name: str) -> None:
-        from ocm_bringup.processes import node_command, NodeProcess
+        """Start (or restart) node ``name``. A stop signal waits until the new process is
+        recorded: raised between its start and ``self.processes``, no stop would reach it
+        (it runs in its own session) and it would outlive the runner."""
+        from ocm_bringup.processes import node_command, NodeProcess, stop_signals_deferred
 
         spec = self.nodes[name]
         old = self.processes.get(name)
+        with stop_signals_deferred():
+            if old is not None:
+                self.processes[name] = old.restarted()
+            else:
+                cmd = node_command(spec.package, spec.executable, *spec.ros_args())
+                self.processes[name] = NodeProcess(cmd, self.env,
+                                                   self.log_dir / f'{name}.log')
+            self.supervisor.started(name)
         if old is not None:
-            self.processes[name] = old.restarted()
             self.log(f'{name} restarted (pid {self.processes[name].pid})')
-        else:
-            cmd = node_command(spec.package, spec.executable, *spec.ros_args())
-            self.processes[name] = NodeProcess(cmd, self.env, self.log_dir / f'{name}.log')
-        self.supervisor.started(name)
 
     def start(self, session) -> None:
         """Start every node in table order, each once the nodes it comes ``after`` are
@@ -421,14 +427,25 @@ class Graph:
               else StopSignals()) as signals:
             if learner is not None and learner.alive():
                 grace_s = LEARNER_STOP_GRACE_S[self.config.backend]
-                self.log(f'stopping the learner (it checkpoints at its next update, up to '
-                         f'{grace_s:.0f} s; Ctrl-C again stops at once)')
+                self._log_in_stop(f'stopping the learner (it checkpoints at its next '
+                                  f'update, up to {grace_s:.0f} s; Ctrl-C again stops at '
+                                  'once)')
                 learner.stop(grace_s=grace_s, hurry=signals.hurried)
                 if signals.hurried():
-                    self.log('stopping at once: the learner keeps its last checkpoint')
+                    self._log_in_stop('stopping at once: the learner keeps its last '
+                                      'checkpoint')
             elif learner is not None:
                 learner.stop(grace_s=0.0)
             stop_all(others, hurry=signals.hurried)
+
+    def _log_in_stop(self, text: str) -> None:
+        """Log, but never end a stop on the print: with stdout's reader gone (``| head``,
+        a closed terminal), the OSError that may have started the stop comes again here
+        and would leave the nodes running."""
+        try:
+            self.log(text)
+        except OSError:
+            pass
 
     def __enter__(self) -> 'Graph':
         return self

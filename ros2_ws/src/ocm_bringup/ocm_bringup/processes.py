@@ -5,6 +5,7 @@ sends SIGINT as Ctrl-C would, then SIGTERM, then SIGKILL, so nothing is left beh
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 import signal
@@ -88,6 +89,34 @@ class StopSignals:
         for sig, handler in self._saved.items():
             signal.signal(sig, handler)
         self._saved.clear()
+
+
+@contextlib.contextmanager
+def stop_signals_deferred():
+    """A stop signal (SIGINT / SIGTERM / SIGHUP) that lands inside the block is held and
+    delivered, in order, to the handlers of before as the block ends: for a step a
+    KeyboardInterrupt must not cut in half, such as a node started but not yet recorded,
+    which no stop would then reach. Only the main thread can handle signals; elsewhere
+    this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    saved = {sig: signal.signal(sig, lambda signum, _frame: held.append(signum))
+             for sig in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+        first_error = None
+        for signum in held:  # each one, so that a second can still hurry the stop
+            try:
+                signal.raise_signal(signum)  # its handler runs before this returns
+            except BaseException as err:  # the first is raised below
+                first_error = first_error or err
+        if first_error is not None:
+            raise first_error
 
 
 def _wait(popen: subprocess.Popen, timeout_s: float, hurry: Callable[[], bool] | None) -> None:
