@@ -12,6 +12,7 @@ import csv
 import os
 from pathlib import Path
 import py_compile
+import re
 import signal
 import subprocess
 import sys
@@ -263,8 +264,75 @@ def test_stop_signals_in_a_deferred_block_reach_the_runner_s_handler_as_it_ends(
             assert signals.hurried()  # the second one
         with stop_signals_deferred():
             pass  # no signal: nothing raises
+        with pytest.raises(KeyboardInterrupt):  # nested: the outermost block delivers
+            with stop_signals_deferred():
+                with stop_signals_deferred():
+                    signal.raise_signal(signal.SIGHUP)
+                reached.append('the end of the outer block')
+        assert reached[-1] == 'the end of the outer block'
     finally:
         install_runner_signals()
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def test_under_the_runner_s_handler_a_stop_and_a_deferred_block_swap_no_handler(
+        monkeypatch):
+    """Swapping the three handlers in and out is not atomic: a signal between two of the
+    ``signal.signal`` calls reached a handler half-way (a Ctrl-C right after the restore
+    of SIGINT raised there, and left SIGTERM and SIGHUP on a handler nobody read: the
+    runner deaf to them). Under the runner's handler, `StopSignals` and
+    `stop_signals_deferred` only switch its state, with one store each."""
+    from ocm_bringup.processes import (
+        install_runner_signals,
+        STOP_SIGNALS,
+        stop_signals_deferred,
+        StopSignals,
+    )
+
+    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    try:
+        install_runner_signals()
+        runner_handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+
+        def no_swap(*args):
+            raise AssertionError(f"signal.signal{args} under the runner's handler")
+
+        monkeypatch.setattr(signal, 'signal', no_swap)
+        with StopSignals() as signals:
+            signal.raise_signal(signal.SIGTERM)
+            assert signals.hurried()
+        with pytest.raises(KeyboardInterrupt):
+            with stop_signals_deferred():
+                signal.raise_signal(signal.SIGINT)
+        with StopSignals() as signals:  # the stop that KeyboardInterrupt starts
+            pass
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGHUP)  # after the stop: signals raise again
+        monkeypatch.undo()
+        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == runner_handlers
+    finally:
+        monkeypatch.undo()
+        install_runner_signals()
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def test_outside_the_runner_a_stop_gives_the_handlers_of_before_back():
+    """A Graph used in-process (no `install_runner_signals`): `StopSignals` takes the
+    signals for the stop and gives the default Ctrl-C back afterwards."""
+    from ocm_bringup.processes import STOP_SIGNALS, StopSignals
+
+    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        with StopSignals() as signals:
+            signal.raise_signal(signal.SIGINT)
+            assert signals.hurried()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    finally:
         for sig, handler in saved.items():
             signal.signal(sig, handler)
 
@@ -456,3 +524,101 @@ def test_training_progress_counts_episodes_and_shows_other_reports():
     assert lines[-1].endswith('4/4 episodes, success 75% (last 4)')
     assert '[learner] {"mode": "train", "episode": null, "truncated": true}' in lines
     assert progress.done == 4 and len(progress.successes) == 4  # the repeat is ignored
+
+
+def _kill_leftovers(token: str) -> list[int]:
+    """The test's processes still running after 10 s, SIGKILLed (so that a failing test
+    leaves no node training on the machine)."""
+    if wait_until(lambda: not find_marked_processes(token), 10.0):
+        return []
+    leaked = find_marked_processes(token)
+    for pid in leaked:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return leaked
+
+
+# Runs the graph runner with a SIGTERM raised in the runner the moment its first node's
+# process exists: inside subprocess.Popen, before the runner has recorded the process.
+_SIGTERM_RIGHT_AFTER_A_NODE_STARTS = """
+import signal
+import subprocess
+import sys
+
+from ocm_bringup import graph
+
+_popen_init = subprocess.Popen.__init__
+
+
+def popen_init(self, args, *rest, **kwargs):
+    _popen_init(self, args, *rest, **kwargs)
+    if 'ocm_bringup.cli' in args and not getattr(popen_init, 'fired', False):
+        popen_init.fired = True
+        print(f'node pid {self.pid}', flush=True)
+        signal.raise_signal(signal.SIGTERM)  # its handler runs before this returns
+
+
+subprocess.Popen.__init__ = popen_init
+sys.exit(graph.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(180)
+def test_a_stop_signal_right_after_a_node_process_starts_still_stops_that_node(ros_env,
+                                                                              tmp_path):
+    """The runner recorded a node's process only after Popen returned. A SIGTERM in
+    between raised there: the stop did not know the node, which runs in its own session,
+    and it outlived the runner. Now the signal waits until the process is recorded."""
+    token = ros_env['OCM_TEST_PROCESS']
+    try:
+        proc = subprocess.run(
+            [sys.executable, '-c', _SIGTERM_RIGHT_AFTER_A_NODE_STARTS, 'graph', '--task',
+             'b', '--backend', 'abstract', '--log-dir', str(tmp_path)],
+            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            timeout=120, start_new_session=True)
+    finally:
+        leaked = _kill_leftovers(token)
+    assert re.search(r'node pid \d+', proc.stdout), proc.stdout[-3000:]
+    assert proc.returncode == 130 and 'interrupted' in proc.stdout, proc.stdout[-3000:]
+    assert 'ocm graph up' not in proc.stdout  # stopped during the start, as it was asked
+    assert not leaked, f'graph left processes behind: {leaked}'
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(240)
+def test_a_reader_that_goes_away_mid_training_stops_every_node_and_ends_141(ros_env,
+                                                                           tmp_path):
+    """``ocm graph --mode train ... | head -1``: the next progress line met a closed pipe,
+    and the stop's own 'stopping the learner' line raised BrokenPipeError again, half-way
+    into the stop: the learner and every other node were left running. Now the stop's
+    lines cannot end it, and the runner ends as a shell tool would (141, no traceback)."""
+    stderr_path = tmp_path / 'stderr.txt'
+    token = ros_env['OCM_TEST_PROCESS']
+    with open(stderr_path, 'w') as stderr:
+        # 300 episodes: the first progress line after "up" comes at episode 30, long
+        # before the learner is done, so the stop finds it running.
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'ocm_bringup.cli', 'graph', '--task', 'b', '--backend',
+             'abstract', '--mode', 'train', '--episodes', '300', '--run-dir',
+             str(tmp_path / 'run'), '--log-dir', str(tmp_path / 'logs'), *SMALL],
+            env=ros_env, stdout=subprocess.PIPE, stderr=stderr, text=True,
+            start_new_session=True)
+    try:
+        line = ''
+        while 'ocm graph up' not in line:
+            line = proc.stdout.readline()
+            assert line, f'graph runner exited before it was up: {stderr_path.read_text()}'
+        assert len(find_marked_processes(token)) >= 4  # the runner and three nodes
+        proc.stdout.close()  # the reader goes away; the runner's next line meets no one
+        code = proc.wait(120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        leaked = _kill_leftovers(token)
+    errors = stderr_path.read_text()
+    assert code == 141, errors[-3000:]
+    assert 'Traceback' not in errors and 'BrokenPipeError' not in errors, errors[-3000:]
+    assert not leaked, f'graph left processes behind: {leaked}'

@@ -26,34 +26,76 @@ STOP_START_WINDOW_S = 2.0
 
 
 class _RunnerSignalState:
-    """Plain attributes, no locks: a signal handler that waited on a lock the interrupted
+    """What a stop signal does now, switched by single attribute stores, never by swapping
+    handlers (three ``signal.signal`` calls, which a signal can land in the middle of).
+    Plain attributes, no locks: a signal handler that waited on a lock the interrupted
     main thread holds would deadlock it."""
 
     raised_at: float | None = None  # monotonic time the last stop signal raised
     early_hurry = False  # a signal came within the window, before `StopSignals`
+    held: list[int] | None = None  # signals kept for the end of `stop_signals_deferred`
+    stop: StopSignals | None = None  # the stop under way: a signal hurries it
 
 
 def install_runner_signals() -> None:
-    """The runner's SIGINT / SIGTERM / SIGHUP handler (main thread): a signal raises
-    KeyboardInterrupt, which starts the stop. One that lands within
+    """The runner's SIGINT / SIGTERM / SIGHUP handler (main thread), `_on_stop_signal`:
+    a signal raises KeyboardInterrupt, which starts the stop. One that lands within
     `STOP_START_WINDOW_S` after that, before `StopSignals` holds the signals (in an
     ``except`` or a ``finally`` on the way there), is not raised into the start of the
     stop, which it would skip, leaving the nodes running: it is kept, and the stop is
-    hurried as by a signal during it."""
+    hurried as by a signal during it. `StopSignals` and `stop_signals_deferred` then only
+    switch its state."""
     _RunnerSignalState.raised_at = None
     _RunnerSignalState.early_hurry = False
+    _RunnerSignalState.held = None
+    _RunnerSignalState.stop = None
     for sig in STOP_SIGNALS:
-        signal.signal(sig, _on_runner_signal)
+        signal.signal(sig, _on_stop_signal)
 
 
-def _on_runner_signal(signum, _frame) -> None:
+def _on_stop_signal(signum, _frame) -> None:
+    """The one handler of the stop signals: held inside `stop_signals_deferred`, hurrying
+    the stop under way (`StopSignals`), else raising KeyboardInterrupt (once within the
+    window). No print here: a handler may run inside the main thread's print."""
+    held = _RunnerSignalState.held
+    if held is not None:
+        held.append(signum)
+        return
+    stop = _RunnerSignalState.stop
+    if stop is not None:
+        stop._hurried = True
+        return
     now = time.monotonic()
     raised_at = _RunnerSignalState.raised_at
     if raised_at is not None and now - raised_at < STOP_START_WINDOW_S:
-        _RunnerSignalState.early_hurry = True  # no print: it may run inside the main's print
+        _RunnerSignalState.early_hurry = True
         return
     _RunnerSignalState.raised_at = now
     raise KeyboardInterrupt(f'signal {signum}')
+
+
+def _take_stop_signals() -> dict:
+    """Make `_on_stop_signal` the handler of the stop signals where it is not (outside the
+    runner: a test, a Graph used in-process); the handlers it replaced. Under the
+    runner's handlers nothing is swapped."""
+    saved = {}
+    try:
+        for sig in STOP_SIGNALS:
+            if signal.getsignal(sig) is not _on_stop_signal:
+                saved[sig] = signal.signal(sig, _on_stop_signal)
+    except BaseException:  # a signal to a handler not swapped yet: undo, and raise it
+        _give_back(saved)
+        raise
+    return saved
+
+
+def _give_back(saved: dict) -> None:
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+
+
+def _on_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
 
 
 class StopSignals:
@@ -67,56 +109,81 @@ class StopSignals:
     def __init__(self) -> None:
         self._hurried = False  # a plain flag: set in a signal handler (no lock)
         self._saved: dict = {}
+        self._outer: StopSignals | None = None
+        self._entered = False
 
     def hurried(self) -> bool:
         return self._hurried
 
-    def _on_signal(self, _signum, _frame) -> None:
-        self._hurried = True  # no print here: a handler may run inside the main's print
-
     def __enter__(self) -> 'StopSignals':
-        if threading.current_thread() is threading.main_thread():
-            for sig in STOP_SIGNALS:
-                self._saved[sig] = signal.signal(sig, self._on_signal)
-            if _RunnerSignalState.early_hurry:  # a second signal came before these
-                self._hurried = True
-            # The stop has begun: the runner's next signal (after it) raises again.
-            _RunnerSignalState.raised_at = None
-            _RunnerSignalState.early_hurry = False
+        if not _on_main_thread():
+            return self
+        self._outer = _RunnerSignalState.stop
+        _RunnerSignalState.stop = self  # one store: from here a signal hurries this stop
+        self._entered = True
+        if _RunnerSignalState.early_hurry:  # a second signal came before this
+            self._hurried = True
+        # The stop has begun: the runner's next signal (after it) raises again.
+        _RunnerSignalState.raised_at = None
+        _RunnerSignalState.early_hurry = False
+        try:
+            self._saved = _take_stop_signals()
+        except BaseException:
+            _RunnerSignalState.stop = self._outer
+            self._entered = False
+            raise
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for sig, handler in self._saved.items():
-            signal.signal(sig, handler)
-        self._saved.clear()
+        if not self._entered:
+            return
+        self._entered = False
+        try:
+            _give_back(self._saved)
+        finally:
+            self._saved = {}
+            _RunnerSignalState.stop = self._outer
 
 
 @contextlib.contextmanager
 def stop_signals_deferred():
     """A stop signal (SIGINT / SIGTERM / SIGHUP) that lands inside the block is held and
-    delivered, in order, to the handlers of before as the block ends: for a step a
-    KeyboardInterrupt must not cut in half, such as a node started but not yet recorded,
-    which no stop would then reach. Only the main thread can handle signals; elsewhere
-    this does nothing."""
-    if threading.current_thread() is not threading.main_thread():
+    delivered, in order, as the block ends: for a step a KeyboardInterrupt must not cut
+    in half, such as a node started but not yet recorded, which no stop would then reach.
+    Only the main thread can handle signals; elsewhere this does nothing."""
+    if not _on_main_thread():
         yield
         return
-    held: list[int] = []
-    saved = {sig: signal.signal(sig, lambda signum, _frame: held.append(signum))
-             for sig in STOP_SIGNALS}
+    outer = _RunnerSignalState.held
+    held = [] if outer is None else outer  # nested: the outermost block delivers
+    _RunnerSignalState.held = held  # one store: from here a signal is held
+    try:
+        saved = _take_stop_signals()
+    except BaseException:
+        _RunnerSignalState.held = outer
+        raise
     try:
         yield
     finally:
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
-        first_error = None
-        for signum in held:  # each one, so that a second can still hurry the stop
-            try:
-                signal.raise_signal(signum)  # its handler runs before this returns
-            except BaseException as err:  # the first is raised below
-                first_error = first_error or err
-        if first_error is not None:
-            raise first_error
+        try:
+            _give_back(saved)
+        finally:
+            _RunnerSignalState.held = outer
+        if outer is None:
+            _deliver(held)
+
+
+def _deliver(signums: list[int]) -> None:
+    """Raise each held signal now, in order, so that a second one still hurries the stop
+    the first one starts; then the first exception a handler raised."""
+    first_error = None
+    for signum in signums:
+        try:
+            signal.raise_signal(signum)  # its handler runs before this returns
+        except BaseException as err:  # the first is raised below
+            first_error = first_error or err
+    if first_error is not None:
+        raise first_error
 
 
 def _wait(popen: subprocess.Popen, timeout_s: float, hurry: Callable[[], bool] | None) -> None:
