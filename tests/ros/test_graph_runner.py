@@ -270,6 +270,10 @@ def test_stop_signals_in_a_deferred_block_reach_the_runner_s_handler_as_it_ends(
                     signal.raise_signal(signal.SIGHUP)
                 reached.append('the end of the outer block')
         assert reached[-1] == 'the end of the outer block'
+        with stop_signals_deferred():  # a stop inside a deferred block: hurried, not held
+            with StopSignals() as signals:
+                signal.raise_signal(signal.SIGINT)
+                assert signals.hurried()
     finally:
         install_runner_signals()
         for sig, handler in saved.items():
@@ -318,23 +322,96 @@ def test_under_the_runner_s_handler_a_stop_and_a_deferred_block_swap_no_handler(
             signal.signal(sig, handler)
 
 
-def test_outside_the_runner_a_stop_gives_the_handlers_of_before_back():
-    """A Graph used in-process (no `install_runner_signals`): `StopSignals` takes the
-    signals for the stop and gives the default Ctrl-C back afterwards."""
-    from ocm_bringup.processes import STOP_SIGNALS, StopSignals
+def test_outside_the_runner_a_stop_gives_the_handlers_of_before_back(monkeypatch):
+    """A Graph used in-process (no `install_runner_signals`): `StopSignals` and
+    `stop_signals_deferred` take the signals for their time and give every handler of
+    before back, also when a Ctrl-C lands right after SIGINT's is back (that
+    KeyboardInterrupt used to leave SIGTERM and SIGHUP on the stop's handler)."""
+    from ocm_bringup.processes import STOP_SIGNALS, stop_signals_deferred, StopSignals
 
     saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    before = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL,
+              signal.SIGHUP: signal.SIG_IGN}
     try:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
         with StopSignals() as signals:
             signal.raise_signal(signal.SIGINT)
             assert signals.hurried()
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
+        with stop_signals_deferred():
+            signal.raise_signal(signal.SIGHUP)  # held, then given to SIG_IGN: ignored
+        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
         with pytest.raises(KeyboardInterrupt):
             signal.raise_signal(signal.SIGINT)
+
+        real_signal = signal.signal
+
+        def ctrl_c_right_after_sigint_is_back(sig, handler):
+            previous = real_signal(sig, handler)
+            if sig == signal.SIGINT and handler is signal.default_int_handler:
+                monkeypatch.setattr(signal, 'signal', real_signal)  # once
+                raise KeyboardInterrupt('a Ctrl-C right after')
+            return previous
+
+        with pytest.raises(KeyboardInterrupt, match='right after'):
+            with StopSignals():
+                monkeypatch.setattr(signal, 'signal', ctrl_c_right_after_sigint_is_back)
+        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
     finally:
+        monkeypatch.undo()
         for sig, handler in saved.items():
             signal.signal(sig, handler)
+
+
+# Runs the graph runner with a SIGTERM raised in the runner as its stop begins, just
+# before StopSignals holds the signals (the first time): a stop no signal started, so the
+# signal raises, there, in graph_session's finally.
+_SIGTERM_AS_THE_STOP_BEGINS = """
+import signal
+import sys
+
+from ocm_bringup import graph, processes
+
+_enter = processes.StopSignals.__enter__
+
+
+def enter(self):
+    if not getattr(enter, 'fired', False):
+        enter.fired = True
+        print('SIGTERM as the stop begins', flush=True)
+        signal.raise_signal(signal.SIGTERM)  # its handler runs before this returns
+    return _enter(self)
+
+
+processes.StopSignals.__enter__ = enter
+sys.exit(graph.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(240)
+def test_a_stop_signal_as_a_finished_run_s_stop_begins_does_not_skip_the_stop(ros_env,
+                                                                              tmp_path):
+    """A training run that ended on its own has no stop signal behind it, so a signal
+    just before the stop held the signals raised KeyboardInterrupt in graph_session's
+    finally and skipped the stop: the skill server and the reward node outlived the
+    runner. Now the stop begins again."""
+    token = ros_env['OCM_TEST_PROCESS']
+    run_dir = tmp_path / 'run'
+    try:
+        proc = subprocess.run(
+            [sys.executable, '-c', _SIGTERM_AS_THE_STOP_BEGINS, 'graph', '--task', 'b',
+             '--mode', 'train', '--backend', 'abstract', '--episodes', '6', '--run-dir',
+             str(run_dir), '--log-dir', str(tmp_path / 'logs'), *SMALL],
+            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            timeout=200, start_new_session=True)
+    finally:
+        leaked = _kill_leftovers(token)
+    assert 'SIGTERM as the stop begins' in proc.stdout, proc.stdout[-3000:]
+    assert 'learner finished' in proc.stdout and (run_dir / 'DONE').exists()
+    assert not leaked, f'graph left processes behind: {leaked}'
+    assert proc.returncode == 0, proc.stdout[-3000:]  # the run itself was done
 
 
 @pytest.mark.ros

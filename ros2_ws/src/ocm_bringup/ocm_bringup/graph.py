@@ -60,6 +60,9 @@ MODES = ('train', 'deploy', 'idle')
 #: Seconds the runner's stop gives the learner to reach its next update boundary and
 #: write its checkpoint (SIGINT), per backend: a physics rollout takes far longer.
 LEARNER_STOP_GRACE_S = {'abstract': 20.0, 'physics': 120.0}
+#: Times the runner begins its stop again when a stop signal interrupted its start (before
+#: the signals were held), before it gives up on it.
+STOP_ATTEMPTS = 3
 #: Seconds the runner waits, after a deploying learner exited, for its summary report.
 FINAL_REPORTS_WAIT_S = 3.0
 GRAPH_BACKENDS = ('physics', 'abstract')
@@ -630,12 +633,21 @@ def graph_session(config: GraphConfig):
         graph = Graph(config)
         yield session, graph
     finally:
-        with StopSignals() as signals:
+        # A stop signal can still land before StopSignals holds the signals (when no
+        # signal started this stop, nothing defers it): its KeyboardInterrupt must not
+        # skip the stop, so the stop is begun again.
+        for attempt in range(STOP_ATTEMPTS):
             try:
-                if graph is not None:
-                    graph.stop(signals)
-            finally:
-                session.close()
+                with StopSignals() as signals:
+                    try:
+                        if graph is not None:
+                            graph.stop(signals)
+                    finally:
+                        session.close()
+                break
+            except KeyboardInterrupt:
+                if attempt == STOP_ATTEMPTS - 1:
+                    raise
 
 
 def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:

@@ -54,16 +54,16 @@ def install_runner_signals() -> None:
 
 
 def _on_stop_signal(signum, _frame) -> None:
-    """The one handler of the stop signals: held inside `stop_signals_deferred`, hurrying
-    the stop under way (`StopSignals`), else raising KeyboardInterrupt (once within the
+    """The one handler of the stop signals: hurrying the stop under way (`StopSignals`),
+    held inside `stop_signals_deferred`, else raising KeyboardInterrupt (once within the
     window). No print here: a handler may run inside the main thread's print."""
-    held = _RunnerSignalState.held
-    if held is not None:
-        held.append(signum)
-        return
     stop = _RunnerSignalState.stop
     if stop is not None:
         stop._hurried = True
+        return
+    held = _RunnerSignalState.held
+    if held is not None:
+        held.append(signum)
         return
     now = time.monotonic()
     raised_at = _RunnerSignalState.raised_at
@@ -90,8 +90,19 @@ def _take_stop_signals() -> dict:
 
 
 def _give_back(saved: dict) -> None:
+    """Put the handlers of ``saved`` back, every one of them: a KeyboardInterrupt from a
+    handler already given back (a Ctrl-C right after SIGINT's) waits until the rest are
+    back, else the others would stay on `_on_stop_signal`."""
+    interrupted = None
     for sig, handler in saved.items():
-        signal.signal(sig, handler)
+        while True:
+            try:
+                signal.signal(sig, handler)
+                break
+            except KeyboardInterrupt as err:
+                interrupted = interrupted or err
+    if interrupted is not None:
+        raise interrupted
 
 
 def _on_main_thread() -> bool:
@@ -118,17 +129,19 @@ class StopSignals:
     def __enter__(self) -> 'StopSignals':
         if not _on_main_thread():
             return self
+        if self._entered:
+            raise RuntimeError('StopSignals is entered once at a time')
         self._outer = _RunnerSignalState.stop
         _RunnerSignalState.stop = self  # one store: from here a signal hurries this stop
-        self._entered = True
-        if _RunnerSignalState.early_hurry:  # a second signal came before this
-            self._hurried = True
-        # The stop has begun: the runner's next signal (after it) raises again.
-        _RunnerSignalState.raised_at = None
-        _RunnerSignalState.early_hurry = False
         try:
+            self._entered = True
+            if _RunnerSignalState.early_hurry:  # a second signal came before this
+                self._hurried = True
+            # The stop has begun: the runner's next signal (after it) raises again.
+            _RunnerSignalState.raised_at = None
+            _RunnerSignalState.early_hurry = False
             self._saved = _take_stop_signals()
-        except BaseException:
+        except BaseException:  # a signal to a handler not yet taken (outside the runner)
             _RunnerSignalState.stop = self._outer
             self._entered = False
             raise
