@@ -384,7 +384,16 @@ def enter(self):
     return _enter(self)
 
 
+_stop = graph.Graph.stop
+
+
+def stop(self, signals=None):
+    print(f'the stop begins, hurried: {signals.hurried()}', flush=True)
+    return _stop(self, signals)
+
+
 processes.StopSignals.__enter__ = enter
+graph.Graph.stop = stop
 sys.exit(graph.main(sys.argv[1:]))
 """
 
@@ -396,7 +405,7 @@ def test_a_stop_signal_as_a_finished_run_s_stop_begins_does_not_skip_the_stop(ro
     """A training run that ended on its own has no stop signal behind it, so a signal
     just before the stop held the signals raised KeyboardInterrupt in graph_session's
     finally and skipped the stop: the skill server and the reward node outlived the
-    runner. Now the stop begins again."""
+    runner. Now the stop begins again, once, hurried (the signal asked for a stop)."""
     token = ros_env['OCM_TEST_PROCESS']
     run_dir = tmp_path / 'run'
     try:
@@ -410,6 +419,9 @@ def test_a_stop_signal_as_a_finished_run_s_stop_begins_does_not_skip_the_stop(ro
         leaked = _kill_leftovers(token)
     assert 'SIGTERM as the stop begins' in proc.stdout, proc.stdout[-3000:]
     assert 'learner finished' in proc.stdout and (run_dir / 'DONE').exists()
+    # Begun again once, hurried as by a signal during it.
+    assert proc.stdout.count('the stop begins, hurried') == 1, proc.stdout[-3000:]
+    assert 'the stop begins, hurried: True' in proc.stdout, proc.stdout[-3000:]
     assert not leaked, f'graph left processes behind: {leaked}'
     assert proc.returncode == 0, proc.stdout[-3000:]  # the run itself was done
 

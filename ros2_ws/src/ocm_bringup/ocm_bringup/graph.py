@@ -60,8 +60,8 @@ MODES = ('train', 'deploy', 'idle')
 #: Seconds the runner's stop gives the learner to reach its next update boundary and
 #: write its checkpoint (SIGINT), per backend: a physics rollout takes far longer.
 LEARNER_STOP_GRACE_S = {'abstract': 20.0, 'physics': 120.0}
-#: Times the runner begins its stop again when a stop signal interrupted its start (before
-#: the signals were held), before it gives up on it.
+#: Times the runner begins its stop, when stop signals keep interrupting its start (before
+#: the signals are held), before it gives up and raises.
 STOP_ATTEMPTS = 3
 #: Seconds the runner waits, after a deploying learner exited, for its summary report.
 FINAL_REPORTS_WAIT_S = 3.0
@@ -624,7 +624,7 @@ def graph_session(config: GraphConfig):
     """(RosSession, Graph) of ``config``; on the way out the graph stops and the session
     closes with the stop signals held (`StopSignals`): a Ctrl-C there hurries the stop and
     never interrupts it half-way, nor the session's close."""
-    from ocm_bringup.processes import StopSignals
+    from ocm_bringup.processes import hurry_the_next_stop, StopSignals
     from ocm_ros.client import RosSession
 
     session = RosSession('ocm_graph')
@@ -635,10 +635,15 @@ def graph_session(config: GraphConfig):
     finally:
         # A stop signal can still land before StopSignals holds the signals (when no
         # signal started this stop, nothing defers it): its KeyboardInterrupt must not
-        # skip the stop, so the stop is begun again.
-        for attempt in range(STOP_ATTEMPTS):
+        # skip the stop, so the stop begins again, hurried as by a signal during it. One
+        # from after the stop began (outside the runner: while StopSignals gives the
+        # handlers back) is raised. No call before the ``try``: a call is where a
+        # pending signal's handler runs.
+        attempts, began = 0, False
+        while True:
             try:
                 with StopSignals() as signals:
+                    began = True
                     try:
                         if graph is not None:
                             graph.stop(signals)
@@ -646,8 +651,10 @@ def graph_session(config: GraphConfig):
                         session.close()
                 break
             except KeyboardInterrupt:
-                if attempt == STOP_ATTEMPTS - 1:
+                attempts += 1
+                if began or attempts >= STOP_ATTEMPTS:
                     raise
+                hurry_the_next_stop()
 
 
 def run_graph(config: GraphConfig, out=print, on_up=None, on_tick=None) -> int:

@@ -90,19 +90,25 @@ def _take_stop_signals() -> dict:
 
 
 def _give_back(saved: dict) -> None:
-    """Put the handlers of ``saved`` back, every one of them: a KeyboardInterrupt from a
-    handler already given back (a Ctrl-C right after SIGINT's) waits until the rest are
-    back, else the others would stay on `_on_stop_signal`."""
+    """Put the handlers of ``saved`` back, every one of them: an exception from a handler
+    already given back (a Ctrl-C right after SIGINT's, a test's timeout alarm) waits until
+    the rest are back, else the others would stay on `_on_stop_signal`."""
     interrupted = None
     for sig, handler in saved.items():
         while True:
             try:
                 signal.signal(sig, handler)
                 break
-            except KeyboardInterrupt as err:
+            except BaseException as err:  # the first is raised below
                 interrupted = interrupted or err
     if interrupted is not None:
         raise interrupted
+
+
+def hurry_the_next_stop() -> None:
+    """The next `StopSignals` starts hurried, as after a second signal (for a stop begun
+    again because a signal interrupted its start)."""
+    _RunnerSignalState.early_hurry = True
 
 
 def _on_main_thread() -> bool:
@@ -135,12 +141,12 @@ class StopSignals:
         _RunnerSignalState.stop = self  # one store: from here a signal hurries this stop
         try:
             self._entered = True
+            self._saved = _take_stop_signals()
             if _RunnerSignalState.early_hurry:  # a second signal came before this
                 self._hurried = True
             # The stop has begun: the runner's next signal (after it) raises again.
             _RunnerSignalState.raised_at = None
             _RunnerSignalState.early_hurry = False
-            self._saved = _take_stop_signals()
         except BaseException:  # a signal to a handler not yet taken (outside the runner)
             _RunnerSignalState.stop = self._outer
             self._entered = False
