@@ -200,168 +200,161 @@ def test_a_second_ctrl_c_while_the_runner_stops_still_stops_every_node(runner, r
         f'left behind: {find_marked_processes(token)}'
 
 
+def _stop_signal_handlers() -> dict:
+    from ocm_bringup.processes import STOP_SIGNALS
+
+    return {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+
+
+@pytest.fixture
+def runner_signals():
+    """The runner's stop-signal handler for the test (`install_runner_signals`); yields
+    its handlers. Afterwards the module's state is reset and the handlers of before are
+    back, for the tests after this one in the same process."""
+    from ocm_bringup.processes import install_runner_signals
+
+    saved = _stop_signal_handlers()
+    install_runner_signals()
+    yield _stop_signal_handlers()
+    install_runner_signals()
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+
+
 def test_a_runner_signal_right_after_the_first_hurries_the_stop_and_later_ones_raise(
-        monkeypatch):
+        runner_signals, monkeypatch):
     """A second signal between the first one's KeyboardInterrupt and the stop that holds
     the signals (`StopSignals`) used to raise again there and skip the stop, leaving every
     node running. Now it is kept, and the stop starts hurried. After the stop, or once the
     window has passed (a KeyboardInterrupt swallowed somewhere), signals raise again."""
     from ocm_bringup import processes
-    from ocm_bringup.processes import install_runner_signals, STOP_SIGNALS, StopSignals
+    from ocm_bringup.processes import StopSignals
 
-    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
-    try:
-        install_runner_signals()
-        with StopSignals() as signals:
-            assert not signals.hurried()  # no signal yet
-        with pytest.raises(KeyboardInterrupt):
-            signal.raise_signal(signal.SIGTERM)
-        signal.raise_signal(signal.SIGINT)  # before the stop: neither raises nor is lost
-        with StopSignals() as signals:
-            assert signals.hurried()
-            signal.raise_signal(signal.SIGINT)  # during the stop: hurries it, as before
-        # After the stop the process hears signals again.
-        with pytest.raises(KeyboardInterrupt):
-            signal.raise_signal(signal.SIGHUP)
-        with StopSignals() as signals:
-            assert not signals.hurried()
-        # A KeyboardInterrupt that no stop followed: after the window, signals raise again.
-        monkeypatch.setattr(processes, 'STOP_START_WINDOW_S', 0.0)
-        with pytest.raises(KeyboardInterrupt):
-            signal.raise_signal(signal.SIGINT)
-        with pytest.raises(KeyboardInterrupt):
-            signal.raise_signal(signal.SIGINT)
-    finally:
-        install_runner_signals()  # no state left for the tests after this one
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
+    with StopSignals() as signals:
+        assert not signals.hurried()  # no signal yet
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGTERM)
+    signal.raise_signal(signal.SIGINT)  # before the stop: neither raises nor is lost
+    with StopSignals() as signals:
+        assert signals.hurried()
+        signal.raise_signal(signal.SIGINT)  # during the stop: hurries it, as before
+    # After the stop the process hears signals again.
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGHUP)
+    with StopSignals() as signals:
+        assert not signals.hurried()
+    # A KeyboardInterrupt that no stop followed: after the window, signals raise again.
+    monkeypatch.setattr(processes, 'STOP_START_WINDOW_S', 0.0)
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
 
 
-def test_stop_signals_in_a_deferred_block_reach_the_runner_s_handler_as_it_ends():
+def test_stop_signals_in_a_deferred_block_reach_the_runner_s_handler_as_it_ends(
+        runner_signals):
     """`stop_signals_deferred` (around a node's start and its record): nothing raises
     inside, the first signal raises as the block ends, a second right behind it hurries
     the stop that follows, and the handlers of before are back."""
-    from ocm_bringup.processes import (
-        install_runner_signals,
-        STOP_SIGNALS,
-        stop_signals_deferred,
-        StopSignals,
-    )
+    from ocm_bringup.processes import stop_signals_deferred, StopSignals
 
-    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
-    try:
-        install_runner_signals()
-        runner_handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
-        reached = []
-        with pytest.raises(KeyboardInterrupt):
-            with stop_signals_deferred():
-                signal.raise_signal(signal.SIGTERM)
-                signal.raise_signal(signal.SIGINT)
-                reached.append('the end of the block')
-        assert reached == ['the end of the block']
-        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == runner_handlers
-        with StopSignals() as signals:
-            assert signals.hurried()  # the second one
+    reached = []
+    with pytest.raises(KeyboardInterrupt):
         with stop_signals_deferred():
-            pass  # no signal: nothing raises
-        with pytest.raises(KeyboardInterrupt):  # nested: the outermost block delivers
+            signal.raise_signal(signal.SIGTERM)
+            signal.raise_signal(signal.SIGINT)
+            reached.append('the end of the block')
+    assert reached == ['the end of the block']
+    assert _stop_signal_handlers() == runner_signals
+    with StopSignals() as signals:
+        assert signals.hurried()  # the second one
+    with stop_signals_deferred():
+        pass  # no signal: nothing raises
+    with pytest.raises(KeyboardInterrupt):  # nested: the outermost block delivers
+        with stop_signals_deferred():
             with stop_signals_deferred():
-                with stop_signals_deferred():
-                    signal.raise_signal(signal.SIGHUP)
-                reached.append('the end of the outer block')
-        assert reached[-1] == 'the end of the outer block'
-        with stop_signals_deferred():  # a stop inside a deferred block: hurried, not held
-            with StopSignals() as signals:
-                signal.raise_signal(signal.SIGINT)
-                assert signals.hurried()
-    finally:
-        install_runner_signals()
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
+                signal.raise_signal(signal.SIGHUP)
+            reached.append('the end of the outer block')
+    assert reached[-1] == 'the end of the outer block'
+    with stop_signals_deferred():  # a stop inside a deferred block: hurried, not held
+        with StopSignals() as signals:
+            signal.raise_signal(signal.SIGINT)
+            assert signals.hurried()
 
 
 def test_under_the_runner_s_handler_a_stop_and_a_deferred_block_swap_no_handler(
-        monkeypatch):
+        runner_signals, monkeypatch):
     """Swapping the three handlers in and out is not atomic: a signal between two of the
     ``signal.signal`` calls reached a handler half-way (a Ctrl-C right after the restore
     of SIGINT raised there, and left SIGTERM and SIGHUP on a handler nobody read: the
     runner deaf to them). Under the runner's handler, `StopSignals` and
     `stop_signals_deferred` only switch its state, with one store each."""
-    from ocm_bringup.processes import (
-        install_runner_signals,
-        STOP_SIGNALS,
-        stop_signals_deferred,
-        StopSignals,
-    )
+    from ocm_bringup.processes import stop_signals_deferred, StopSignals
 
-    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
-    try:
-        install_runner_signals()
-        runner_handlers = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    def no_swap(*args):
+        raise AssertionError(f"signal.signal{args} under the runner's handler")
 
-        def no_swap(*args):
-            raise AssertionError(f"signal.signal{args} under the runner's handler")
-
-        monkeypatch.setattr(signal, 'signal', no_swap)
-        with StopSignals() as signals:
-            signal.raise_signal(signal.SIGTERM)
-            assert signals.hurried()
-        with pytest.raises(KeyboardInterrupt):
-            with stop_signals_deferred():
-                signal.raise_signal(signal.SIGINT)
-        with StopSignals() as signals:  # the stop that KeyboardInterrupt starts
-            pass
-        with pytest.raises(KeyboardInterrupt):
-            signal.raise_signal(signal.SIGHUP)  # after the stop: signals raise again
-        monkeypatch.undo()
-        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == runner_handlers
-    finally:
-        monkeypatch.undo()
-        install_runner_signals()
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
+    monkeypatch.setattr(signal, 'signal', no_swap)  # undone before runner_signals' end
+    with StopSignals() as signals:
+        signal.raise_signal(signal.SIGTERM)
+        assert signals.hurried()
+    with pytest.raises(KeyboardInterrupt):
+        with stop_signals_deferred():
+            signal.raise_signal(signal.SIGINT)
+    with StopSignals() as signals:  # the stop that KeyboardInterrupt starts
+        pass
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGHUP)  # after the stop: signals raise again
+    monkeypatch.undo()
+    assert _stop_signal_handlers() == runner_signals
 
 
-def test_outside_the_runner_a_stop_gives_the_handlers_of_before_back(monkeypatch):
+@pytest.fixture
+def handlers_of_before():
+    """The stop signals' handlers of a process without the runner's (Ctrl-C raises,
+    SIGTERM ends it, SIGHUP ignored); the handlers of before are back afterwards."""
+    saved = _stop_signal_handlers()
+    before = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL,
+              signal.SIGHUP: signal.SIG_IGN}
+    for sig, handler in before.items():
+        signal.signal(sig, handler)
+    yield before
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+
+
+def test_outside_the_runner_a_stop_gives_the_handlers_of_before_back(handlers_of_before,
+                                                                     monkeypatch):
     """A Graph used in-process (no `install_runner_signals`): `StopSignals` and
     `stop_signals_deferred` take the signals for their time and give every handler of
     before back, also when a Ctrl-C lands right after SIGINT's is back (that
     KeyboardInterrupt used to leave SIGTERM and SIGHUP on the stop's handler)."""
-    from ocm_bringup.processes import STOP_SIGNALS, stop_signals_deferred, StopSignals
+    from ocm_bringup.processes import stop_signals_deferred, StopSignals
 
-    saved = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
-    before = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL,
-              signal.SIGHUP: signal.SIG_IGN}
-    try:
-        for sig, handler in before.items():
-            signal.signal(sig, handler)
-        with StopSignals() as signals:
-            signal.raise_signal(signal.SIGINT)
-            assert signals.hurried()
-        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
-        with stop_signals_deferred():
-            signal.raise_signal(signal.SIGHUP)  # held, then given to SIG_IGN: ignored
-        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
-        with pytest.raises(KeyboardInterrupt):
-            signal.raise_signal(signal.SIGINT)
+    with StopSignals() as signals:
+        signal.raise_signal(signal.SIGINT)
+        assert signals.hurried()
+    assert _stop_signal_handlers() == handlers_of_before
+    with stop_signals_deferred():
+        signal.raise_signal(signal.SIGHUP)  # held, then given to SIG_IGN: ignored
+    assert _stop_signal_handlers() == handlers_of_before
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
 
-        real_signal = signal.signal
+    real_signal = signal.signal
 
-        def ctrl_c_right_after_sigint_is_back(sig, handler):
-            previous = real_signal(sig, handler)
-            if sig == signal.SIGINT and handler is signal.default_int_handler:
-                monkeypatch.setattr(signal, 'signal', real_signal)  # once
-                raise KeyboardInterrupt('a Ctrl-C right after')
-            return previous
+    def ctrl_c_right_after_sigint_is_back(sig, handler):
+        previous = real_signal(sig, handler)
+        if sig == signal.SIGINT and handler is signal.default_int_handler:
+            monkeypatch.setattr(signal, 'signal', real_signal)  # once
+            raise KeyboardInterrupt('a Ctrl-C right after')
+        return previous
 
-        with pytest.raises(KeyboardInterrupt, match='right after'):
-            with StopSignals():
-                monkeypatch.setattr(signal, 'signal', ctrl_c_right_after_sigint_is_back)
-        assert {sig: signal.getsignal(sig) for sig in STOP_SIGNALS} == before
-    finally:
-        monkeypatch.undo()
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)
+    with pytest.raises(KeyboardInterrupt, match='right after'):
+        with StopSignals():
+            monkeypatch.setattr(signal, 'signal', ctrl_c_right_after_sigint_is_back)
+    monkeypatch.undo()
+    assert _stop_signal_handlers() == handlers_of_before
 
 
 # Runs the graph runner with a SIGTERM raised in the runner as its stop begins, just
