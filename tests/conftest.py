@@ -85,7 +85,7 @@ def ros_session(ros_domain):
 @pytest.fixture
 def launch(ros_env, tmp_path):
     """``launch(package, executable, *args)`` starts a node process for this test."""
-    from harness.processes import find_marked_processes, NodeProcess, wait_until
+    from harness.processes import kill_leftovers, NodeProcess
     from ocm_bringup.processes import node_command
 
     started: list[NodeProcess] = []
@@ -99,13 +99,5 @@ def launch(ros_env, tmp_path):
     yield _launch
     for process in started:
         process.stop()
-    token = ros_env['OCM_TEST_PROCESS']
-    leaked = []
-    if not wait_until(lambda: not find_marked_processes(token), timeout_s=5.0):
-        leaked = find_marked_processes(token)
-        for pid in leaked:
-            try:
-                os.kill(pid, 9)
-            except ProcessLookupError:
-                pass
+    leaked = kill_leftovers(ros_env['OCM_TEST_PROCESS'], timeout_s=5.0)
     assert not leaked, f'test leaked node processes: {leaked}'

@@ -6,6 +6,7 @@ inherit it, so `find_marked_processes(token)` finds grandchildren too.
 from __future__ import annotations
 
 import os
+import signal
 import time
 
 from ocm_bringup.processes import NodeProcess  # noqa: F401 - re-exported for the tests
@@ -38,6 +39,20 @@ def wait_until(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
             return False
         time.sleep(period_s)
     return True
+
+
+def kill_leftovers(token: str, timeout_s: float) -> list[int]:
+    """The processes marked with ``token`` still running after ``timeout_s``, SIGKILLed
+    (so that a failing test leaves nothing running on the machine); their pids."""
+    if wait_until(lambda: not find_marked_processes(token), timeout_s):
+        return []
+    leaked = find_marked_processes(token)
+    for pid in leaked:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return leaked
 
 
 def wait_for_service(session, srv_type, name: str, timeout_s: float = 60.0) -> None:

@@ -21,7 +21,7 @@ import time
 
 import pytest
 
-from harness.processes import find_marked_processes, wait_until
+from harness.processes import find_marked_processes, kill_leftovers, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 LAUNCH_FILE = REPO / 'docker' / 'launch' / 'ocm_graph.launch.py'
@@ -72,14 +72,7 @@ class Runner:
                 self.proc.wait(40)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
-        leaked = []
-        if not wait_until(lambda: not find_marked_processes(self.token), 15.0):
-            leaked = find_marked_processes(self.token)
-            for pid in leaked:
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+        leaked = kill_leftovers(self.token, 15.0)
         assert not leaked, f'ocm graph left processes behind: {leaked}'
 
 
@@ -357,23 +350,39 @@ def test_outside_the_runner_a_stop_gives_the_handlers_of_before_back(handlers_of
     assert _stop_signal_handlers() == handlers_of_before
 
 
-# Runs the graph runner with a SIGTERM raised in the runner as its stop begins, just
-# before StopSignals holds the signals (the first time): a stop no signal started, so the
-# signal raises, there, in graph_session's finally.
-_SIGTERM_AS_THE_STOP_BEGINS = """
+def _runner_with(patch: str) -> str:
+    """A ``python -c`` script that runs the graph runner (``ocm_bringup.graph.main``) after
+    ``patch``, which may call ``sigterm_once(line)``: print ``line`` and raise SIGTERM in
+    the runner itself, the first time only (its handler runs before it returns)."""
+    return ("""
 import signal
+import subprocess
 import sys
 
 from ocm_bringup import graph, processes
 
+_fired = []
+
+
+def sigterm_once(line):
+    if not _fired:
+        _fired.append(line)
+        print(line, flush=True)
+        signal.raise_signal(signal.SIGTERM)
+""" + patch + """
+sys.exit(graph.main(sys.argv[1:]))
+""")
+
+
+# Runs the graph runner with a SIGTERM raised in the runner as its stop begins, just
+# before StopSignals holds the signals (the first time): a stop no signal started, so the
+# signal raises, there, in graph_session's finally.
+_SIGTERM_AS_THE_STOP_BEGINS = _runner_with("""
 _enter = processes.StopSignals.__enter__
 
 
 def enter(self):
-    if not getattr(enter, 'fired', False):
-        enter.fired = True
-        print('SIGTERM as the stop begins', flush=True)
-        signal.raise_signal(signal.SIGTERM)  # its handler runs before this returns
+    sigterm_once('SIGTERM as the stop begins')
     return _enter(self)
 
 
@@ -387,8 +396,7 @@ def stop(self, signals=None):
 
 processes.StopSignals.__enter__ = enter
 graph.Graph.stop = stop
-sys.exit(graph.main(sys.argv[1:]))
-"""
+""")
 
 
 @pytest.mark.ros
@@ -409,7 +417,7 @@ def test_a_stop_signal_as_a_finished_run_s_stop_begins_does_not_skip_the_stop(ro
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             timeout=200, start_new_session=True)
     finally:
-        leaked = _kill_leftovers(token)
+        leaked = kill_leftovers(token, 10.0)
     assert 'SIGTERM as the stop begins' in proc.stdout, proc.stdout[-3000:]
     assert 'learner finished' in proc.stdout and (run_dir / 'DONE').exists()
     # Begun again once, hurried as by a signal during it.
@@ -608,43 +616,21 @@ def test_training_progress_counts_episodes_and_shows_other_reports():
     assert progress.done == 4 and len(progress.successes) == 4  # the repeat is ignored
 
 
-def _kill_leftovers(token: str) -> list[int]:
-    """The test's processes still running after 10 s, SIGKILLed (so that a failing test
-    leaves no node training on the machine)."""
-    if wait_until(lambda: not find_marked_processes(token), 10.0):
-        return []
-    leaked = find_marked_processes(token)
-    for pid in leaked:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-    return leaked
-
 
 # Runs the graph runner with a SIGTERM raised in the runner the moment its first node's
 # process exists: inside subprocess.Popen, before the runner has recorded the process.
-_SIGTERM_RIGHT_AFTER_A_NODE_STARTS = """
-import signal
-import subprocess
-import sys
-
-from ocm_bringup import graph
-
+_SIGTERM_RIGHT_AFTER_A_NODE_STARTS = _runner_with("""
 _popen_init = subprocess.Popen.__init__
 
 
 def popen_init(self, args, *rest, **kwargs):
     _popen_init(self, args, *rest, **kwargs)
-    if 'ocm_bringup.cli' in args and not getattr(popen_init, 'fired', False):
-        popen_init.fired = True
-        print(f'node pid {self.pid}', flush=True)
-        signal.raise_signal(signal.SIGTERM)  # its handler runs before this returns
+    if 'ocm_bringup.cli' in args:
+        sigterm_once(f'node pid {self.pid}')
 
 
 subprocess.Popen.__init__ = popen_init
-sys.exit(graph.main(sys.argv[1:]))
-"""
+""")
 
 
 @pytest.mark.ros
@@ -662,7 +648,7 @@ def test_a_stop_signal_right_after_a_node_process_starts_still_stops_that_node(r
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             timeout=120, start_new_session=True)
     finally:
-        leaked = _kill_leftovers(token)
+        leaked = kill_leftovers(token, 10.0)
     assert re.search(r'node pid \d+', proc.stdout), proc.stdout[-3000:]
     assert proc.returncode == 130 and 'interrupted' in proc.stdout, proc.stdout[-3000:]
     assert 'ocm graph up' not in proc.stdout  # stopped during the start, as it was asked
@@ -699,7 +685,7 @@ def test_a_reader_that_goes_away_mid_training_stops_every_node_and_ends_141(ros_
     finally:
         if proc.poll() is None:
             proc.kill()
-        leaked = _kill_leftovers(token)
+        leaked = kill_leftovers(token, 10.0)
     errors = stderr_path.read_text()
     assert code == 141, errors[-3000:]
     assert 'Traceback' not in errors and 'BrokenPipeError' not in errors, errors[-3000:]
