@@ -114,11 +114,29 @@ def _train(runner, tmp_path, backend: str, episodes: int, *extra: str) -> 'Runne
                   str(tmp_path / 'logs'), *SMALL, *extra)
 
 
-def _kill_and_see_restart(run: 'Runner', token: str, node: str) -> int:
+#: How long a node is frozen (SIGSTOP) before its SIGKILL: long enough for the learner's
+#: next request to reach it and wait (a step of the abstract world takes milliseconds, a
+#: small PPO update tens), short of the 2 s Fast DDS lease after which it leaves the graph.
+FREEZE_BEFORE_KILL_S = 0.5
+
+#: What the learner logs when it noticed that its peers went away: a step lost (the episode
+#: is truncated) or a reset that failed (retried with the same seed).
+LEARNER_NOTICED = re.compile(r'the step of episode seed \d+ was lost|reset with seed \d+ failed')
+
+
+def _kill_and_see_restart(run: 'Runner', token: str, node: str, freeze: bool = False) -> int:
     """SIGKILL the test's ``node`` process and wait for the runner to report it dead and
-    restarted; returns the killed pid."""
+    restarted; returns the killed pid.
+
+    With ``freeze``, SIGSTOP first and SIGKILL `FREEZE_BEFORE_KILL_S` later, so that the
+    kill lands while the learner waits on the node. A bare SIGKILL can land in the
+    learner's PPO update and the restart finish before its next request, and then nothing
+    was lost and a test that looks for the loss in the log failed (CI, stop 17)."""
     pid = _node_pid(token, node)
     assert pid is not None, f'no {node} process'
+    if freeze:
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(FREEZE_BEFORE_KILL_S)
     os.kill(pid, signal.SIGKILL)
     run.wait_for(f'{node} died (killed by SIGKILL)', 20)
     run.wait_for(f'{node} restarted', 30)
@@ -465,16 +483,17 @@ def test_killed_nodes_are_restarted_and_the_run_completes(runner, ros_env, tmp_p
 def test_a_killed_abstract_sim_node_is_restarted_and_training_completes(runner, ros_env,
                                                                         tmp_path):
     """The abstract graph with the sim node's world (``--abstract-world sim_node``):
-    SIGKILL of the sim node mid-training. The skill server notices within seconds (the
-    sim left the graph), the learner truncates the episode whose step was lost, the
-    supervisor restarts the sim node, and every episode is in metrics.csv exactly once."""
+    SIGKILL of the sim node while the learner waits on it. The skill server notices
+    within seconds (the sim left the graph), the learner truncates the episode whose step
+    was lost (or retries the reset that failed), the supervisor restarts the sim node, and
+    every episode is in metrics.csv exactly once."""
     run_dir = tmp_path / 'run'
     budget = 60
     run = _train(runner, tmp_path, 'abstract', budget, '--abstract-world', 'sim_node')
     token = ros_env['OCM_TEST_PROCESS']
     run.wait_for('episodes, success', 120)
     assert 'perception_node' in run.output
-    _kill_and_see_restart(run, token, 'sim_node')
+    _kill_and_see_restart(run, token, 'sim_node', freeze=True)
     code = run.wait(240)
     assert code == 0, run.output[-4000:]
     assert (run_dir / 'DONE').exists()
@@ -482,7 +501,7 @@ def test_a_killed_abstract_sim_node_is_restarted_and_training_completes(runner, 
     assert 'sim_node x1' in run.output and 'learner_node x' not in run.output, \
         run.output[-2000:]
     learner_log = (tmp_path / 'logs' / 'learner_node.log').read_text()
-    assert 'its step lost' in learner_log or 'was lost' in learner_log, learner_log[-3000:]
+    assert LEARNER_NOTICED.search(learner_log), learner_log[-3000:]
 
 
 @pytest.mark.ros
@@ -491,9 +510,10 @@ def test_a_killed_abstract_sim_node_is_restarted_and_training_completes(runner, 
 def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, ros_env,
                                                                        tmp_path):
     """The physics graph (sim, perception, graph skill server, reward, learner): SIGKILL
-    of the sim node mid-training. The supervisor restarts it, the learner loses at most
-    the step under way (that episode is truncated, or the learner restarts from its
-    checkpoint), and the run ends with every episode in metrics.csv exactly once."""
+    of the sim node while the learner waits on it. The supervisor restarts it, the
+    learner lives through it and loses at most the step under way (that episode is
+    truncated, or the reset under way is retried), and the run ends with every episode in
+    metrics.csv exactly once."""
     run_dir = tmp_path / 'run'
     budget = 6
     run = _train(runner, tmp_path, 'physics', budget, '--set', 'checkpoint_interval=1')
@@ -501,7 +521,7 @@ def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, r
     run.wait_for('episodes, success', 240)
     assert wait_until(lambda: (run_dir / 'metrics.csv').exists()
                       and len(_episodes(run_dir)) >= 1, 240.0), run.output[-3000:]
-    _kill_and_see_restart(run, token, 'sim_node')
+    _kill_and_see_restart(run, token, 'sim_node', freeze=True)
     code = run.wait(360)
     assert code == 0, run.output[-4000:]
     assert (run_dir / 'DONE').exists()
@@ -514,7 +534,7 @@ def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, r
     learner_log = (tmp_path / 'logs' / 'learner_node.log').read_text()
     assert 'the graph failed' not in learner_log, learner_log[-3000:]
     assert 'learner_node x' not in run.output, run.output[-2000:]
-    assert 'its step lost' in learner_log or 'was lost' in learner_log, learner_log[-3000:]
+    assert LEARNER_NOTICED.search(learner_log), learner_log[-3000:]
 
 
 @pytest.mark.ros
