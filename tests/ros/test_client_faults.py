@@ -238,7 +238,10 @@ def test_a_client_holds_its_first_request_until_discovery_settles():
     back is settled again; a server that never comes is no wait beyond ``wait()``."""
     from ocm_ros.client import DiscoverySettle
 
-    settle = DiscoverySettle(settle_s=0.3)
+    # Wide enough that a loaded machine's descheduling does not look like a settle or
+    # like two settles in a row.
+    settle_s, at_once_s = 0.5, 0.25
+    settle = DiscoverySettle(settle_s=settle_s)
     ready = [False]
 
     def appear() -> bool:
@@ -247,30 +250,30 @@ def test_a_client_holds_its_first_request_until_discovery_settles():
 
     start = time.monotonic()
     assert settle.wait_ready('client', lambda: ready[0], appear)
-    assert time.monotonic() - start >= 0.3
+    assert time.monotonic() - start >= settle_s
     start = time.monotonic()
     assert settle.wait_ready('client', lambda: ready[0], appear)
-    assert time.monotonic() - start < 0.1
+    assert time.monotonic() - start < at_once_s
     ready[0] = False  # the server left; its next appearance is new to its reader
     start = time.monotonic()
     assert settle.wait_ready('client', lambda: ready[0], appear)
-    assert time.monotonic() - start >= 0.3
+    assert time.monotonic() - start >= settle_s
     # Another client of the same process settles on its own.
     start = time.monotonic()
     assert settle.wait_ready('other', lambda: True, appear)
-    assert time.monotonic() - start >= 0.3
+    assert time.monotonic() - start >= settle_s
     start = time.monotonic()
     assert not settle.wait_ready('absent', lambda: False, lambda: False)
-    assert time.monotonic() - start < 0.1
+    assert time.monotonic() - start < at_once_s
     # A call that failed on the server forgets it: it may be back, new, by the next call.
     settle.forget('client')
     start = time.monotonic()
     assert settle.wait_ready('client', lambda: True, appear)
-    assert time.monotonic() - start >= 0.3
+    assert time.monotonic() - start >= settle_s
     # An action's two services settle together: one wait, not one each.
     start = time.monotonic()
     assert settle.wait_all([('send', lambda: False, appear), ('result', lambda: False, appear)])
-    assert 0.3 <= time.monotonic() - start < 0.55
+    assert settle_s <= time.monotonic() - start < 1.6 * settle_s
 
 
 def test_a_failed_call_forgets_its_servers_and_only_a_failed_one():

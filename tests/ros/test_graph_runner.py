@@ -493,6 +493,8 @@ def test_a_killed_abstract_sim_node_is_restarted_and_training_completes(runner, 
     token = ros_env['OCM_TEST_PROCESS']
     run.wait_for('episodes, success', 120)
     assert 'perception_node' in run.output
+    learner_log = tmp_path / 'logs' / 'learner_node.log'
+    before_kill = learner_log.stat().st_size  # what the learner said before
     _kill_and_see_restart(run, token, 'sim_node', freeze=True)
     code = run.wait(240)
     assert code == 0, run.output[-4000:]
@@ -500,8 +502,8 @@ def test_a_killed_abstract_sim_node_is_restarted_and_training_completes(runner, 
     assert _episodes(run_dir) == list(range(1, budget + 1))
     assert 'sim_node x1' in run.output and 'learner_node x' not in run.output, \
         run.output[-2000:]
-    learner_log = (tmp_path / 'logs' / 'learner_node.log').read_text()
-    assert LEARNER_NOTICED.search(learner_log), learner_log[-3000:]
+    said = learner_log.read_bytes()[before_kill:].decode(errors='replace')
+    assert LEARNER_NOTICED.search(said), said[-3000:]  # noticed the kill, not earlier
 
 
 @pytest.mark.ros
@@ -521,6 +523,8 @@ def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, r
     run.wait_for('episodes, success', 240)
     assert wait_until(lambda: (run_dir / 'metrics.csv').exists()
                       and len(_episodes(run_dir)) >= 1, 240.0), run.output[-3000:]
+    learner_log = tmp_path / 'logs' / 'learner_node.log'
+    before_kill = learner_log.stat().st_size  # what the learner said before
     _kill_and_see_restart(run, token, 'sim_node', freeze=True)
     code = run.wait(360)
     assert code == 0, run.output[-4000:]
@@ -531,10 +535,10 @@ def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, r
     # The learner lived through it: the skill server's INTERNAL_ERROR result (no scene:
     # its world is unknown until a reset) used to end the learner ("the graph failed:
     # 'scene has no objects'"), restarted by the supervisor.
-    learner_log = (tmp_path / 'logs' / 'learner_node.log').read_text()
-    assert 'the graph failed' not in learner_log, learner_log[-3000:]
+    said = learner_log.read_bytes()[before_kill:].decode(errors='replace')
+    assert 'the graph failed' not in learner_log.read_text(), said[-3000:]
     assert 'learner_node x' not in run.output, run.output[-2000:]
-    assert LEARNER_NOTICED.search(learner_log), learner_log[-3000:]
+    assert LEARNER_NOTICED.search(said), said[-3000:]  # noticed the kill, not earlier
 
 
 @pytest.mark.ros

@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from harness.processes import wait_for_service
+from harness.processes import wait_for_service, wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -209,7 +209,6 @@ def test_a_bad_parameter_stops_the_node_at_start_with_exit_code_2(launch, param)
 
 def test_a_missing_peer_is_waited_for_and_reported_then_a_signal_stops_it(launch, tmp_path):
     proc = _learner(launch, 'peer_report_s:=0.5', f'run_dir:={tmp_path / "run"}')
-    from harness.processes import wait_until
 
     assert wait_until(lambda: 'waiting for skill_server' in proc.output()
                       or not proc.alive(), 60.0), proc.output()
@@ -251,7 +250,10 @@ def test_a_second_signal_mid_training_stops_the_learner_node_at_once(launch, ros
     assert ros_session.wait_for(lambda: len(steps) >= 3 or not proc.alive(), 120.0)
     assert proc.alive(), proc.output()[-4000:]
     proc.signal(first)
-    time.sleep(0.3)  # two signals at once would be taken as one
+    # Two signals before the node's handler ran would be taken as one: the second goes
+    # out once the first one's line is in the log.
+    assert wait_until(lambda: 'stopping at the next update' in proc.output(), 30.0), \
+        proc.output()[-3000:]
     proc.signal(second)
     deadline = time.monotonic() + 30.0
     while burst and proc.popen.poll() is None and time.monotonic() < deadline:
@@ -286,7 +288,8 @@ def test_sigterm_after_sigint_mid_rollout_stops_the_learner_node_at_once(launch,
     assert ros_session.wait_for(lambda: len(steps) >= 3 or not proc.alive(), 120.0)
     assert proc.alive(), proc.output()[-4000:]
     proc.signal(signal.SIGINT)
-    time.sleep(0.3)  # two signals at once would be taken as one
+    assert wait_until(lambda: 'stopping at the next update' in proc.output(), 30.0), \
+        proc.output()[-3000:]  # the first signal was taken: the second is not merged
     proc.signal(signal.SIGTERM)
     code = _wait_exit(proc, 60.0)
     log = proc.output()

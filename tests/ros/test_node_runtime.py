@@ -42,14 +42,19 @@ def test_a_callback_that_raises_leaves_a_spinning_node_serving(ros_env, ros_sess
     try:
         echoes = []
         node = ros_session.node
-        node.create_subscription(String, 'echo_out', lambda m: echoes.append(m.data), 10,
-                                 callback_group=ros_session.callback_group)
+        echo_sub = node.create_subscription(String, 'echo_out',
+                                            lambda m: echoes.append(m.data), 10,
+                                            callback_group=ros_session.callback_group)
         pub = node.create_publisher(String, 'echo_in', 10)
         deadline = time.monotonic() + 60
         while node.count_subscribers('echo_in') == 0 or node.count_publishers('echo_out') == 0:
             assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
             time.sleep(0.1)
-        time.sleep(0.5)  # both directions matched
+        # Both directions matched (the graph cache above can be ahead of the matching):
+        # a 'boom' sent before it would be dropped and the test fail on the missing line.
+        while pub.get_subscription_count() == 0 or echo_sub.get_publisher_count() == 0:
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
+            time.sleep(0.05)
         pub.publish(String(data='boom'))
         for k in range(100):  # until the echo of a later message arrives
             pub.publish(String(data=f'after {k}'))

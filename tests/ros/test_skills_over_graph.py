@@ -531,9 +531,10 @@ def test_ros_arm_lockstep_guarded_descent_deadline_cancel_and_wait(ros_arm):
 
     # A cancel flag cancels the goal mid-motion (real-time sim: the lift lasts ~3 s).
     cancel = CancelFlag()
+    trajectory = _line(arm, lift, speed=0.05)  # before the clock: its IK is not the arm's
     threading.Timer(0.5, cancel.cancel).start()
     wall0 = time.monotonic()
-    result = arm.execute_trajectory(_line(arm, lift, speed=0.05), cancel=cancel)
+    result = arm.execute_trajectory(trajectory, cancel=cancel)
     assert result.status is ExecutionStatus.CANCELED, result
     assert time.monotonic() - wall0 < 2.5
     assert arm.grasp_detected()  # still holding: a cancel stops, it does not drop

@@ -677,6 +677,12 @@ def main(args=None) -> None:
                 raised.append(signum)
                 raise KeyboardInterrupt
             stop.set()
+            try:  # said at once: with a long rollout the next update can be minutes away
+                node.get_logger().info(f'{signal.Signals(signum).name}: stopping at the '
+                                       f'next update (training) or episode (deploy); a '
+                                       f'second signal stops at once')
+            except Exception:  # noqa: BLE001 - the stop request stands without its line
+                pass
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, on_signal)
         # Its callbacks only complete the futures the work thread waits on: one thread
