@@ -11,8 +11,9 @@ transition to the learner.
 Modes (parameter ``mode``):
 - ``train``: writes the run folder of ``./ocm train`` (config.yaml, metrics.csv,
   updates.csv, checkpoints/, tb/, learning_curve.png, DONE) in ``run_dir``. SIGINT /
-  SIGTERM stop at the next update boundary with checkpoints/latest.pt written; a restart
-  with the same parameters continues the same curve (the episode in progress is rebuilt
+  SIGTERM stop at the next update boundary with checkpoints/latest.pt written (the node
+  logs the request at once; a second signal stops at once); a restart with the same
+  parameters continues the same curve (the episode in progress is rebuilt
   on the skill server by replaying its actions from its reset seed).
 - ``deploy``: runs ``checkpoint`` greedily for ``episodes`` episodes, episode k reset with
   seed + k (as `train.evaluate_checkpoint`), and reports each one.
