@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ast
 from pathlib import Path
-import threading
 from types import SimpleNamespace
 
 import pytest
@@ -61,6 +60,7 @@ def test_deploy_reruns_a_losing_seed_at_most_max_lost_in_a_row_times(tmp_path):
     from ocm_core.task import load_task
     from ocm_learner.learner_node import episode_seeded_vec_env, LearnerNode, LearnerNodeConfig
     from ocm_learner.train import run_training
+    from ocm_ros.node_runtime import StopRequest
 
     run_dir = run_training(TASK, 'mappo', 'ocm', 0, tmp_path / 'run', episodes=2,
                            overrides=dict(SMALL), resume=False, progress=False,
@@ -72,7 +72,7 @@ def test_deploy_reruns_a_losing_seed_at_most_max_lost_in_a_row_times(tmp_path):
     node = SimpleNamespace(
         config=LearnerNodeConfig(mode='deploy', task=TASK, seed=0, episodes=3,
                                  checkpoint=str(run_dir), max_lost_in_a_row=3),
-        task=load_task(TASK), stop_requested=threading.Event(), report=reports.append,
+        task=load_task(TASK), stop_requested=StopRequest(), report=reports.append,
         make_env=lambda task, reward, on_episode, observation='paper': env_class(
             task, backend='abstract', reward=reward, on_episode=on_episode,
             observation=observation))

@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 import signal
 import subprocess
+import sys
 import time
 
 import pytest
@@ -319,3 +320,39 @@ def test_a_bad_overrides_parameter_is_refused(text, message):
 
     with pytest.raises(ValueError, match=message):
         parse_overrides(text)
+
+
+#: A learner node whose stop request is set by a signal handler every 2 ms while the main
+#: thread waits on it, as `recover` does (argv[1]: the run folder).
+_STOP_REQUEST_UNDER_SIGNALS = """
+import signal, sys, time
+import rclpy
+from ocm_learner.learner_node import LearnerNode
+rclpy.init(args=['--ros-args', '-p', 'task:=b', '-p', f'run_dir:={sys.argv[1]}'])
+node = LearnerNode()
+stop = node.stop_requested
+signal.signal(signal.SIGALRM, lambda _signum, _frame: stop.set())
+signal.setitimer(signal.ITIMER_REAL, 0.002, 0.002)
+waits, end = 0, time.monotonic() + 2.0
+while time.monotonic() < end:
+    stop.wait(0.0)
+    waits += 1
+signal.setitimer(signal.ITIMER_REAL, 0.0)
+print(f'survived {waits} waits', flush=True)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
+
+
+def test_the_stop_request_can_be_set_by_a_signal_while_the_main_thread_waits_on_it(ros_env,
+                                                                                  tmp_path):
+    """The learner node's stop request was a `threading.Event`, set by its signal
+    handlers. A handler that lands while the main thread is inside the event's `wait`
+    (`recover` waits on it) blocks on the event's lock, which its own thread holds: the
+    node hung on Ctrl-C, and a second Ctrl-C hung the same way. Under a signal every 2 ms
+    the old node hung within milliseconds."""
+    proc = subprocess.run([sys.executable, '-c', _STOP_REQUEST_UNDER_SIGNALS,
+                           str(tmp_path / 'run')], env=ros_env, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert 'survived' in proc.stdout, proc.stderr[-3000:]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -69,3 +70,16 @@ def test_a_callback_that_raises_leaves_a_spinning_node_serving(ros_env, ros_sess
         out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
     assert 'a callback raised ValueError' in out
+
+
+def test_a_stop_request_waits_its_timeout_and_ends_the_wait_once_set():
+    from ocm_ros.node_runtime import StopRequest
+
+    stop = StopRequest()
+    start = time.monotonic()
+    assert not stop.wait(0.2) and not stop.is_set()
+    assert time.monotonic() - start >= 0.2
+    threading.Timer(0.1, stop.set).start()
+    start = time.monotonic()
+    assert stop.wait(30.0) and stop.is_set()
+    assert time.monotonic() - start < 10.0  # ended by the set, not by the timeout

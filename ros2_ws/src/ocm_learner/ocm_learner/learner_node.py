@@ -62,7 +62,6 @@ import os
 from pathlib import Path
 import signal
 import sys
-import threading
 import time
 
 import numpy as np
@@ -84,6 +83,7 @@ from ocm_learner.envs.manipulation_env import decode_action, json_state
 from ocm_learner.envs.vector import sync_vec_env
 from ocm_ros.client import EXECUTORS, NodeSession, RosCallError, SkillClient, SpinThread
 from ocm_ros.node_config import declare_config, shutdown_context
+from ocm_ros.node_runtime import StopRequest
 from ocm_ros.qos import EPISODE_REPORT_QOS
 from ocm_ros.ros_backend import WorldBusyError, WorldResetFailedError
 
@@ -457,7 +457,7 @@ class LearnerNode(Node):
         elif not self.config.checkpoint or not Path(self.config.checkpoint).exists():
             raise ValueError(f'deploy mode needs parameter checkpoint: a checkpoint file or '
                              f'run folder; got {clip_text(self.config.checkpoint)}')
-        self.stop_requested = threading.Event()
+        self.stop_requested = StopRequest()  # set by the signal handlers of `main`
         self.session = NodeSession(self)
         # Goals through the action's services: no goal-status stream to convert per goal.
         self.skills = SkillClient(self.session, namespace=self.config.namespace,

@@ -1,5 +1,6 @@
 """What the ocm nodes run on: their main loops, their shutdown order, the per-goal
-cancel flag, ResetWorld's seed rule and the logging guard.
+cancel flag, a stop request that signal handlers may set, ResetWorld's seed rule and the
+logging guard.
 
 ``run_node(make_node, name)`` is the whole ``main()`` of a node that serves actions (the
 skill server, the sim node):
@@ -159,6 +160,40 @@ class GoalCancel(CancelFlag):
             if self._stopping.is_set() or (self._goal_handle is not None
                                            and self._goal_handle.is_cancel_requested):
                 self._set = True
+        return self._set
+
+
+class StopRequest:
+    """A stop request that a signal handler may set, with `threading.Event`'s reading side.
+
+    `threading.Event.set` takes the event's lock. A handler runs in the main thread
+    between two bytecodes, so one that lands while the main thread holds that lock (in
+    the lines of `Event.wait` around its sleep) waits for itself: the process hangs, and
+    a second signal's handler hangs the same way. Here the flag is a plain attribute (a
+    bool store is atomic in CPython) and `wait` polls it.
+    """
+
+    #: How often `wait` looks at the flag (the stop waits at most this much longer).
+    POLL_S = 0.02
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        """Ask for the stop; safe inside a signal handler."""
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep until the stop is asked for or ``timeout_s`` passed; True if asked."""
+        deadline = time.monotonic() + timeout_s
+        while not self._set:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                break
+            time.sleep(min(self.POLL_S, left))
         return self._set
 
 
