@@ -536,7 +536,8 @@ def test_a_killed_sim_node_is_restarted_and_physics_training_completes(runner, r
     # its world is unknown until a reset) used to end the learner ("the graph failed:
     # 'scene has no objects'"), restarted by the supervisor.
     said = learner_log.read_bytes()[before_kill:].decode(errors='replace')
-    assert 'the graph failed' not in learner_log.read_text(), said[-3000:]
+    whole = learner_log.read_text()
+    assert 'the graph failed' not in whole, whole[-3000:]
     assert 'learner_node x' not in run.output, run.output[-2000:]
     assert LEARNER_NOTICED.search(said), said[-3000:]  # noticed the kill, not earlier
 

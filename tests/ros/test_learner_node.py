@@ -330,12 +330,13 @@ import rclpy
 from ocm_learner.learner_node import LearnerNode
 rclpy.init(args=['--ros-args', '-p', 'task:=b', '-p', f'run_dir:={sys.argv[1]}'])
 node = LearnerNode()
-stop = node.stop_requested
-signal.signal(signal.SIGALRM, lambda _signum, _frame: stop.set())
+signal.signal(signal.SIGALRM, lambda _signum, _frame: node.stop_requested.set())
 signal.setitimer(signal.ITIMER_REAL, 0.002, 0.002)
 waits, end = 0, time.monotonic() + 2.0
 while time.monotonic() < end:
-    stop.wait(0.0)
+    if waits % 1000 == 0:  # now and then a fresh request of the node's own kind, whose wait
+        node.stop_requested = type(node.stop_requested)()  # sleeps until a signal sets it
+    node.stop_requested.wait(0.001)
     waits += 1
 signal.setitimer(signal.ITIMER_REAL, 0.0)
 print(f'survived {waits} waits', flush=True)
@@ -349,8 +350,9 @@ def test_the_stop_request_can_be_set_by_a_signal_while_the_main_thread_waits_on_
     """The learner node's stop request was a `threading.Event`, set by its signal
     handlers. A handler that lands while the main thread is inside the event's `wait`
     (`recover` waits on it) blocks on the event's lock, which its own thread holds: the
-    node hung on Ctrl-C, and a second Ctrl-C hung the same way. Under a signal every 2 ms
-    the old node hung within milliseconds."""
+    node hung on Ctrl-C, and a second Ctrl-C's handler blocked the same way. Under a
+    signal every 2 ms the old node's handlers nested on that lock until RecursionError
+    ended the process, within a second."""
     proc = subprocess.run([sys.executable, '-c', _STOP_REQUEST_UNDER_SIGNALS,
                            str(tmp_path / 'run')], env=ros_env, capture_output=True,
                           text=True, timeout=60)

@@ -35,6 +35,12 @@ run_spinning_node(EchoNode, 'echo_node')
 """
 
 
+def _ended_output(proc) -> str:
+    """The node's output for a failure message: it is ended first, so the read returns."""
+    proc.kill()
+    return proc.communicate(timeout=20)[0]
+
+
 def test_a_callback_that_raises_leaves_a_spinning_node_serving(ros_env, ros_session):
     from std_msgs.msg import String
 
@@ -49,12 +55,12 @@ def test_a_callback_that_raises_leaves_a_spinning_node_serving(ros_env, ros_sess
         pub = node.create_publisher(String, 'echo_in', 10)
         deadline = time.monotonic() + 60
         while node.count_subscribers('echo_in') == 0 or node.count_publishers('echo_out') == 0:
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
+            assert proc.poll() is None and time.monotonic() < deadline, _ended_output(proc)
             time.sleep(0.1)
         # Both directions matched (the graph cache above can be ahead of the matching):
         # a 'boom' sent before it would be dropped and the test fail on the missing line.
         while pub.get_subscription_count() == 0 or echo_sub.get_publisher_count() == 0:
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
+            assert proc.poll() is None and time.monotonic() < deadline, _ended_output(proc)
             time.sleep(0.05)
         pub.publish(String(data='boom'))
         for k in range(100):  # until the echo of a later message arrives

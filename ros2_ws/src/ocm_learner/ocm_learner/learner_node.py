@@ -670,6 +670,8 @@ def main(args=None) -> None:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = LearnerNode()
         stop = node.stop_requested
+        when = ('at the next update' if node.config.mode == 'train' else
+                'after the episode under way')
 
         def on_signal(signum, _frame):
             if raised:
@@ -679,9 +681,9 @@ def main(args=None) -> None:
                 raise KeyboardInterrupt
             stop.set()
             try:  # said at once: with a long rollout the next update can be minutes away
-                node.get_logger().info(f'{signal.Signals(signum).name}: stopping at the '
-                                       f'next update (training) or episode (deploy); a '
-                                       f'second signal stops at once')
+                node.get_logger().info(f'{signal.Signals(signum).name}: stopping {when} (at '
+                                       f'once while waiting for peers); a second signal '
+                                       f'stops at once')
             except Exception:  # noqa: BLE001 - the stop request stands without its line
                 pass
         for sig in (signal.SIGINT, signal.SIGTERM):
