@@ -47,7 +47,8 @@ def test_run_grid_skips_finished_and_resumes_crashed(tmp_path, monkeypatch):
     specs = grid.build_grid(tasks=['b'], seeds=2, episodes=30)
     monkeypatch.setenv('FAKE_FAIL_AT', '12')
     s1 = runner.run_grid(specs, tmp_path, workers=2, backend=BACKEND, log=lambda m: None)
-    assert len(s1.failed) == 4 and s1.finished == ['ref/b-ocm', 'ref/b-linear']
+    # Two workers: the reference jobs finish in either order.
+    assert len(s1.failed) == 4 and sorted(s1.finished) == ['ref/b-linear', 'ref/b-ocm']
     assert all(not runner.is_trained(tmp_path, s) for s in specs)
     assert all('fake crash' in runner.log_path_of(tmp_path, s.run_id).read_text() for s in specs)
     monkeypatch.delenv('FAKE_FAIL_AT')
