@@ -254,6 +254,49 @@ def test_on_the_abstract_backend_runskill_and_resets_run_in_the_spin_thread(
     assert skills.run_skill('arm_init').success
 
 
+@pytest.mark.parametrize('check_fields', [False, True])
+def test_cheap_to_format_keeps_the_goal_id_a_goal_id_bytes(check_fields):
+    """Regression: the goal ids went through the UUID message's ``uuid`` setter, which
+    without field checks (the default, and every deserialised message) stores a plain
+    ndarray again, so numpy still formatted each goal id five times per goal."""
+    import numpy as np
+    from unique_identifier_msgs.msg import UUID
+
+    from ocm_ros.action_server import _GoalIdBytes, cheap_to_format
+
+    goal_id = UUID(uuid=list(range(16)), check_fields=check_fields)
+    cheap_to_format(goal_id)
+    assert type(goal_id.uuid) is _GoalIdBytes
+    assert str(goal_id.uuid) == str(list(range(16)))
+    assert goal_id.uuid.dtype == np.uint8 and bytes(goal_id.uuid) == bytes(range(16))
+
+
+def test_the_goal_ids_the_server_takes_are_cheap_to_format(quick_abstract_server,
+                                                           ros_session):
+    """The goal and result requests the skill server takes carry `_GoalIdBytes` goal ids
+    (rclpy formats them into its debug lines, on or off), and the goal still succeeds."""
+    from ocm_ros.action_server import _GoalIdBytes
+
+    server = quick_abstract_server.node.action_server
+    seen = []
+    take_data = server.take_data
+
+    def recording_take_data():
+        data = take_data()
+        seen.extend(type(data[kind][1].goal_id.uuid) for kind in ('goal', 'result')
+                    if kind in data)
+        return data
+
+    server.take_data = recording_take_data
+    try:
+        skills = SkillClient(ros_session, timeout_s=60.0, goals_via_services=True)
+        assert skills.reset_world(seed=4).success
+        assert skills.execute('arm_init').success
+    finally:
+        server.take_data = take_data
+    assert len(seen) >= 2 and set(seen) == {_GoalIdBytes}, seen
+
+
 def test_a_result_response_that_cannot_be_sent_is_logged_not_raised(quick_server):
     """Regression: the result response now runs inside ``set_result`` or the take of a
     result request; rclpy's caught RCLError only, so anything else raised there."""

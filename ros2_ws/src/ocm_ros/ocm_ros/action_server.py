@@ -27,6 +27,16 @@ class _GoalIdBytes(np.ndarray):
         return format(str(self), spec)
 
 
+def cheap_to_format(goal_id) -> None:
+    """Make a ``unique_identifier_msgs/UUID``'s bytes a `_GoalIdBytes` (in place).
+
+    Not through the ``uuid`` setter: without ``ROS_PYTHON_CHECK_FIELDS=1`` (the default, and
+    every message rclpy deserialises) it stores ``numpy.array(value)``, a plain ndarray
+    again, and the goal ids were formatted by numpy after all.
+    """
+    goal_id._uuid = np.asarray(goal_id.uuid, dtype=np.uint8).view(_GoalIdBytes)
+
+
 class KeptResultsActionServer(ActionServer):
     """rclpy's ActionServer, minus three costs per goal that its result is no part of.
 
@@ -55,8 +65,7 @@ class KeptResultsActionServer(ActionServer):
         if not self._logger.is_enabled_for(LoggingSeverity.DEBUG):
             for kind in ('goal', 'result'):
                 if kind in data:
-                    goal_id = data[kind][1].goal_id
-                    goal_id.uuid = goal_id.uuid.view(_GoalIdBytes)
+                    cheap_to_format(data[kind][1].goal_id)
         return data
 
     def _send_result_response(self, request_header, future) -> None:
