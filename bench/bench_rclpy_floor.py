@@ -9,9 +9,8 @@ loopback-only Fast DDS profile, ``--calls`` calls per combination of
 
 - the server's executor: rclpy's experimental EventsExecutor (as ocm's nodes spin) or
   the SingleThreadedExecutor;
-- the client's wait: a spin thread running ``spin_once`` while the caller waits on the
-  future (as `ocm_ros.client.RosSession` does), or the caller spinning the executor
-  itself with ``spin_until_future_complete`` (no thread hand-off).
+- the client's executor (the same two), turned by ``spin_once`` in a spin thread while
+  the caller waits on the future, as `ocm_ros.client.RosSession` does.
 
 It prints p50 / p99 / mean in ms and the client's CPU per call. Three such round trips in
 a row are what a learner step over the graph cannot go below.
@@ -45,6 +44,7 @@ def make_executor(kind: str):
 def serve(executor_kind: str) -> None:
     """Serve Trigger until killed (the server process)."""
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from std_srvs.srv import Trigger
 
     rclpy.init()
@@ -62,31 +62,31 @@ def serve(executor_kind: str) -> None:
     try:
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    except KeyboardInterrupt:
-        pass
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # SIGTERM from the measuring process
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
 
-def measure(calls: int, client_executor: str, wait: str) -> tuple[list[float], float]:
-    """Round-trip wall times (s) and client CPU s per call for one client setup."""
+def measure(calls: int, client_executor: str) -> tuple[list[float], float]:
+    """Round-trip wall times (s) and client CPU s per call for one client executor."""
     import rclpy
     from std_srvs.srv import Trigger
 
-    node = rclpy.create_node(f"floor_client_{client_executor}_{wait.replace('-', '_')}")
+    node = rclpy.create_node(f'floor_client_{client_executor}')
     executor = make_executor(client_executor)
     executor.add_node(node)
     client = node.create_client(Trigger, SERVICE)
     stop = threading.Event()
-    spinner = None
-    if wait == 'thread':
-        def spin():
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=0.05)
-        spinner = threading.Thread(target=spin, daemon=True)
-        spinner.start()
+
+    def spin():
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
     try:
         if not client.wait_for_service(30.0):
             raise SystemExit('the Trigger server did not come up')
@@ -94,15 +94,10 @@ def measure(calls: int, client_executor: str, wait: str) -> tuple[list[float], f
 
         def call():
             future = client.call_async(request)
-            if wait == 'thread':
-                done = threading.Event()
-                future.add_done_callback(lambda _f: done.set())
-                if not done.wait(5.0):
-                    raise SystemExit('no reply within 5 s')
-            else:
-                executor.spin_until_future_complete(future, timeout_sec=5.0)
-                if not future.done():
-                    raise SystemExit('no reply within 5 s')
+            done = threading.Event()
+            future.add_done_callback(lambda _f: done.set())
+            if not done.wait(5.0):
+                raise SystemExit('no reply within 5 s')
             return future.result()
 
         for _ in range(200):  # warm-up: discovery settled, caches filled
@@ -116,8 +111,7 @@ def measure(calls: int, client_executor: str, wait: str) -> tuple[list[float], f
         cpu = (time.process_time() - cpu0) / calls
     finally:
         stop.set()
-        if spinner is not None:
-            spinner.join()
+        spinner.join()
         executor.shutdown()
         node.destroy_node()
     return out, cpu
@@ -154,10 +148,9 @@ def main(argv=None) -> int:
                 try:
                     if server.stdout.readline().strip() != 'ready':
                         raise SystemExit('the server process did not start')
-                    for client_kind, wait in (('events', 'thread'), ('single', 'thread'),
-                                              ('single', 'in-thread')):
-                        samples, cpu = measure(args.calls, client_kind, wait)
-                        rows.append((server_kind, client_kind, wait, samples, cpu))
+                    for client_kind in ('events', 'single'):
+                        samples, cpu = measure(args.calls, client_kind)
+                        rows.append((server_kind, client_kind, samples, cpu))
                 finally:
                     server.terminate()
                     server.wait(10)
@@ -166,11 +159,11 @@ def main(argv=None) -> int:
     load_after = os.getloadavg()
     print(f'bench_rclpy_floor: std_srvs/Trigger, {args.calls} calls each; load average '
           f'before {load_before[0]:.2f}, after {load_after[0]:.2f}; {os.cpu_count()} cores')
-    print(f'{"server executor":<17}{"client executor":<17}{"client waits":<14}'
+    print(f'{"server executor":<17}{"client executor":<17}'
           f'{"p50 ms":>8}{"p99 ms":>8}{"mean ms":>9}{"client CPU ms":>15}')
-    for server_kind, client_kind, wait, samples, cpu in rows:
+    for server_kind, client_kind, samples, cpu in rows:
         values = np.asarray(samples) * 1e3
-        print(f'{server_kind:<17}{client_kind:<17}{wait:<14}'
+        print(f'{server_kind:<17}{client_kind:<17}'
               f'{np.percentile(values, 50):>8.3f}{np.percentile(values, 99):>8.3f}'
               f'{values.mean():>9.3f}{cpu * 1e3:>15.3f}')
     return 0

@@ -218,10 +218,10 @@ def test_a_result_response_needs_no_new_executor_task(
 
 def test_on_the_abstract_backend_runskill_and_resets_run_in_the_spin_thread(
         quick_abstract_server, ros_session):
-    """The abstract model's skills take microseconds: RunSkill and resets run in the spin
-    thread (no hand-off to the pool), with the usual answers, BUSY too when the arm is
-    taken. A goal's execute callback stays a task of the pool, so that a cancel sent
-    right behind its goal is taken first (test_skill_server_robustness)."""
+    """The abstract model's skills take microseconds: RunSkill, resets and goals run in
+    the spin thread (no hand-off to the pool), with the usual answers, BUSY too when the
+    arm is taken. A goal runs after the rest of its take, so that a cancel taken with it
+    comes first (test_skill_server_robustness)."""
     from ocm_interfaces.action import ExecuteSkill
 
     node = quick_abstract_server.node
@@ -242,14 +242,15 @@ def test_on_the_abstract_backend_runskill_and_resets_run_in_the_spin_thread(
     assert placed.success, placed.error_msg
     assert ran_in == [quick_abstract_server.spin_thread] * 3
     assert skills.execute('arm_init').success
-    assert ran_in[-1] is not quick_abstract_server.spin_thread  # the goal: in the pool
+    assert ran_in == [quick_abstract_server.spin_thread] * 4  # the goal too
     assert node._arm_lock.acquire(timeout=10.0)  # the arm is taken: BUSY, no deadlock
     try:
         busy_service = skills.run_skill('move', 'red_cube')
         busy_reset = skills.reset_world(seed=5)
+        busy_goal = skills.execute('move', 'red_cube')
     finally:
         node._arm_lock.release()
-    for answer in (busy_service, busy_reset):
+    for answer in (busy_service, busy_reset, busy_goal):
         assert answer.error_code == ExecuteSkill.Result.BUSY, answer.error_msg
     assert skills.run_skill('arm_init').success
 

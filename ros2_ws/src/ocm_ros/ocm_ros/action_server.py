@@ -6,6 +6,9 @@ rclpy 7.1's per-goal bookkeeping grew with every kept goal.
 """
 from __future__ import annotations
 
+import threading
+from typing import Callable
+
 import numpy as np
 from rclpy.action import ActionServer
 from rclpy.logging import LoggingSeverity
@@ -58,7 +61,38 @@ class KeptResultsActionServer(ActionServer):
     Goal ids: with its debug lines off, the goal ids of the goal and result requests it
     takes are `_GoalIdBytes`, which its unconditional debug formatting turns into text in
     1 µs instead of 50 µs (0.3 ms per goal). With debug on, they stay as they are.
+
+    Quick goals (``execute_inline() -> True``, e.g. the abstract model's transitions,
+    microseconds each): the execute callback runs in the thread that took the goal, once
+    the rest of that take (a cancel or result request taken with the goal) is processed,
+    instead of as a new executor task handed to the thread pool: a wake-up of the spin
+    thread, a wait-set rebuild and a hand-off less per goal. A cancel taken with its goal
+    still comes first ("canceled before it started"), as rclpy orders them.
     """
+
+    def __init__(self, *args, execute_inline: Callable[[], bool] | None = None,
+                 **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._execute_inline = execute_inline
+        self._take = threading.local()  # .deferred: the quick goals of the take running
+
+    async def execute(self, taken_data):
+        deferred = self._take.deferred = []
+        try:
+            await super().execute(taken_data)
+        finally:
+            self._take.deferred = None
+            for execute_callback, goal_handle in deferred:
+                await self._execute_goal(execute_callback, goal_handle)
+
+    def notify_execute(self, goal_handle, execute_callback) -> None:
+        deferred = getattr(self._take, 'deferred', None)
+        if deferred is None or self._execute_inline is None or not self._execute_inline():
+            super().notify_execute(goal_handle, execute_callback)
+            return
+        execute_callback = execute_callback or self._execute_callback
+        if execute_callback is not None:
+            deferred.append((execute_callback, goal_handle))
 
     def take_data(self):
         data = super().take_data()

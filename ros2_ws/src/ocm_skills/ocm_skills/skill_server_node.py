@@ -236,16 +236,16 @@ class SkillServerNode(Node):
         # of this node is quick (`quick_callback`). The execute callback runs as a task.
         group = self.long_callbacks = ReentrantCallbackGroup()
         # The abstract model's skills and resets take microseconds: with that backend
-        # RunSkill and resets run in the spin thread too. Not the goals' execute
-        # callbacks: run at once, they would start before a cancel sent right behind the
-        # goal is taken (rclpy runs the execution after both).
+        # RunSkill, resets and the goals' execute callbacks run in the spin thread too
+        # (a goal's after the rest of its take: a cancel taken with it comes first).
         self._all_quick = self.config.backend == 'abstract'
         self.scene_pub = self.create_publisher(SceneState, 'ocm/scene', LATCHED_STATE_QOS)
         self.action_server = KeptResultsActionServer(
             self, ExecuteSkill, 'ocm/execute_skill', execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
             callback_group=ReentrantCallbackGroup(),
-            result_timeout=float(self.config.result_timeout_s))
+            result_timeout=float(self.config.result_timeout_s),
+            execute_inline=lambda: self._all_quick)
         self.create_service(RunSkill, 'ocm/run_skill', self._on_run_skill,
                             callback_group=group)
         self.create_service(ResetWorld, 'ocm/reset_world', self._on_reset_world,
@@ -559,8 +559,8 @@ class SkillServerNode(Node):
     def quick_callback(self, entity) -> bool:
         """True for an entity whose callbacks never wait for long: all but the skills and
         resets, and on the abstract backend all (``run_node``'s ``inline``: they run in
-        the spin thread, no hand-off). Goals' execute callbacks are tasks, always in the
-        pool."""
+        the spin thread, no hand-off). Goals' execute callbacks are tasks in the pool, but
+        on the abstract backend the action server runs them itself (``execute_inline``)."""
         return self._all_quick or entity.callback_group is not self.long_callbacks
 
     def destroy_node(self) -> None:
