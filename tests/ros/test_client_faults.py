@@ -353,3 +353,23 @@ def test_a_response_to_a_cancelled_request_is_dropped_not_raised(ros_domain):
         node.destroy_node()
     finally:
         context.try_shutdown()
+
+
+@pytest.mark.parametrize('with_ocm_client', [False, True])
+def test_a_future_half_built_by_a_ctrl_c_is_collected_without_a_traceback(with_ocm_client):
+    """Regression: a second Ctrl-C stops the learner node at once, and its
+    KeyboardInterrupt can land inside rclpy's ``Future.__init__`` (any ``call_async``).
+    The half-built future's ``__del__`` then printed an AttributeError traceback
+    (test_learner_node's two-signal stop saw it once). With `ocm_ros.client` loaded it
+    is dropped; without, rclpy prints it, as the first case shows."""
+    code = ('import gc\n'
+            + ('import ocm_ros.client\n' if with_ocm_client else '')
+            + 'from rclpy.task import Future\n'
+            'half_built = Future.__new__(Future)  # __init__ interrupted before any field\n'
+            'del half_built\n'
+            'gc.collect()\n'
+            'print("collected")\n')
+    run = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60)
+    assert run.returncode == 0 and 'collected' in run.stdout, run.stderr
+    assert ('Traceback' in run.stderr) is not with_ocm_client, run.stderr

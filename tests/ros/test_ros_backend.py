@@ -215,3 +215,42 @@ def test_the_pose_noise_of_a_server_without_a_backend_parameter_is_read(paramete
     silent = RosBackend('b', skills, server_node='/silent_skill_server')
     with pytest.raises(RuntimeError, match='gave no pose_noise_std'):
         silent.server_pose_noise_std()
+
+
+def test_the_reward_request_goes_out_with_the_result_and_only_for_the_episode_s_world(
+        launch, ros_session):
+    """`RosManipulationEnv` sends a step's ComputeReward as the goal's result comes in
+    (`RosBackend.on_result_scene`) and waits for it in `score`: one request per step,
+    for the very scene the env took, with the reward node's value as the step's reward.
+    A result of another world or reset is not sent: the step is lost as before
+    (WorldChangedError), and the reward node never sees that scene."""
+    from ocm_interfaces.srv import ComputeReward
+    from ocm_learner.learner_node import RosManipulationEnv, WorldChangedError
+    from ocm_ros.ros_backend import RosBackend
+
+    _start(launch, ros_session)
+    launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+    skills = SkillClient(ros_session, timeout_s=60.0, goals_via_services=True)
+    env = RosManipulationEnv('b', RosBackend('b', skills), skills)
+    sent = []
+    start = skills.start_compute_reward
+
+    def recording(scene):
+        sent.append(scene)
+        return start(scene)
+
+    skills.start_compute_reward = recording
+    env.reset(seed=11)
+    for action in ([1, 1], [2, 1], [3, 0]):  # move, pick, place: task b's plan
+        _obs, reward, terminated, _truncated, info = env.step(np.array(action))
+        assert sent[-1] is env.backend.scene_msg and env._early_reward is None
+        assert reward == info['reward_node'] + info['penalty']
+    assert len(sent) == 3 and terminated and info['success']
+
+    env.reset(seed=12)
+    before = len(sent)
+    env.backend.reset_msg.episode += 1  # as if another client had reset the world
+    with pytest.raises(WorldChangedError):
+        env.step(np.array([1, 1]))
+    assert len(sent) == before

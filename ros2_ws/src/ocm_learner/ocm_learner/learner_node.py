@@ -261,6 +261,10 @@ class RosManipulationEnv(EpisodeSeededEnv):
         self.episode_steps = 0  # real steps of the episode
         self.last_obs = None  # the observation the next step starts from
         self.lost_reason: str | None = None  # set by a lost step: recover before a reset
+        # (scene message, finish) of the reward request sent as the result came in: the
+        # reward node scores the scene while this process takes it in (`score`).
+        self._early_reward: tuple | None = None
+        self.backend.on_result_scene = self._start_scoring
 
     def reset(self, *, seed=None, options=None):
         if seed is None:  # fixed here: a retry after a fault places the same scene
@@ -338,7 +342,22 @@ class RosManipulationEnv(EpisodeSeededEnv):
         self.last_info = info
         return obs_before, 0.0, False, True, info
 
+    def _start_scoring(self, scene) -> None:
+        """Send the ComputeReward request of a result's scene at once (`score` waits for
+        its answer); only a scene of the episode's world, so a foreign one never reaches
+        the reward node. If it cannot be sent, `score` calls as usual and raises."""
+        self._early_reward = None
+        first = self.backend.reset_msg
+        if first is None or (scene.world_id, scene.episode) != (first.world_id,
+                                                                first.episode):
+            return
+        try:
+            self._early_reward = (scene, self.skills.start_compute_reward(scene))
+        except Exception:  # noqa: BLE001 - score's own call reports it
+            self._early_reward = None
+
     def score(self, reward: float, info: dict) -> float:
+        early, self._early_reward = self._early_reward, None
         if info['outcome'] == Outcome.INTERNAL_ERROR:
             raise StepLostError(f'the skill server could not carry the skill out '
                                 f'(INTERNAL_ERROR): {clip_message(str(info["message"]))}')
@@ -348,7 +367,10 @@ class RosManipulationEnv(EpisodeSeededEnv):
                 f'the skill result is of world {clip_text(scene.world_id)} reset '
                 f'{scene.episode}, the episode of world {clip_text(first.world_id)} reset '
                 f'{first.episode}: the skill server restarted or another client reset it')
-        scored = self.skills.compute_reward(scene)
+        if early is not None and early[0] is scene:
+            scored = early[1]()
+        else:
+            scored = self.skills.compute_reward(scene)
         # Over a restarted reward node (no SetTask yet) both happen once; a lasting
         # disagreement ends the run through max_lost_in_a_row.
         if not scored.success:

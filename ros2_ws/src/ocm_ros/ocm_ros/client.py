@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import sys
 import threading
 import time
 from typing import Any, Callable, Mapping
@@ -354,6 +355,22 @@ def _close_open_sessions() -> None:
             pass
 
 
+def _quiet_half_built_futures(unraisable: Any) -> None:
+    """``sys.unraisablehook``: rclpy 7.1's ``Future.__del__`` reads attributes that
+    ``Future.__init__`` sets. A KeyboardInterrupt raised inside ``__init__`` (a second
+    Ctrl-C, which stops a process at once, can land in any ``call_async``) leaves a future
+    without them, and its ``__del__`` printed an AttributeError traceback when it was
+    collected. That one is dropped; every other goes to the hook that was there before."""
+    if unraisable.object is Future.__del__ and isinstance(unraisable.exc_value,
+                                                           AttributeError):
+        return
+    _previous_unraisablehook(unraisable)
+
+
+_previous_unraisablehook = sys.unraisablehook
+sys.unraisablehook = _quiet_half_built_futures
+
+
 class RosSession:
     """An rclpy context with one node spun by an executor in a background thread.
 
@@ -429,6 +446,16 @@ class RosSession:
         answer. Raises `ServerDiedError` when the server leaves the graph (or
         ``process_alive()`` turns False) meanwhile, `RosCallError` on no answer.
         """
+        return self.start_service_call(srv_type, name, request, timeout_s, wait_s,
+                                       process_alive)()
+
+    def start_service_call(self, srv_type: Any, name: str, request: Any,
+                           timeout_s: float = 10.0, wait_s: float = 5.0,
+                           process_alive: Callable[[], bool] | None = None
+                           ) -> Callable[[], Any]:
+        """`call_service` in two halves: waits for the server and sends the request now,
+        and returns ``finish()``, which waits up to ``timeout_s`` for the answer and
+        returns it (the errors of `call_service`), so the caller can work meanwhile."""
         _check_seconds('timeout_s', timeout_s)
         _check_seconds('wait_s', wait_s)
         try:
@@ -442,9 +469,13 @@ class RosSession:
         if not self.wait_until_ready(client, wait_s):
             self._raise_unavailable('service', name, srv_type,
                                     self.node.get_service_names_and_types(), wait_s)
-        with self._settle.forgetting(client, errors=RosCallError):
-            return wait_future(client.call_async(request), timeout_s, f"service '{name}'",
-                               ServerWatch(client.service_is_ready, process_alive))
+        future = client.call_async(request)
+        watch = ServerWatch(client.service_is_ready, process_alive)
+
+        def finish() -> Any:
+            with self._settle.forgetting(client, errors=RosCallError):
+                return wait_future(future, timeout_s, f"service '{name}'", watch)
+        return finish
 
     def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
                   wait_s: float = 5.0,
@@ -723,7 +754,12 @@ class SkillClient:
 
     def compute_reward(self, scene: Any) -> Any:
         """OCM reward of a SceneState against the active task."""
+        return self.start_compute_reward(scene)()
+
+    def start_compute_reward(self, scene: Any) -> Callable[[], Any]:
+        """`compute_reward` sent now; the returned ``finish()`` waits for its answer."""
         srv = self._types['ComputeReward']
-        return self.session.call_service(srv, f'{self.ns}/compute_reward',
-                                         srv.Request(scene=scene), timeout_s=self.timeout_s,
-                                         process_alive=self._alive('reward_node'))
+        return self.session.start_service_call(srv, f'{self.ns}/compute_reward',
+                                               srv.Request(scene=scene),
+                                               timeout_s=self.timeout_s,
+                                               process_alive=self._alive('reward_node'))

@@ -15,6 +15,8 @@ positions).
 """
 from __future__ import annotations
 
+from typing import Any, Callable
+
 import numpy as np
 
 from ocm_core.backend import CancelFlag, FeedbackFn, scene_in_task_order, SkillResult
@@ -70,6 +72,9 @@ class RosBackend:
         self.initial_scene: Scene | None = None  # the episode's sampled first scene
         self.reset_msg = None  # the SceneState of the last reset (world id, episode)
         self.result_msg = None  # the last ExecuteSkill result, as the skill server sent it
+        # Called with the SceneState of a skill's result just before it becomes the scene
+        # (not for resets), e.g. to have it scored while this process takes it in.
+        self.on_result_scene: Callable[[Any], None] | None = None
 
     @property
     def true_scene(self) -> Scene | None:
@@ -204,6 +209,8 @@ class RosBackend:
             return SkillResult(skill, object_id, Outcome.INTERNAL_ERROR,
                                f'{result.error_msg}; the scene after it is not confirmed '
                                f'by perception ({unconfirmed})', duration)
+        if self.on_result_scene is not None:
+            self.on_result_scene(result.scene)
         self._take(result.scene)
         return SkillResult(skill, object_id, outcome, result.error_msg, duration)
 
