@@ -7,10 +7,12 @@ runs: a `std_srvs/srv/Trigger` server in its own process (an empty request, a re
 a bool and a short string), called from this process on a free DDS domain with the
 loopback-only Fast DDS profile, ``--calls`` calls per combination of
 
-- the server's executor: rclpy's experimental EventsExecutor (as ocm's nodes spin) or
-  the SingleThreadedExecutor;
+- the server's executor: rclpy's experimental EventsExecutor or the
+  SingleThreadedExecutor (the reward and perception nodes' executor; the skill server
+  and the sim node spin a MultiThreadedExecutor subclass, not measured here);
 - the client's executor (the same two), turned by ``spin_once`` in a spin thread while
-  the caller waits on the future, as `ocm_ros.client.RosSession` does.
+  the caller waits on the future, as `ocm_ros.client.RosSession` does (on the
+  EventsExecutor).
 
 It prints p50 / p99 / mean in ms and the client's CPU per call. Three such round trips in
 a row are what a learner step over the graph cannot go below.

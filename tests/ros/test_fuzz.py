@@ -6,8 +6,9 @@ Requests come from a seeded generator (``OCM_FUZZ_SEED`` overrides the seed): un
 strings of every plane (NUL, control and bidi characters, a few of ~1 MB), known and
 random ids, huge, negative, NaN and infinite numbers, task names and paths, mutated and
 hostile task YAML, random scenes with random object counts, and mutations of a real
-scene. The interfaces of one node are fuzzed concurrently, so BUSY answers occur; a BUSY
-or a rejected goal is an answer. What may not happen: a call that gets no answer, a node
+scene. The interfaces of one node are fuzzed concurrently, so BUSY answers may occur (on
+the abstract backend every callback runs in the spin thread: none do); a BUSY or a
+rejected goal is an answer. What may not happen: a call that gets no answer, a node
 that dies, a success flag that disagrees with its error code, or an error message longer
 than ``limits.MAX_ERROR_CHARS``.
 """

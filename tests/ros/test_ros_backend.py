@@ -254,3 +254,46 @@ def test_the_reward_request_goes_out_with_the_result_and_only_for_the_episode_s_
     with pytest.raises(WorldChangedError):
         env.step(np.array([1, 1]))
     assert len(sent) == before
+
+
+def test_a_reward_node_gone_before_the_step_is_noticed_in_one_wait_and_no_request_is_kept(
+        launch, ros_session):
+    """Regression: the early reward request waited up to wait_s (5 s) for a reward node
+    that had left, swallowed the failure, and `score` then waited 5 s more: 10 s to
+    notice, against the 5 s of the issue. Now it goes out only to a reward node that is
+    there, and the step fails after the one wait of `score`. An early request that no
+    score takes (a reset after a step's result) is cancelled, not left pending."""
+    import signal
+    import time
+
+    from ocm_interfaces.srv import ComputeReward
+    from ocm_learner.learner_node import RosManipulationEnv
+    from ocm_ros.client import RosCallError
+    from ocm_ros.ros_backend import RosBackend
+
+    _start(launch, ros_session)
+    reward = launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
+    wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
+    skills = SkillClient(ros_session, timeout_s=60.0, goals_via_services=True)
+    env = RosManipulationEnv('b', RosBackend('b', skills), skills)
+    client = ros_session._client('service', ComputeReward, '/ocm/compute_reward')
+
+    env.reset(seed=21)
+    env.backend.execute('move', 'yellow_cube')  # a result that no score takes
+    early = env._early_reward
+    assert early is not None and early[0] is env.backend.scene_msg
+    env.reset(seed=22)
+    assert env._early_reward is None
+    assert early[1]._future.done() or early[1]._future.cancelled()
+    assert early[1]._future not in client._pending_requests.values()
+
+    reward.signal(signal.SIGKILL)
+    deadline = time.monotonic() + 30.0
+    while client.service_is_ready() and time.monotonic() < deadline:
+        time.sleep(0.05)  # the reward node has left the graph (the 2 s DDS lease)
+    assert not client.service_is_ready()
+    t0 = time.monotonic()
+    with pytest.raises(RosCallError):
+        env.step(np.array([1, 1]))
+    assert time.monotonic() - t0 < 8.0  # one wait of 5 s, not two
+    assert env._early_reward is None and not client._pending_requests

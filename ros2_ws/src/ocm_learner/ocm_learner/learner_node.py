@@ -261,12 +261,13 @@ class RosManipulationEnv(EpisodeSeededEnv):
         self.episode_steps = 0  # real steps of the episode
         self.last_obs = None  # the observation the next step starts from
         self.lost_reason: str | None = None  # set by a lost step: recover before a reset
-        # (scene message, finish) of the reward request sent as the result came in: the
-        # reward node scores the scene while this process takes it in (`score`).
+        # (scene message, PendingCall) of the reward request sent as the result came in:
+        # the reward node scores the scene while this process takes it in (`score`).
         self._early_reward: tuple | None = None
         self.backend.on_result_scene = self._start_scoring
 
     def reset(self, *, seed=None, options=None):
+        self._drop_early_reward()  # a step that raised before its score left one
         if seed is None:  # fixed here: a retry after a fault places the same scene
             seed = 0 if self.episode_seed is None else next_episode_seed(self.episode_seed)
         failed = 0
@@ -345,19 +346,37 @@ class RosManipulationEnv(EpisodeSeededEnv):
     def _start_scoring(self, scene) -> None:
         """Send the ComputeReward request of a result's scene at once (`score` waits for
         its answer); only a scene of the episode's world, so a foreign one never reaches
-        the reward node. If it cannot be sent, `score` calls as usual and raises."""
-        self._early_reward = None
+        the reward node, and only to a reward node that is there now: one that is not
+        (or any error) leaves the call to `score`, which waits for it and reports."""
+        self._drop_early_reward()
         first = self.backend.reset_msg
         if first is None or (scene.world_id, scene.episode) != (first.world_id,
                                                                 first.episode):
             return
         try:
-            self._early_reward = (scene, self.skills.start_compute_reward(scene))
+            self._early_reward = (scene, self.skills.start_compute_reward(scene, wait_s=0.0))
         except Exception:  # noqa: BLE001 - score's own call reports it
             self._early_reward = None
 
+    def _drop_early_reward(self):
+        """The early reward request, taken out; one left unused is cancelled."""
+        early, self._early_reward = self._early_reward, None
+        if early is not None:
+            early[1].cancel()
+
     def score(self, reward: float, info: dict) -> float:
         early, self._early_reward = self._early_reward, None
+        if early is not None and early[0] is not self.backend.scene_msg:
+            early[1].cancel()  # not the scene this step took: never used
+            early = None
+        try:
+            return self._score(reward, info, early)
+        except BaseException:
+            if early is not None:
+                early[1].cancel()  # idempotent; after finish() it drops nothing
+            raise
+
+    def _score(self, reward: float, info: dict, early) -> float:
         if info['outcome'] == Outcome.INTERNAL_ERROR:
             raise StepLostError(f'the skill server could not carry the skill out '
                                 f'(INTERNAL_ERROR): {clip_message(str(info["message"]))}')
@@ -367,8 +386,8 @@ class RosManipulationEnv(EpisodeSeededEnv):
                 f'the skill result is of world {clip_text(scene.world_id)} reset '
                 f'{scene.episode}, the episode of world {clip_text(first.world_id)} reset '
                 f'{first.episode}: the skill server restarted or another client reset it')
-        if early is not None and early[0] is scene:
-            scored = early[1]()
+        if early is not None:
+            scored = early[1].finish()
         else:
             scored = self.skills.compute_reward(scene)
         # Over a restarted reward node (no SetTask yet) both happen once; a lasting

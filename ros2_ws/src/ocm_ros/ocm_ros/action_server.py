@@ -6,6 +6,7 @@ rclpy 7.1's per-goal bookkeeping grew with every kept goal.
 """
 from __future__ import annotations
 
+import inspect
 import threading
 from typing import Callable
 
@@ -60,19 +61,29 @@ class KeptResultsActionServer(ActionServer):
 
     Goal ids: with its debug lines off, the goal ids of the goal and result requests it
     takes are `_GoalIdBytes`, which its unconditional debug formatting turns into text in
-    1 µs instead of 50 µs (0.3 ms per goal). With debug on, they stay as they are.
+    1 µs instead of 50 µs (0.3 ms per goal). With debug on, they stay as they are. (The
+    message's C converter asserts the exact type name numpy.ndarray; the pinned wheels are
+    built without asserts, and a debug build of them would abort on the first goal.)
 
     Quick goals (``execute_inline() -> True``, e.g. the abstract model's transitions,
     microseconds each): the execute callback runs in the thread that took the goal, once
     the rest of that take (a cancel or result request taken with the goal) is processed,
     instead of as a new executor task handed to the thread pool: a wake-up of the spin
     thread, a wait-set rebuild and a hand-off less per goal. A cancel taken with its goal
-    still comes first ("canceled before it started"), as rclpy orders them.
+    still comes first ("canceled before it started"), as rclpy orders them. It needs
+    plain (not ``async``) callbacks: a take that suspended would leave its deferred goals
+    to another take or thread, so coroutine callbacks are refused with ``execute_inline``.
     """
 
     def __init__(self, *args, execute_inline: Callable[[], bool] | None = None,
                  **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        if execute_inline is not None:
+            for callback in (self._goal_callback, self._cancel_callback,
+                             self._handle_accepted_callback, self._execute_callback):
+                if inspect.iscoroutinefunction(callback):
+                    raise ValueError('execute_inline needs plain callbacks, not the '
+                                     f'coroutine {callback.__qualname__}')
         self._execute_inline = execute_inline
         self._take = threading.local()  # .deferred: the quick goals of the take running
 

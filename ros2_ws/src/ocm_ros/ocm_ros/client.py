@@ -246,7 +246,12 @@ def wait_future(future: Future, timeout_s: float, what: str,
     After ``timeout_s`` it raises `RosCallError`; either way the future is cancelled.
     """
     done = threading.Event()
-    future.add_done_callback(lambda _f: done.set())
+    if future.done():
+        # Not through add_done_callback: on a done future whose executor is set (the one
+        # that took the response) it runs the callback as a new task of that executor.
+        done.set()
+    else:
+        future.add_done_callback(lambda _f: done.set())
     start = time.monotonic()
     deadline = start + timeout_s
     while not done.wait(max(0.0, min(POLL_S, deadline - time.monotonic()))):
@@ -361,14 +366,31 @@ def _quiet_half_built_futures(unraisable: Any) -> None:
     Ctrl-C, which stops a process at once, can land in any ``call_async``) leaves a future
     without them, and its ``__del__`` printed an AttributeError traceback when it was
     collected. That one is dropped; every other goes to the hook that was there before."""
-    if unraisable.object is Future.__del__ and isinstance(unraisable.exc_value,
-                                                           AttributeError):
+    exc = unraisable.exc_value
+    if (unraisable.object is Future.__del__ and isinstance(exc, AttributeError)
+            and getattr(exc, 'name', None) in ('_exception', '_exception_fetched')):
         return
     _previous_unraisablehook(unraisable)
 
 
-_previous_unraisablehook = sys.unraisablehook
-sys.unraisablehook = _quiet_half_built_futures
+if getattr(sys.unraisablehook, '__name__', '') != _quiet_half_built_futures.__name__:
+    _previous_unraisablehook = sys.unraisablehook  # not twice (a reload of this module)
+    sys.unraisablehook = _quiet_half_built_futures
+
+
+class PendingCall:
+    """A service request sent by `RosSession.start_service_call`: ``finish()`` waits for
+    its answer; ``cancel()`` forgets it (the client keeps no entry for its answer)."""
+
+    def __init__(self, finish: Callable[[], Any], client: Any, future: Future) -> None:
+        self.finish = finish
+        self._client = client
+        self._future = future
+
+    def cancel(self) -> None:
+        """Drop the request: its answer, if one still comes, is ignored (idempotent)."""
+        self._client.remove_pending_request(self._future)
+        self._future.cancel()
 
 
 class RosSession:
@@ -447,15 +469,16 @@ class RosSession:
         ``process_alive()`` turns False) meanwhile, `RosCallError` on no answer.
         """
         return self.start_service_call(srv_type, name, request, timeout_s, wait_s,
-                                       process_alive)()
+                                       process_alive).finish()
 
     def start_service_call(self, srv_type: Any, name: str, request: Any,
                            timeout_s: float = 10.0, wait_s: float = 5.0,
                            process_alive: Callable[[], bool] | None = None
-                           ) -> Callable[[], Any]:
+                           ) -> 'PendingCall':
         """`call_service` in two halves: waits for the server and sends the request now,
-        and returns ``finish()``, which waits up to ``timeout_s`` for the answer and
-        returns it (the errors of `call_service`), so the caller can work meanwhile."""
+        and returns a `PendingCall`, whose ``finish()`` waits up to ``timeout_s`` for the
+        answer and returns it (the errors of `call_service`), so the caller can work
+        meanwhile, and whose ``cancel()`` drops a request that is no longer wanted."""
         _check_seconds('timeout_s', timeout_s)
         _check_seconds('wait_s', wait_s)
         try:
@@ -475,7 +498,7 @@ class RosSession:
         def finish() -> Any:
             with self._settle.forgetting(client, errors=RosCallError):
                 return wait_future(future, timeout_s, f"service '{name}'", watch)
-        return finish
+        return PendingCall(finish, client, future)
 
     def send_goal(self, action_type: Any, name: str, goal: Any, timeout_s: float = 60.0,
                   wait_s: float = 5.0,
@@ -754,12 +777,13 @@ class SkillClient:
 
     def compute_reward(self, scene: Any) -> Any:
         """OCM reward of a SceneState against the active task."""
-        return self.start_compute_reward(scene)()
+        return self.start_compute_reward(scene).finish()
 
-    def start_compute_reward(self, scene: Any) -> Callable[[], Any]:
-        """`compute_reward` sent now; the returned ``finish()`` waits for its answer."""
+    def start_compute_reward(self, scene: Any, wait_s: float = 5.0) -> PendingCall:
+        """`compute_reward` sent now (after waiting up to ``wait_s`` for the reward node);
+        the returned call's ``finish()`` waits for its answer."""
         srv = self._types['ComputeReward']
         return self.session.start_service_call(srv, f'{self.ns}/compute_reward',
                                                srv.Request(scene=scene),
-                                               timeout_s=self.timeout_s,
+                                               timeout_s=self.timeout_s, wait_s=wait_s,
                                                process_alive=self._alive('reward_node'))

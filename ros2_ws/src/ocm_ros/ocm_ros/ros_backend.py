@@ -73,7 +73,8 @@ class RosBackend:
         self.reset_msg = None  # the SceneState of the last reset (world id, episode)
         self.result_msg = None  # the last ExecuteSkill result, as the skill server sent it
         # Called with the SceneState of a skill's result just before it becomes the scene
-        # (not for resets), e.g. to have it scored while this process takes it in.
+        # (not for resets nor INTERNAL_ERROR results, which make no transition), e.g. to
+        # have it scored while this process takes it in.
         self.on_result_scene: Callable[[Any], None] | None = None
 
     @property
@@ -209,7 +210,7 @@ class RosBackend:
             return SkillResult(skill, object_id, Outcome.INTERNAL_ERROR,
                                f'{result.error_msg}; the scene after it is not confirmed '
                                f'by perception ({unconfirmed})', duration)
-        if self.on_result_scene is not None:
+        if self.on_result_scene is not None and outcome is not Outcome.INTERNAL_ERROR:
             self.on_result_scene(result.scene)
         self._take(result.scene)
         return SkillResult(skill, object_id, outcome, result.error_msg, duration)

@@ -233,7 +233,8 @@ class SkillServerNode(Node):
         self._closed = False  # the backend is closed (under the arm lock)
         self._callbacks = CallbackTracker()  # callbacks running now (see wait_idle)
         # The callbacks that may run for long (a skill, a reset); every other callback
-        # of this node is quick (`quick_callback`). The execute callback runs as a task.
+        # of this node is quick (`quick_callback`). The execute callback runs as a task,
+        # in the pool (on the abstract backend: see below).
         group = self.long_callbacks = ReentrantCallbackGroup()
         # The abstract model's skills and resets take microseconds: with that backend
         # RunSkill, resets and the goals' execute callbacks run in the spin thread too
