@@ -349,14 +349,17 @@ class RosManipulationEnv(EpisodeSeededEnv):
         the reward node, and only to a reward node that is there now: one that is not
         (or any error) leaves the call to `score`, which waits for it and reports."""
         self._drop_early_reward()
-        first = self.backend.reset_msg
-        if first is None or (scene.world_id, scene.episode) != (first.world_id,
-                                                                first.episode):
+        if self.backend.reset_msg is None or not self._of_this_episode(scene):
             return
         try:
             self._early_reward = (scene, self.skills.start_compute_reward(scene, wait_s=0.0))
         except Exception:  # noqa: BLE001 - score's own call reports it
-            self._early_reward = None
+            pass
+
+    def _of_this_episode(self, scene) -> bool:
+        """Whether a SceneState is of the episode's world and reset (the last reset's)."""
+        first = self.backend.reset_msg
+        return (scene.world_id, scene.episode) == (first.world_id, first.episode)
 
     def _drop_early_reward(self):
         """The early reward request, taken out; one left unused is cancelled."""
@@ -381,7 +384,7 @@ class RosManipulationEnv(EpisodeSeededEnv):
             raise StepLostError(f'the skill server could not carry the skill out '
                                 f'(INTERNAL_ERROR): {clip_message(str(info["message"]))}')
         scene, first = self.backend.scene_msg, self.backend.reset_msg
-        if (scene.world_id, scene.episode) != (first.world_id, first.episode):
+        if not self._of_this_episode(scene):
             raise WorldChangedError(
                 f'the skill result is of world {clip_text(scene.world_id)} reset '
                 f'{scene.episode}, the episode of world {clip_text(first.world_id)} reset '
