@@ -619,6 +619,13 @@ def test_graph_table_names_every_node_of_each_mode_and_backend():
         graph_config_from_strings({'seed': 'x'})
     with pytest.raises(ValueError, match='unknown graph arguments: nope'):
         graph_config_from_strings({'nope': '1'})
+    # The learner's skill calls: RunSkill on an abstract server unless asked otherwise.
+    assert physics['learner_node'].params['skill_call'] == 'auto'
+    forced = {s.name: s for s in graph_nodes(graph_config_from_strings(
+        {'mode': 'train', 'backend': 'abstract', 'skill_call': 'action'}))}
+    assert 'skill_call:=action' in forced['learner_node'].ros_args()
+    with pytest.raises(ValueError, match='skill_call must be one of'):
+        graph_config_from_strings({'mode': 'train', 'skill_call': 'topic'})
 
 
 def test_training_progress_counts_episodes_and_shows_other_reports():

@@ -201,60 +201,61 @@ def _assert_whole_curve(run_dir: Path) -> list[dict]:
     return rows
 
 
-class GoalWatch:
-    """Freezes a process (SIGSTOP) from the status callback of the skill server's
-    ExecuteSkill goals, as soon as ``count`` goals unknown at `arm` time have finished.
+class StepWatch:
+    """Freezes a process (SIGSTOP) from the callback of the learner's step reports
+    (``/ocm/learner/steps``), as soon as ``count`` steps reported after `arm` time have
+    come in and the last of them is a step inside an episode (not its first, nor one of
+    its last five: the untrained learner's episodes end after 20 steps).
 
     An episode of the untrained learner takes about 7 ms a step on a quiet machine, so
     a sleep cannot aim inside one (CI once landed three sleeps in a row in resets). The
-    goals can: with three new finished goals, at most the first of them belongs to the
-    episode before (its status may come after that episode's report), so the learner has
-    the result, and the reward, of at least one step of the new episode; the next of its
-    calls waits on the frozen peer.
+    step reports can: the learner has the result, and the reward, of that step, and the
+    next of its calls waits on the frozen peer. (The goals' status messages aimed here
+    before; on an abstract skill server the learner's skills are RunSkill calls, which
+    have no status topic.)
     """
 
     def __init__(self, ros_session, count: int = 3) -> None:
-        from action_msgs.msg import GoalStatus, GoalStatusArray
-        from rclpy.qos import qos_profile_action_status_default
+        from std_msgs.msg import String
+
+        from ocm_ros.qos import EPISODE_REPORT_QOS
 
         self.count = count
-        self.terminal = {GoalStatus.STATUS_SUCCEEDED, GoalStatus.STATUS_ABORTED,
-                         GoalStatus.STATUS_CANCELED}
-        self.finished: set[bytes] = set()
-        self.known: set[bytes] = set()
+        self.reported = 0
+        self.known = 0
         self.target = None
         self.frozen = threading.Event()
         self.lock = threading.Lock()
         ros_session.node.create_subscription(
-            GoalStatusArray, '/ocm/execute_skill/_action/status', self._on_status,
-            qos_profile_action_status_default, callback_group=ros_session.callback_group)
+            String, '/ocm/learner/steps', self._on_step, EPISODE_REPORT_QOS,
+            callback_group=ros_session.callback_group)
 
     def arm(self, proc) -> None:
         with self.lock:
-            self.known = set(self.finished)
+            self.known = self.reported
             self.frozen.clear()
             self.target = proc
 
-    def _on_status(self, msg) -> None:
+    def _on_step(self, msg) -> None:
+        step = int(json.loads(msg.data)['step'])
         with self.lock:
-            for status in msg.status_list:
-                if status.status in self.terminal:
-                    self.finished.add(bytes(status.goal_info.goal_id.uuid))
-            if self.target is not None and len(self.finished - self.known) >= self.count:
+            self.reported += 1
+            if self.target is not None and self.reported - self.known >= self.count \
+                    and 2 <= step <= 15:
                 self.target.signal(signal.SIGSTOP)
                 self.target = None
                 self.frozen.set()
 
 
 def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path):
-    """Train, freeze ``peer`` a few steps into an episode (`GoalWatch`) so that the
+    """Train, freeze ``peer`` a few steps into an episode (`StepWatch`) so that the
     learner waits on it, kill it with SIGKILL and restart it; until one kill lands inside
     an episode (a kill during a reset has no episode to end)."""
     from ocm_interfaces.srv import ComputeReward, ResetWorld
 
     peers = _start_graph(launch, ros_session)
     reports = _episode_reports(ros_session)
-    goals = GoalWatch(ros_session)
+    steps = StepWatch(ros_session)
     run_dir = tmp_path / 'graph'
     learner = _learner(launch, run_dir)
     assert ros_session.wait_for(lambda: len(reports) >= 2 or not learner.alive(), 120.0)
@@ -267,8 +268,8 @@ def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path):
         seen = len(reports)
         noticed = learner.output().count('waiting for the skill server and the reward node')
         proc = peers[peer]
-        goals.arm(proc)  # frozen from the status callback, a few steps into the episode
-        assert goals.frozen.wait(60.0), f'no goals after episode {seen}: {reports[-3:]}'
+        steps.arm(proc)  # frozen from the step reports, a few steps into the episode
+        assert steps.frozen.wait(60.0), f'no steps after episode {seen}: {reports[-3:]}'
         time.sleep(0.3)  # the learner's next call to the frozen peer waits for an answer
         proc.signal(signal.SIGKILL)
         killed_at = time.monotonic()

@@ -297,3 +297,83 @@ def test_a_reward_node_gone_before_the_step_is_noticed_in_one_wait_and_no_reques
         env.step(np.array([1, 1]))
     assert time.monotonic() - t0 < 8.0  # one wait of 5 s, not two
     assert env._early_reward is None and not client._pending_requests
+
+
+class _CountingSkills(SkillClient):
+    """A real SkillClient that counts the interface each skill went through."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.calls = {'execute': 0, 'run_skill': 0}
+
+    def execute(self, *args, **kwargs):
+        self.calls['execute'] += 1
+        return super().execute(*args, **kwargs)
+
+    def run_skill(self, *args, **kwargs):
+        self.calls['run_skill'] += 1
+        return super().run_skill(*args, **kwargs)
+
+
+def test_auto_skill_call_takes_run_skill_on_an_abstract_server_with_the_goal_s_answers(
+        launch, ros_session):
+    """On an abstract skill server 'auto' runs each skill as one RunSkill call (one round
+    trip instead of the goal's two); the episode is the one the action gives, outcome
+    for outcome and scene for scene. A skill with feedback still goes as a goal."""
+    from ocm_learner.envs import ManipulationEnv
+    from ocm_ros.ros_backend import RosBackend
+
+    _start(launch, ros_session)
+    skills = _CountingSkills(ros_session, timeout_s=60.0, goals_via_services=True)
+    episodes = {}
+    for skill_call in ('auto', 'action'):
+        backend = RosBackend('b', skills, skill_call=skill_call)
+        env = ManipulationEnv('b', backend=backend)
+        before = dict(skills.calls)
+        env.reset(seed=31)
+        steps = []
+        # move, pick, pick while holding (PICK_WHILE_HOLDING), place, pick again
+        for action in ([1, 1], [2, 1], [2, 0], [3, 0], [2, 1]):
+            _obs, reward, terminated, truncated, info = env.step(np.array(action))
+            steps.append((info['outcome_name'], round(float(reward), 9),
+                          backend.scene.positions.round(6).tolist(), backend.scene.held))
+            if terminated or truncated:
+                break
+        used = {k: skills.calls[k] - before[k] for k in skills.calls}
+        episodes[skill_call] = steps
+        if skill_call == 'auto':
+            assert backend.skill_call == 'service'
+            assert used == {'execute': 0, 'run_skill': len(steps)}
+            phases = []
+            backend.execute('arm_init', None, feedback=lambda phase, _p, seen=phases:
+                            seen.append(phase))
+            assert phases and phases[-1] == 'done'  # the goal's feedback
+            assert skills.calls['execute'] == 1
+        else:
+            assert backend.skill_call == 'action'
+            assert used == {'execute': len(steps), 'run_skill': 0}
+    assert episodes['auto'] == episodes['action']
+    assert len(episodes['auto']) >= 4 and episodes['auto'][2][0] == 'PICK_WHILE_HOLDING'
+
+
+def test_auto_skill_call_keeps_goals_on_a_server_of_another_backend(parameter_node,
+                                                                  ros_session):
+    """'auto' takes RunSkill only from a server that says it is abstract: a physics or
+    graph server, or one without a ``backend`` parameter, gets goals (feedback, cancel).
+    A skill_call that is not one of the three is refused."""
+    from ocm_ros.ros_backend import RosBackend
+
+    parameter_node('physics_skill_server', backend='physics')
+    parameter_node('abstract_skill_server', backend='abstract')
+    parameter_node('plain_skill_server')
+    skills = SkillClient(ros_session, timeout_s=10.0)
+    for node, backend_parameter, call in (('physics', 'physics', 'action'),
+                                          ('abstract', 'abstract', 'service'),
+                                          ('plain', None, 'action')):
+        backend = RosBackend('b', skills, server_node=f'/{node}_skill_server')
+        assert backend.server_backend() == backend_parameter
+        assert backend.resolve_skill_call() == call and backend.skill_call == call
+    fixed = RosBackend('b', skills, server_node='/abstract_skill_server', skill_call='action')
+    assert fixed.resolve_skill_call() == 'action'  # asked for: never overridden
+    with pytest.raises(ValueError, match='skill_call must be one of'):
+        RosBackend('b', skills, skill_call='topic')

@@ -56,6 +56,8 @@ import re
 import sys
 import time
 
+from ocm_ros.ros_backend import SKILL_CALLS
+
 MODES = ('train', 'deploy', 'idle')
 #: Seconds the runner's stop gives the learner to reach its next update boundary and
 #: write its checkpoint (SIGINT), per backend: a physics rollout takes far longer.
@@ -108,6 +110,10 @@ class GraphConfig:
     abstract_world: str = 'skill_server'
     """Abstract graph: who owns the abstract world, 'skill_server' or 'sim_node' (module
     docstring)."""
+    skill_call: str = 'auto'
+    """The learner node's ``skill_call``: 'auto' (RunSkill calls on an abstract skill
+    server, goals otherwise), 'action' or 'service'. The demo takes 'action': its
+    recording follows the goals."""
     log_dir: str = ''
     """Folder for the nodes' logs; empty: a new ``runs/graph/<timestamp>`` folder."""
     startup_timeout_s: float = 120.0
@@ -127,6 +133,9 @@ class GraphConfig:
         if self.backend != 'abstract' and self.abstract_world != 'skill_server':
             raise ValueError('abstract_world applies to the abstract backend only (the '
                              'physics graph always has sim_node own the world)')
+        if self.skill_call not in SKILL_CALLS:
+            raise ValueError(f'skill_call must be one of {", ".join(SKILL_CALLS)}, got '
+                             f'{self.skill_call!r}')
         if self.mode == 'deploy' and not self.checkpoint:
             raise ValueError('deploy mode needs a checkpoint (file or run folder)')
 
@@ -149,6 +158,8 @@ GRAPH_ARGUMENTS = {
     'run_dir': ('runs/learner_node', 'run folder (train)'),
     'checkpoint': ('', 'checkpoint file or run folder (deploy)'),
     'overrides': ('', "learner config overrides, key=value separated by ';'"),
+    'skill_call': ('auto', 'learner: auto (RunSkill on an abstract skill server), action or '
+                   'service'),
 }
 
 
@@ -161,7 +172,7 @@ def graph_config_from_strings(values: dict[str, str], **extra) -> 'GraphConfig':
             in GRAPH_ARGUMENTS.items()}
     kwargs = {name: text[name] for name in ('task', 'mode', 'backend', 'reward', 'algo',
                                             'run_dir', 'checkpoint', 'overrides',
-                                            'abstract_world')}
+                                            'abstract_world', 'skill_call')}
     for name in ('seed', 'episodes'):
         try:
             kwargs[name] = int(text[name])
@@ -241,7 +252,8 @@ def graph_nodes(config: GraphConfig) -> list[NodeSpec]:
         services=('/ocm/compute_reward', '/ocm/set_task')))
     if config.mode != 'idle':
         params = {'mode': config.mode, 'task': config.task, 'reward': config.reward,
-                  'seed': config.seed, 'episodes': config.episodes}
+                  'seed': config.seed, 'episodes': config.episodes,
+                  'skill_call': config.skill_call}
         if config.mode == 'train':
             params['algo'] = config.algo  # deploy: the checkpoint says which learner
             params['run_dir'] = config.run_dir
@@ -732,6 +744,9 @@ def _graph_main(argv: list[str]) -> int:
     parser.add_argument('--checkpoint', default='', help='deploy: checkpoint or run folder')
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='learner config override (repeatable)')
+    parser.add_argument('--skill-call', default='auto', choices=SKILL_CALLS,
+                        help="the learner's skill calls: auto (RunSkill on an abstract skill "
+                        'server, goals otherwise), action or service')
     parser.add_argument('--max-restarts', type=int, default=5)
     parser.add_argument('--log-dir', default='',
                         help='folder for the node logs (default: runs/graph/<timestamp>)')
@@ -747,7 +762,7 @@ def _graph_main(argv: list[str]) -> int:
         abstract_world=args.abstract_world,
         reward=args.reward, algo=args.algo, episodes=args.episodes, run_dir=args.run_dir,
         checkpoint=args.checkpoint, overrides=';'.join(args.set),
-        log_dir=args.log_dir, max_restarts=args.max_restarts,
+        log_dir=args.log_dir, max_restarts=args.max_restarts, skill_call=args.skill_call,
         **({'skill_backend': args.skill_backend} if args.skill_backend else {}))
     if config.mode == 'idle':
         return _idle(config)
@@ -926,7 +941,8 @@ def _demo_main(argv: list[str]) -> int:
     recording = run_dir / 'demo.mcap'  # the deployed episodes, for Foxglove
     config = GraphConfig(task=task.name, mode='deploy', backend=args.backend, seed=20_000,
                          reward=args.reward, algo=args.algo, episodes=args.test_episodes,
-                         checkpoint=str(run_dir), log_dir=str(log_dir))
+                         checkpoint=str(run_dir), log_dir=str(log_dir),
+                         skill_call='action')  # the recording follows the goals
     names = ', '.join(spec.name for spec in graph_nodes(config))
     print(f'[2/3] starting the ROS graph on the {args.backend} backend: {names}', flush=True)
     with McapRecorder(recording) as recorder:

@@ -3,7 +3,8 @@
 The node runs the in-process algorithms unchanged (`ocm_learner.train.run_training`, the
 on-policy runner of MAPPO / PPO) on `ManipulationEnv` over an `ocm_ros.ros_backend.RosBackend`.
 Each step it reads the scene, chooses {skill, object}, sends the ExecuteSkill goal and waits
-for its result, takes the scene that result carries (lockstep: the answer to this goal,
+for its result (on an abstract skill server a RunSkill call instead, parameter
+``skill_call``), takes the scene that result carries (lockstep: the answer to this goal,
 checked to be of the episode's world and reset, never "the latest message"), scores it on
 the reward node (``ocm/compute_reward``, checked against the core's value) and hands the
 transition to the learner.
@@ -85,7 +86,7 @@ from ocm_ros.client import EXECUTORS, NodeSession, RosCallError, SkillClient, Sp
 from ocm_ros.node_config import declare_config, shutdown_context
 from ocm_ros.node_runtime import StopRequest
 from ocm_ros.qos import EPISODE_REPORT_QOS
-from ocm_ros.ros_backend import WorldBusyError, WorldResetFailedError
+from ocm_ros.ros_backend import SKILL_CALLS, WorldBusyError, WorldResetFailedError
 
 #: Largest difference between the reward node's OCM value and the core's for one scene.
 REWARD_TOLERANCE = 1e-6
@@ -461,6 +462,11 @@ class LearnerNodeConfig:
                                        'the reward node could not give) without a real step '
                                        'between them before the node gives up (exit 1).',
                                        low=1, high=1000, read_only=True)
+    skill_call: str = doc_field(
+        'auto', "How a step runs its skill: 'action' (an ExecuteSkill goal), 'service' (a "
+        "RunSkill call, one round trip, no cancel once sent) or 'auto' (RunSkill when the "
+        "skill server's backend is the abstract model, whose skills take no robot time; "
+        'goals otherwise).', choices=SKILL_CALLS, read_only=True)
 
 
 def parse_overrides(text: str) -> dict:
@@ -566,11 +572,15 @@ class LearnerNode(Node):
             raise PeerWaitStopped('stop requested while waiting for the peers')
 
     # -- work -----------------------------------------------------------------------------
-    def make_env(self, task, reward, on_episode,
-                 observation: str = 'paper') -> RosManipulationEnv:
+    def make_backend(self, task):
+        """The `RosBackend` of this node's env: its skill client and ``skill_call``."""
         from ocm_ros.ros_backend import RosBackend
 
-        return RosManipulationEnv(task, RosBackend(task, self.skills), self.skills,
+        return RosBackend(task, self.skills, skill_call=self.config.skill_call)
+
+    def make_env(self, task, reward, on_episode,
+                 observation: str = 'paper') -> RosManipulationEnv:
+        return RosManipulationEnv(task, self.make_backend(task), self.skills,
                                   reward=reward, on_episode=on_episode, recover=self.recover,
                                   max_lost_in_a_row=self.config.max_lost_in_a_row,
                                   on_step=self.report_step, observation=observation)
@@ -685,9 +695,7 @@ class _GraphEnv(RosManipulationEnv):
     """The env `episode_seeded_vec_env` builds for a `LearnerNode` (backend from it)."""
 
     def __init__(self, task, backend, reward, on_episode, node: LearnerNode):
-        from ocm_ros.ros_backend import RosBackend
-
-        super().__init__(task, RosBackend(task, node.skills), node.skills, reward=reward,
+        super().__init__(task, node.make_backend(task), node.skills, reward=reward,
                          on_episode=on_episode, recover=node.recover,
                          max_lost_in_a_row=node.config.max_lost_in_a_row,
                          on_step=node.report_step)

@@ -122,6 +122,13 @@ class RewardNode(Node):
         return (msg.world_id or self._world or '', int(msg.episode))
 
     def _on_scene(self, msg: SceneState) -> None:
+        with self._lock:
+            if (msg.world_id, int(msg.episode)) == (self._world, self._last_episode) \
+                    and (self._world, self._last_episode) in self._initial_scenes:
+                # A later scene of the episode kept last (every skill publishes one): only
+                # an episode's first scene is kept, and converting this one would hold up
+                # the ComputeReward request that follows it.
+                return
         reason = check_name(msg.world_id, 'world_id')
         try:
             if reason is not None:

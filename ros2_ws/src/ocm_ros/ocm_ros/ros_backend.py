@@ -2,9 +2,10 @@
 
 `RosBackend` turns the protocol's calls into the graph's interfaces, through an
 `ocm_ros.client.SkillClient`: ``reset`` is a ResetWorld call with the episode seed,
-``execute`` an ExecuteSkill goal; the scene is the one the skill server reports in each
-answer, put into the task's object order. With it, `ocm_learner.envs.ManipulationEnv`
-drives the node graph with the same step loop as the abstract and physics backends.
+``execute`` an ExecuteSkill goal, or a RunSkill call (``skill_call``, below); the scene is
+the one the skill server reports in each answer, put into the task's object order. With
+it, `ocm_learner.envs.ManipulationEnv` drives the node graph with the same step loop as
+the abstract and physics backends.
 
 The skill server places the objects itself, by its task's sampler from the ResetWorld
 seed. The env anchors its target configuration to the scene it sampled, so a reset must
@@ -35,6 +36,15 @@ SAME_SCENE_TOLERANCE_M = 1e-3
 #: whether its scenes are the ground truth.
 SKILL_SERVER_NODE = '/skill_server'
 
+#: How `RosBackend.execute` reaches the skill server: 'action' (an ExecuteSkill goal:
+#: feedback, cancel), 'service' (a RunSkill call: one round trip, no cancel once sent) or
+#: 'auto' (RunSkill on a server whose skills are instants, `QUICK_SKILL_BACKENDS`; goals
+#: elsewhere, and whenever the caller asks for feedback).
+SKILL_CALLS = ('auto', 'action', 'service')
+#: Skill server backends whose skills take no robot time (the abstract model): nothing to
+#: cancel or follow, so 'auto' takes the service's single round trip.
+QUICK_SKILL_BACKENDS = ('abstract',)
+
 
 class WorldBusyError(RuntimeError):
     """ResetWorld answered BUSY: a skill still runs on the arm (e.g. a goal whose client
@@ -57,16 +67,23 @@ class RosBackend:
             the ``graph`` backend reports the perception node's scene: its noise counts as
             unknown (``nan``).
         server_node: full name of the skill server's node (for those parameters).
+        skill_call: one of `SKILL_CALLS`; 'auto' asks the server for its ``backend``
+            parameter at the first reset (no answer: 'action').
     """
 
     name = 'ros'
 
     def __init__(self, task, skills, pose_noise_std: float | None = None,
-                 server_node: str = SKILL_SERVER_NODE) -> None:
+                 server_node: str = SKILL_SERVER_NODE, skill_call: str = 'auto') -> None:
+        if skill_call not in SKILL_CALLS:
+            raise ValueError(f'skill_call must be one of {SKILL_CALLS}, got '
+                             f'{clip_text(skill_call)}')
         self.task = load_task(task)
         self.skills = skills
         self.pose_noise_std = pose_noise_std
         self.server_node = server_node
+        self.skill_call = skill_call  # 'auto' becomes 'action' or 'service' at a reset
+        self._server_backend: str | None | bool = False  # False: not asked yet
         self.scene: Scene | None = None
         self.scene_msg = None  # the SceneState of ``scene``, as the skill server sent it
         self.initial_scene: Scene | None = None  # the episode's sampled first scene
@@ -104,6 +121,25 @@ class RosBackend:
         return {ParameterType.PARAMETER_DOUBLE: value.double_value,
                 ParameterType.PARAMETER_STRING: value.string_value}[kind]
 
+    def server_backend(self) -> str | None:
+        """The skill server's ``backend`` parameter (asked once, then kept); None when it
+        declares none."""
+        if self._server_backend is False:
+            from rcl_interfaces.msg import ParameterType
+
+            self._server_backend = self._parameter(self.server_node, 'backend',
+                                                   ParameterType.PARAMETER_STRING,
+                                                   self.skills.timeout_s)
+        return self._server_backend
+
+    def resolve_skill_call(self) -> str:
+        """``skill_call`` with 'auto' decided (once): 'service' on a server whose
+        ``backend`` is one of `QUICK_SKILL_BACKENDS`, else 'action'."""
+        if self.skill_call == 'auto':
+            self.skill_call = ('service' if self.server_backend() in QUICK_SKILL_BACKENDS
+                               else 'action')
+        return self.skill_call
+
     def server_pose_noise_std(self) -> float:
         """The noise (m) on the positions the skill server reports (asked once, then
         kept): its ``pose_noise_std``; ``nan`` (unknown) on the ``graph`` backend, whose
@@ -112,14 +148,12 @@ class RosBackend:
         if self.pose_noise_std is None:
             from rcl_interfaces.msg import ParameterType
 
-            timeout_s = self.skills.timeout_s
-            backend = self._parameter(self.server_node, 'backend',
-                                      ParameterType.PARAMETER_STRING, timeout_s)
-            if backend == 'graph':
+            if self.server_backend() == 'graph':
                 self.pose_noise_std = float('nan')
             else:
                 noise = self._parameter(self.server_node, 'pose_noise_std',
-                                        ParameterType.PARAMETER_DOUBLE, timeout_s)
+                                        ParameterType.PARAMETER_DOUBLE,
+                                        self.skills.timeout_s)
                 if noise is None:
                     raise RuntimeError(f'{self.server_node} gave no pose_noise_std parameter')
                 self.pose_noise_std = float(noise)
@@ -164,6 +198,7 @@ class RosBackend:
         if int(reply.seed) != seed:
             raise RuntimeError(f'the skill server reset with seed {int(reply.seed)}, not '
                                f'{seed}')
+        self.resolve_skill_call()
         self.initial_scene = initial_scene.copy()
         self.reset_msg = reply.scene
         scene = self._take(reply.scene)
@@ -178,17 +213,22 @@ class RosBackend:
     def execute(self, skill: str, object_id: str | None, time_budget: float | None = None,
                 cancel: CancelFlag | None = None,
                 feedback: FeedbackFn | None = None) -> SkillResult:
-        """One ExecuteSkill goal; the server checks the request and the preconditions."""
+        """One ExecuteSkill goal, or with ``skill_call`` 'service' and no ``feedback`` one
+        RunSkill call (the same answer in one round trip); the server checks the request
+        and the preconditions."""
         self.result_msg = None
         if cancel is not None and cancel.is_set:
             return SkillResult(skill, object_id, Outcome.CANCELED, 'canceled before it started',
                                0.0)
-        relay = None
-        if feedback is not None:
-            def relay(msg):  # an ExecuteSkill.Feedback
-                feedback(msg.phase, msg.progress)
-        result = self.skills.execute(skill, object_id or '', float(time_budget or 0.0),
-                                     feedback=relay)
+        if feedback is None and self.skill_call == 'service':
+            result = self.skills.run_skill(skill, object_id or '', float(time_budget or 0.0))
+        else:
+            relay = None
+            if feedback is not None:
+                def relay(msg):  # an ExecuteSkill.Feedback
+                    feedback(msg.phase, msg.progress)
+            result = self.skills.execute(skill, object_id or '', float(time_budget or 0.0),
+                                         feedback=relay)
         self.result_msg = result
         duration = float(result.duration_s)
         try:
