@@ -8,9 +8,12 @@ free DDS domain with the loopback-only profile, and measures through
   trip (goal, acceptance, result) through an rclpy ActionClient and through the
   action's services (`RosSession.send_goal` ``via_services``, as the learner node sends
   them): ``--calls`` calls each, p50 / p99;
-- one learner-style step over the graph (`RosManipulationEnv.step`: the ExecuteSkill
-  goal, then ComputeReward, then the env's own bookkeeping) against the same step of
-  an in-process `ManipulationEnv` on the abstract backend, same episodes and actions;
+- one learner-style step over the graph (`RosManipulationEnv.step`: the skill as the
+  learner node runs it on an abstract server, one RunSkill call (`RosBackend`
+  ``skill_call`` 'auto'), with its ComputeReward sent as the answer comes in, then the
+  env's own bookkeeping) against the same step of an in-process `ManipulationEnv` on the
+  abstract backend, same episodes and actions; and the same step with the skill as an
+  ExecuteSkill goal (``skill_call`` 'action'), in alternating blocks with the first;
 - the RSS growth (/proc/<pid>/status VmRSS) of the reward node over ``--reward-calls``
   reward calls and of the skill server over ``--calls`` skill calls, each measured
   from after a warm-up.
@@ -47,6 +50,9 @@ ROUND_TRIP_P50_MS = 2.0
 ROUND_TRIP_P99_MS = 5.0
 STEP_EXTRA_MS = 3.0
 RSS_GROWTH = 0.05
+#: Seconds until a finished goal's kept result has expired on the skill server (its
+#: result_timeout_s, 2 s, and a margin).
+KEPT_RESULT_S = 2.5
 
 
 def rss_kb(pid: int) -> int:
@@ -228,10 +234,23 @@ def main(argv=None) -> int:
             server_rss1 = rss_kb(server.pid)
 
             graph_env = RosManipulationEnv(TASK, RosBackend(TASK, lean), lean)
+            goal_env = RosManipulationEnv(TASK, RosBackend(TASK, lean, skill_call='action'),
+                                          lean)
             local_env = ManipulationEnv(TASK, backend='abstract')
             step_times(graph_env, 20)  # warm-up
-            graph_steps = step_times(graph_env, args.calls)
-            local_steps = step_times(local_env, args.calls)
+            step_times(goal_env, 20)
+            # Alternating blocks: this host's speed drifts within a run. Each RunSkill
+            # block waits out the kept results of the goals before it: their expiry (one
+            # timer callback and status message each) would run inside its steps, which a
+            # learner on RunSkill calls never pays.
+            graph_steps, goal_steps, local_steps = [], [], []
+            block = max(1, args.calls // 4)
+            for first in range(0, args.calls, block):
+                n = min(block, args.calls - first)
+                time.sleep(KEPT_RESULT_S)
+                graph_steps += step_times(graph_env, n, first_seed=1000 + first)
+                goal_steps += step_times(goal_env, n, first_seed=1000 + first)
+                local_steps += step_times(local_env, n, first_seed=1000 + first)
             costs = scene_costs(scene, local_env.task, args.calls)
         finally:
             for session in sessions:
@@ -264,7 +283,12 @@ def main(argv=None) -> int:
     g_mean, l_mean = np.mean(graph_steps) * 1e3, np.mean(local_steps) * 1e3
     met = g_mean <= l_mean + STEP_EXTRA_MS
     ok &= met
-    print(f'{"learner step over the graph":<34}{g50:>9.2f}{g99:>9.2f}{g_mean:>9.2f}')
+    print(f'{"learner step over the graph":<34}{g50:>9.2f}{g99:>9.2f}{g_mean:>9.2f}'
+          '   skills as RunSkill calls (the learner node on an abstract server)')
+    a50, a99 = percentiles_ms(goal_steps)
+    a_mean = np.mean(goal_steps) * 1e3
+    print(f'{"  the same, skills as goals":<34}{a50:>9.2f}{a99:>9.2f}{a_mean:>9.2f}'
+          f'   graph mean {a_mean - l_mean:+.2f} ms (not a bar: skill_call:=action)')
     print(f'{"same step in-process (abstract)":<34}{l50:>9.3f}{l99:>9.3f}{l_mean:>9.3f}'
           f'   graph mean {g_mean - l_mean:+.2f} ms ({g_mean / l_mean:.0f}x), bar '
           f'+{STEP_EXTRA_MS:g} ms: {"met" if met else "MISSED"}')
