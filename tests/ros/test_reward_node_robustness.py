@@ -467,3 +467,28 @@ def test_ctrl_c_stops_the_node_although_a_yaml_bomb_was_sent(launch, ros_session
     assert proc.popen.returncode == 0, proc.output()[-2000:]
     assert future.done() and not future.result().success
     assert os.path.getsize(proc.log_path) < 100_000
+
+
+def test_later_scenes_of_an_episode_keep_its_first_as_the_anchor(launch, ros_session):
+    """Every skill publishes its scene; only an episode's first one anchors the target.
+    With the later ones dropped before conversion, the anchor must still be the first
+    scene: a later scene that moved the holed cubes (as no skill does) must not
+    re-anchor, and the next episode anchors anew."""
+    from ocm_core.task import load_task
+
+    _start_reward_node(launch, ros_session, 'task:=c')
+    skills = SkillClient(ros_session)
+    task = load_task('c')
+    publisher = ScenePublisher(ros_session)
+    initial = task.sample_initial_scene(np.random.default_rng(0))
+    elsewhere = task.sample_initial_scene(np.random.default_rng(3))
+    publisher.publish(_scene_msg(task, initial, 5, 'world-K'))
+    for _ in range(3):  # later scenes of episode 5 (another placement: not the anchor)
+        publisher.publish(_scene_msg(task, elsewhere, 5, 'world-K'))
+    answers = _score_plan(skills, None, task, initial, 5, 'world-K')
+    assert answers[-1].task_complete and answers[-1].reward == pytest.approx(task.r_final)
+    # Episode 6 starts elsewhere: its own first scene anchors it.
+    publisher.publish(_scene_msg(task, elsewhere, 6, 'world-K'))
+    publisher.publish(_scene_msg(task, initial, 6, 'world-K'))
+    answers = _score_plan(skills, None, task, elsewhere, 6, 'world-K')
+    assert answers[-1].task_complete and answers[-1].reward == pytest.approx(task.r_final)
