@@ -239,6 +239,10 @@ def main(argv=None) -> int:
             local_env = ManipulationEnv(TASK, backend='abstract')
             step_times(graph_env, 20)  # warm-up
             step_times(goal_env, 20)
+            # 'auto' resolved at the first reset: RunSkill on the skill server's abstract
+            # world, goals on --abstract-world sim_node (its server's backend is
+            # graph_abstract).
+            graph_call = graph_env.backend.skill_call
             # Alternating blocks: this host's speed drifts within a run. Each RunSkill
             # block waits out the kept results of the goals before it: their expiry (one
             # timer callback and status message each) would run inside its steps, which a
@@ -283,8 +287,9 @@ def main(argv=None) -> int:
     g_mean, l_mean = np.mean(graph_steps) * 1e3, np.mean(local_steps) * 1e3
     met = g_mean <= l_mean + STEP_EXTRA_MS
     ok &= met
+    kind = 'RunSkill calls' if graph_call == 'service' else 'goals'
     print(f'{"learner step over the graph":<34}{g50:>9.2f}{g99:>9.2f}{g_mean:>9.2f}'
-          '   skills as RunSkill calls (the learner node on an abstract server)')
+          f'   skills as {kind} (skill_call auto, as the learner node sends them)')
     a50, a99 = percentiles_ms(goal_steps)
     a_mean = np.mean(goal_steps) * 1e3
     print(f'{"  the same, skills as goals":<34}{a50:>9.2f}{a99:>9.2f}{a_mean:>9.2f}'

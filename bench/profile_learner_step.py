@@ -6,7 +6,8 @@ the learner node's client: a node with a `NodeSession`, spun by an executor in a
 background thread (``--executor``: 'single', a SingleThreadedExecutor's ``spin()`` as
 `ocm_learner.learner_node.main` did; 'events', rclpy's EventsExecutor turned by
 ``spin_once(timeout)``, as `RosSession` and now the learner node's `Spinner` do), and a
-``SkillClient(goals_via_services=True)``.
+``SkillClient(goals_via_services=True)``; its `RosBackend` resolves ``skill_call`` 'auto'
+to RunSkill calls on this abstract server, as the learner node's does.
 Over it, ``RosManipulationEnv(TASK, RosBackend(TASK, lean), lean)`` runs:
 
 1. ``--steps`` steps without a profiler, per executor: the wall time per step (mean,
@@ -14,7 +15,7 @@ Over it, ``RosManipulationEnv(TASK, RosBackend(TASK, lean), lean)`` runs:
    thread) and the step thread's own CPU per step;
 2. ``--steps`` steps under cProfile (the step's thread only; the spin thread's callbacks
    are not in it): the top functions by cumulative and by own time, and the time per
-   step of the step's parts (ExecuteSkill, ComputeReward, the scene conversion, the
+   step of the step's parts (RunSkill or ExecuteSkill, ComputeReward, the scene conversion, the
    reward check, the env's bookkeeping), by the wall clock or (``--timer cpu``) by the
    step thread's CPU clock;
 3. ``--steps`` steps with the main parts timed by wrappers instead (wall and the step
@@ -53,6 +54,7 @@ PARTS = (
      'step'),
     ('    RosBackend.execute', 'ocm_ros/ros_backend.py', 'execute'),
     ('      SkillClient.execute (ExecuteSkill goal)', 'ocm_ros/client.py', 'execute'),
+    ('      SkillClient.run_skill (RunSkill call)', 'ocm_ros/client.py', 'run_skill'),
     ('      RosBackend._take (SceneState -> Scene)', 'ocm_ros/ros_backend.py', '_take'),
     ('    markov.step_result (core reward, done)', 'ocm_core/markov.py', 'step_result'),
     ('    ManipulationEnv.action_mask', 'ocm_learner/envs/manipulation_env.py',
@@ -61,7 +63,10 @@ PARTS = (
     ('  RosManipulationEnv.score (reward node, checks)', 'ocm_learner/learner_node.py',
      'score'),
     ('    SkillClient.compute_reward', 'ocm_ros/client.py', 'compute_reward'),
-    ('wait_future (3 round trips a step)', 'ocm_ros/client.py', 'wait_future'),
+    ('    SkillClient.start_compute_reward (sent early)', 'ocm_ros/client.py',
+     'start_compute_reward'),
+    ('wait_future (2 round trips a step: RunSkill, reward; 3 with goals)',
+     'ocm_ros/client.py', 'wait_future'),
     ('  threading.Event.wait (blocked on the answer)', 'threading.py',
      'wait:threading.Event.wait'),
     ('ServerWatch (server still there?)', 'ocm_ros/client.py', '__call__'),
@@ -184,6 +189,7 @@ TIMED_PARTS = (
     ('EpisodeSeededEnv.step (whole step)', 'ocm_learner.learner_node:EpisodeSeededEnv',
      'step'),
     ('  SkillClient.execute (ExecuteSkill goal)', 'ocm_ros.client:SkillClient', 'execute'),
+    ('  SkillClient.run_skill (RunSkill call)', 'ocm_ros.client:SkillClient', 'run_skill'),
     ('  RosBackend._take (SceneState -> Scene)', 'ocm_ros.ros_backend:RosBackend', '_take'),
     ('  markov.step_result (core reward, done)', 'ocm_core.markov:', 'step_result'),
     ('  ManipulationEnv.action_mask', 'ocm_learner.envs.manipulation_env:ManipulationEnv',
@@ -191,7 +197,9 @@ TIMED_PARTS = (
     ('  ManipulationEnv.observe', 'ocm_learner.envs.manipulation_env:ManipulationEnv',
      'observe'),
     ('  SkillClient.compute_reward', 'ocm_ros.client:SkillClient', 'compute_reward'),
-    ('    rclpy Client.call_async (all 3 requests)', 'rclpy.client:Client', 'call_async'),
+    ('  SkillClient.start_compute_reward (sent early)', 'ocm_ros.client:SkillClient',
+     'start_compute_reward'),
+    ('rclpy Client.call_async (all requests)', 'rclpy.client:Client', 'call_async'),
 )
 
 

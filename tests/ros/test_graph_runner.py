@@ -626,6 +626,14 @@ def test_graph_table_names_every_node_of_each_mode_and_backend():
     assert 'skill_call:=action' in forced['learner_node'].ros_args()
     with pytest.raises(ValueError, match='skill_call must be one of'):
         graph_config_from_strings({'mode': 'train', 'skill_call': 'topic'})
+    from ocm_bringup.graph import demo_graph_config, SKILL_CALLS
+    from ocm_ros.ros_backend import SKILL_CALLS as BACKEND_SKILL_CALLS
+
+    assert SKILL_CALLS == BACKEND_SKILL_CALLS
+    for backend in ('abstract', 'physics'):  # the demo's recording follows the goals
+        demo = demo_graph_config('b', backend, 'ocm', 'mappo', 3, Path('run'), Path('logs'))
+        learner = {s.name: s for s in graph_nodes(demo)}['learner_node']
+        assert 'skill_call:=action' in learner.ros_args()
 
 
 def test_training_progress_counts_episodes_and_shows_other_reports():

@@ -151,9 +151,9 @@ def _start_graph(launch, ros_session):
     return peers
 
 
-def _learner(launch, run_dir: Path, overrides: str = OVERRIDES):
+def _learner(launch, run_dir: Path, overrides: str = OVERRIDES, skill_call: str = 'auto'):
     params = (f'task:={TASK}', f'seed:={SEED}', f'episodes:={EPISODES}',
-              f'run_dir:={run_dir}', f'overrides:={overrides}')
+              f'run_dir:={run_dir}', f'overrides:={overrides}', f'skill_call:={skill_call}')
     args = ['--ros-args']
     for param in params:
         args += ['-p', param]
@@ -247,7 +247,8 @@ class StepWatch:
                 self.frozen.set()
 
 
-def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path):
+def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path,
+                           skill_call: str = 'auto'):
     """Train, freeze ``peer`` a few steps into an episode (`StepWatch`) so that the
     learner waits on it, kill it with SIGKILL and restart it; until one kill lands inside
     an episode (a kill during a reset has no episode to end)."""
@@ -257,7 +258,7 @@ def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path):
     reports = _episode_reports(ros_session)
     steps = StepWatch(ros_session)
     run_dir = tmp_path / 'graph'
-    learner = _learner(launch, run_dir)
+    learner = _learner(launch, run_dir, skill_call=skill_call)
     assert ros_session.wait_for(lambda: len(reports) >= 2 or not learner.alive(), 120.0)
     truncated = []
     for _attempt in range(3):
@@ -309,9 +310,13 @@ def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('skill_call', ['auto', 'action'])
 def test_kill_9_of_the_skill_server_truncates_the_episode_and_training_goes_on(
-        launch, ros_session, tmp_path):
-    truncated, log = _kill_peer_mid_episode(launch, ros_session, 'skill_server', tmp_path)
+        launch, ros_session, tmp_path, skill_call):
+    """On an abstract server 'auto' sends RunSkill calls; 'action' sends goals through
+    the action's services, the physics learner's path: both notice the kill."""
+    truncated, log = _kill_peer_mid_episode(launch, ros_session, 'skill_server', tmp_path,
+                                            skill_call)
     assert 'server died' in truncated[0]['lost'] or 'WorldChangedError' in \
         truncated[0]['lost'], truncated
 

@@ -470,10 +470,10 @@ def test_ctrl_c_stops_the_node_although_a_yaml_bomb_was_sent(launch, ros_session
 
 
 def test_later_scenes_of_an_episode_keep_its_first_as_the_anchor(launch, ros_session):
-    """Every skill publishes its scene; only an episode's first one anchors the target.
-    With the later ones dropped before conversion, the anchor must still be the first
-    scene: a later scene that moved the holed cubes (as no skill does) must not
-    re-anchor, and the next episode anchors anew."""
+    """Every skill publishes its scene; only an episode's first one on ocm/scene anchors
+    the target. With the later ones dropped before conversion, the anchor must still be
+    that first scene: not a later scene that moved the holed cubes (as no skill does),
+    nor the first scene scored; and the next episode anchors to its own first scene."""
     from ocm_core.task import load_task
 
     _start_reward_node(launch, ros_session, 'task:=c')
@@ -482,13 +482,13 @@ def test_later_scenes_of_an_episode_keep_its_first_as_the_anchor(launch, ros_ses
     publisher = ScenePublisher(ros_session)
     initial = task.sample_initial_scene(np.random.default_rng(0))
     elsewhere = task.sample_initial_scene(np.random.default_rng(3))
-    publisher.publish(_scene_msg(task, initial, 5, 'world-K'))
-    for _ in range(3):  # later scenes of episode 5 (another placement: not the anchor)
-        publisher.publish(_scene_msg(task, elsewhere, 5, 'world-K'))
-    answers = _score_plan(skills, None, task, initial, 5, 'world-K')
-    assert answers[-1].task_complete and answers[-1].reward == pytest.approx(task.r_final)
-    # Episode 6 starts elsewhere: its own first scene anchors it.
-    publisher.publish(_scene_msg(task, elsewhere, 6, 'world-K'))
-    publisher.publish(_scene_msg(task, initial, 6, 'world-K'))
-    answers = _score_plan(skills, None, task, elsewhere, 6, 'world-K')
-    assert answers[-1].task_complete and answers[-1].reward == pytest.approx(task.r_final)
+    for episode, first, other in ((5, initial, elsewhere), (6, elsewhere, initial)):
+        publisher.publish(_scene_msg(task, first, episode, 'world-K'))
+        for _ in range(3):  # later scenes of the episode (another placement)
+            publisher.publish(_scene_msg(task, other, episode, 'world-K'))
+        # Scored first, a scene of the other placement would anchor a node that took
+        # nothing from ocm/scene: the plan from the first scene would never match.
+        assert skills.compute_reward(_scene_msg(task, other, episode, 'world-K')).success
+        answers = _score_plan(skills, None, task, first, episode, 'world-K')
+        assert answers[-1].task_complete, [round(a.reward, 3) for a in answers]
+        assert answers[-1].reward == pytest.approx(task.r_final)

@@ -217,10 +217,12 @@ def test_the_pose_noise_of_a_server_without_a_backend_parameter_is_read(paramete
         silent.server_pose_noise_std()
 
 
+@pytest.mark.parametrize('skill_call', ['auto', 'action'])
 def test_the_reward_request_goes_out_with_the_result_and_only_for_the_episode_s_world(
-        launch, ros_session):
-    """`RosManipulationEnv` sends a step's ComputeReward as the goal's result comes in
-    (`RosBackend.on_result_scene`) and waits for it in `score`: one request per step,
+        launch, ros_session, skill_call):
+    """`RosManipulationEnv` sends a step's ComputeReward as the skill's answer comes in
+    (a RunSkill response on this abstract server with 'auto', a goal's result with
+    'action'; `RosBackend.on_result_scene`) and waits for it in `score`: one request per step,
     for the very scene the env took, with the reward node's value as the step's reward.
     A result of another world or reset is not sent: the step is lost as before
     (WorldChangedError), and the reward node never sees that scene."""
@@ -232,7 +234,7 @@ def test_the_reward_request_goes_out_with_the_result_and_only_for_the_episode_s_
     launch('ocm_learner', 'reward_node', '--ros-args', '-p', 'task:=b')
     wait_for_service(ros_session, ComputeReward, '/ocm/compute_reward', timeout_s=60.0)
     skills = SkillClient(ros_session, timeout_s=60.0, goals_via_services=True)
-    env = RosManipulationEnv('b', RosBackend('b', skills), skills)
+    env = RosManipulationEnv('b', RosBackend('b', skills, skill_call=skill_call), skills)
     sent = []
     start = skills.start_compute_reward
 
@@ -375,5 +377,33 @@ def test_auto_skill_call_keeps_goals_on_a_server_of_another_backend(parameter_no
         assert backend.resolve_skill_call() == call and backend.skill_call == call
     fixed = RosBackend('b', skills, server_node='/abstract_skill_server', skill_call='action')
     assert fixed.resolve_skill_call() == 'action'  # asked for: never overridden
+    # No parameter service to ask (another make of server): goals, not an error.
+    absent = RosBackend('b', skills, server_node='/absent_skill_server')
+    assert absent.resolve_skill_call() == 'action'
     with pytest.raises(ValueError, match='skill_call must be one of'):
         RosBackend('b', skills, skill_call='topic')
+
+
+def test_auto_skill_call_is_decided_again_for_a_restarted_server(launch, ros_session):
+    """'auto' belongs to the server world it was decided for: a skill server restarted
+    on the physics backend (a new world id) gets goals again, whose cancel on a client
+    timeout a RunSkill call cannot give."""
+    from ocm_interfaces.srv import ResetWorld
+    from ocm_learner.envs import ManipulationEnv
+    from ocm_ros.ros_backend import RosBackend
+
+    server = _start(launch, ros_session)
+    skills = _CountingSkills(ros_session, timeout_s=120.0, goals_via_services=True)
+    backend = RosBackend('b', skills)
+    env = ManipulationEnv('b', backend=backend)
+    env.reset(seed=41)
+    first_world = backend.reset_msg.world_id
+    assert backend.skill_call == 'service'
+    server.stop()
+    _start(launch, ros_session, 'physics')
+    wait_for_service(ros_session, ResetWorld, '/ocm/reset_world', timeout_s=60.0)
+    env.reset(seed=42)
+    assert backend.reset_msg.world_id != first_world
+    assert backend.skill_call == 'action'
+    env.step(np.array([0, 0]))  # arm_init, as a goal on the UR5
+    assert skills.calls == {'execute': 1, 'run_skill': 0}

@@ -56,9 +56,10 @@ import re
 import sys
 import time
 
-from ocm_ros.ros_backend import SKILL_CALLS
-
 MODES = ('train', 'deploy', 'idle')
+#: The learner's ``skill_call`` values (`ocm_ros.ros_backend.SKILL_CALLS`, spelled out
+#: here: that module's imports cost the launch file and ``--help`` about 0.4 s).
+SKILL_CALLS = ('auto', 'action', 'service')
 #: Seconds the runner's stop gives the learner to reach its next update boundary and
 #: write its checkpoint (SIGINT), per backend: a physics rollout takes far longer.
 LEARNER_STOP_GRACE_S = {'abstract': 20.0, 'physics': 120.0}
@@ -745,8 +746,8 @@ def _graph_main(argv: list[str]) -> int:
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='learner config override (repeatable)')
     parser.add_argument('--skill-call', default='auto', choices=SKILL_CALLS,
-                        help="the learner's skill calls: auto (RunSkill on an abstract skill "
-                        'server, goals otherwise), action or service')
+                        help="train, deploy: the learner's skill calls: auto (RunSkill on "
+                        'an abstract skill server, goals otherwise), action or service')
     parser.add_argument('--max-restarts', type=int, default=5)
     parser.add_argument('--log-dir', default='',
                         help='folder for the node logs (default: runs/graph/<timestamp>)')
@@ -897,6 +898,16 @@ class DemoDeployment:
             self.current_seed = None
 
 
+def demo_graph_config(task: str, backend: str, reward: str, algo: str, episodes: int,
+                      run_dir: Path, log_dir: Path) -> GraphConfig:
+    """The graph the demo deploys ``run_dir``'s checkpoint on. Its learner sends goals
+    on every backend: the recording takes the results from the action's status topic
+    (`SkillResultTap`), which RunSkill calls would bypass."""
+    return GraphConfig(task=task, mode='deploy', backend=backend, seed=20_000,
+                       reward=reward, algo=algo, episodes=episodes, checkpoint=str(run_dir),
+                       log_dir=str(log_dir), skill_call='action')
+
+
 def _demo_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog='ocm demo', description='Train in the abstract env, then deploy the policy '
@@ -939,10 +950,8 @@ def _demo_main(argv: list[str]) -> int:
           flush=True)
     log_dir = run_dir / 'node_logs'  # the latest ROS run's logs, replaced by the next
     recording = run_dir / 'demo.mcap'  # the deployed episodes, for Foxglove
-    config = GraphConfig(task=task.name, mode='deploy', backend=args.backend, seed=20_000,
-                         reward=args.reward, algo=args.algo, episodes=args.test_episodes,
-                         checkpoint=str(run_dir), log_dir=str(log_dir),
-                         skill_call='action')  # the recording follows the goals
+    config = demo_graph_config(task.name, args.backend, args.reward, args.algo,
+                               args.test_episodes, run_dir, log_dir)
     names = ', '.join(spec.name for spec in graph_nodes(config))
     print(f'[2/3] starting the ROS graph on the {args.backend} backend: {names}', flush=True)
     with McapRecorder(recording) as recorder:

@@ -463,10 +463,11 @@ class LearnerNodeConfig:
                                        'between them before the node gives up (exit 1).',
                                        low=1, high=1000, read_only=True)
     skill_call: str = doc_field(
-        'auto', "How a step runs its skill: 'action' (an ExecuteSkill goal), 'service' (a "
-        "RunSkill call, one round trip, no cancel once sent) or 'auto' (RunSkill when the "
-        "skill server's backend is the abstract model, whose skills take no robot time; "
-        'goals otherwise).', choices=SKILL_CALLS, read_only=True)
+        'auto', "How a step runs its skill: 'action' (an ExecuteSkill goal, cancelled when "
+        "no answer comes in time), 'service' (a RunSkill call: one round trip, nothing to "
+        "cancel) or 'auto' (RunSkill when the skill server's backend is the abstract "
+        'model, whose skills take no robot time; goals otherwise; decided again for a '
+        'restarted server).', choices=SKILL_CALLS, read_only=True)
 
 
 def parse_overrides(text: str) -> dict:

@@ -36,10 +36,11 @@ SAME_SCENE_TOLERANCE_M = 1e-3
 #: whether its scenes are the ground truth.
 SKILL_SERVER_NODE = '/skill_server'
 
-#: How `RosBackend.execute` reaches the skill server: 'action' (an ExecuteSkill goal:
-#: feedback, cancel), 'service' (a RunSkill call: one round trip, no cancel once sent) or
-#: 'auto' (RunSkill on a server whose skills are instants, `QUICK_SKILL_BACKENDS`; goals
-#: elsewhere, and whenever the caller asks for feedback).
+#: How `RosBackend.execute` reaches the skill server: 'action' (an ExecuteSkill goal
+#: through the action's services: feedback when asked for, and a goal the client gives up
+#: on (no answer in time) is cancelled), 'service' (a RunSkill call: one round trip,
+#: nothing to cancel once sent) or 'auto' (RunSkill on a server whose skills are instants,
+#: `QUICK_SKILL_BACKENDS`; goals elsewhere, and whenever the caller asks for feedback).
 SKILL_CALLS = ('auto', 'action', 'service')
 #: Skill server backends whose skills take no robot time (the abstract model): nothing to
 #: cancel or follow, so 'auto' takes the service's single round trip.
@@ -68,7 +69,9 @@ class RosBackend:
             unknown (``nan``).
         server_node: full name of the skill server's node (for those parameters).
         skill_call: one of `SKILL_CALLS`; 'auto' asks the server for its ``backend``
-            parameter at the first reset (no answer: 'action').
+            parameter at the first reset of each server world (a new ``world_id``: the
+            server restarted, perhaps with another backend); a server without that
+            parameter or its parameter service gets goals.
     """
 
     name = 'ros'
@@ -82,13 +85,18 @@ class RosBackend:
         self.skills = skills
         self.pose_noise_std = pose_noise_std
         self.server_node = server_node
-        self.skill_call = skill_call  # 'auto' becomes 'action' or 'service' at a reset
+        self.requested_skill_call = skill_call
+        # What execute uses: 'auto' becomes 'action' or 'service' at each world's reset.
+        self.skill_call = skill_call
+        self._given_pose_noise_std = pose_noise_std
         self._server_backend: str | None | bool = False  # False: not asked yet
+        self._server_world: str | None = None  # world id the two answers above are of
         self.scene: Scene | None = None
         self.scene_msg = None  # the SceneState of ``scene``, as the skill server sent it
         self.initial_scene: Scene | None = None  # the episode's sampled first scene
         self.reset_msg = None  # the SceneState of the last reset (world id, episode)
-        self.result_msg = None  # the last ExecuteSkill result, as the skill server sent it
+        # The last ExecuteSkill result or RunSkill response, as the skill server sent it.
+        self.result_msg = None
         # Called with the SceneState of a skill's result just before it becomes the scene
         # (not for resets nor INTERNAL_ERROR results, which make no transition), e.g. to
         # have it scored while this process takes it in.
@@ -133,12 +141,28 @@ class RosBackend:
         return self._server_backend
 
     def resolve_skill_call(self) -> str:
-        """``skill_call`` with 'auto' decided (once): 'service' on a server whose
-        ``backend`` is one of `QUICK_SKILL_BACKENDS`, else 'action'."""
+        """``skill_call`` with 'auto' decided (once per server world): 'service' on a
+        server whose ``backend`` is one of `QUICK_SKILL_BACKENDS`, else 'action' (also
+        when the server has no parameter service to ask: goals work on any server)."""
         if self.skill_call == 'auto':
-            self.skill_call = ('service' if self.server_backend() in QUICK_SKILL_BACKENDS
-                               else 'action')
+            from ocm_ros.client import RosCallError
+
+            try:
+                backend = self.server_backend()
+            except RosCallError:
+                backend = None
+            self.skill_call = 'service' if backend in QUICK_SKILL_BACKENDS else 'action'
         return self.skill_call
+
+    def _new_server_world(self, world_id: str) -> None:
+        """Forget what the previous server world said about itself (its backend, its
+        noise, the skill call chosen from them): a new world id is a restarted server,
+        which may run another backend."""
+        if world_id != self._server_world:
+            self._server_world = world_id
+            self._server_backend = False
+            self.pose_noise_std = self._given_pose_noise_std
+            self.skill_call = self.requested_skill_call
 
     def server_pose_noise_std(self) -> float:
         """The noise (m) on the positions the skill server reports (asked once, then
@@ -198,6 +222,7 @@ class RosBackend:
         if int(reply.seed) != seed:
             raise RuntimeError(f'the skill server reset with seed {int(reply.seed)}, not '
                                f'{seed}')
+        self._new_server_world(reply.scene.world_id)
         self.resolve_skill_call()
         self.initial_scene = initial_scene.copy()
         self.reset_msg = reply.scene

@@ -3,8 +3,9 @@
 Interfaces (names relative to the node's namespace):
 - action ``ocm/execute_skill`` (ocm_interfaces/action/ExecuteSkill), with feedback and
   cancel;
-- service ``ocm/run_skill`` (ocm_interfaces/srv/RunSkill): the same request, for the
-  shell;
+- service ``ocm/run_skill`` (ocm_interfaces/srv/RunSkill): the same request in one round
+  trip, for the shell and for the learner on the abstract backend (its skills take no
+  robot time: nothing to follow or cancel);
 - service ``ocm/reset_world`` (ocm_interfaces/srv/ResetWorld): new object placement from a
   seed, arm home;
 - topic ``ocm/scene`` (ocm_interfaces/msg/SceneState, transient-local): the scene after
