@@ -31,6 +31,10 @@ from ocm_core.task import load_task, Task
 
 #: Entry-point group of the backend factories (setup.py of ocm_core and ocm_skills).
 ENTRY_POINT_GROUP = 'ocm.skill_backends'
+#: Backends whose skills take no robot time (the abstract model's transitions): nothing
+#: to follow or cancel, so a skill server runs them in its spin thread and a learner
+#: calls them as RunSkill services (`ocm_ros.ros_backend`).
+INSTANT_BACKENDS = ('abstract',)
 
 #: ``feedback(phase, progress)``: a skill's phases as they start, progress in [0, 1].
 FeedbackFn = Callable[[str, float], None]

@@ -20,7 +20,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ocm_core.backend import CancelFlag, FeedbackFn, scene_in_task_order, SkillResult
+from ocm_core.backend import (
+    CancelFlag,
+    FeedbackFn,
+    INSTANT_BACKENDS,
+    scene_in_task_order,
+    SkillResult,
+)
 from ocm_core.limits import clip_text
 from ocm_core.markov import Outcome
 from ocm_core.scene import Scene
@@ -44,7 +50,7 @@ SKILL_SERVER_NODE = '/skill_server'
 SKILL_CALLS = ('auto', 'action', 'service')
 #: Skill server backends whose skills take no robot time (the abstract model): nothing to
 #: cancel or follow, so 'auto' takes the service's single round trip.
-QUICK_SKILL_BACKENDS = ('abstract',)
+QUICK_SKILL_BACKENDS = INSTANT_BACKENDS
 
 
 class WorldBusyError(RuntimeError):

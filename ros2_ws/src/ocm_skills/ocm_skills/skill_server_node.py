@@ -75,6 +75,7 @@ from ocm_core.backend import (
     backend_factories,
     BackendUnavailableError,
     CancelFlag,
+    INSTANT_BACKENDS,
     make_backend,
     SkillResult,
     validate_request,
@@ -240,7 +241,7 @@ class SkillServerNode(Node):
         # The abstract model's skills and resets take microseconds: with that backend
         # RunSkill, resets and the goals' execute callbacks run in the spin thread too
         # (a goal's after the rest of its take: a cancel taken with it comes first).
-        self._all_quick = self.config.backend == 'abstract'
+        self._all_quick = self.config.backend in INSTANT_BACKENDS
         self.scene_pub = self.create_publisher(SceneState, 'ocm/scene', LATCHED_STATE_QOS)
         self.action_server = KeptResultsActionServer(
             self, ExecuteSkill, 'ocm/execute_skill', execute_callback=self._execute,
