@@ -45,12 +45,10 @@ SKILL_SERVER_NODE = '/skill_server'
 #: How `RosBackend.execute` reaches the skill server: 'action' (an ExecuteSkill goal
 #: through the action's services: feedback when asked for, and a goal the client gives up
 #: on (no answer in time) is cancelled), 'service' (a RunSkill call: one round trip,
-#: nothing to cancel once sent) or 'auto' (RunSkill on a server whose skills are instants,
-#: `QUICK_SKILL_BACKENDS`; goals elsewhere, and whenever the caller asks for feedback).
+#: nothing to cancel once sent) or 'auto' (RunSkill on a server whose skills take no robot
+#: time, `ocm_core.backend.INSTANT_BACKENDS`: nothing to cancel or follow, so the service's
+#: single round trip; goals elsewhere, and whenever the caller asks for feedback).
 SKILL_CALLS = ('auto', 'action', 'service')
-#: Skill server backends whose skills take no robot time (the abstract model): nothing to
-#: cancel or follow, so 'auto' takes the service's single round trip.
-QUICK_SKILL_BACKENDS = INSTANT_BACKENDS
 
 
 class WorldBusyError(RuntimeError):
@@ -136,8 +134,8 @@ class RosBackend:
                 ParameterType.PARAMETER_STRING: value.string_value}[kind]
 
     def server_backend(self) -> str | None:
-        """The skill server's ``backend`` parameter (asked once, then kept); None when it
-        declares none."""
+        """The skill server's ``backend`` parameter (asked once per server world, then kept
+        until `_new_server_world` sees another); None when it declares none."""
         if self._server_backend is False:
             from rcl_interfaces.msg import ParameterType
 
@@ -148,7 +146,7 @@ class RosBackend:
 
     def resolve_skill_call(self) -> str:
         """``skill_call`` with 'auto' decided (once per server world): 'service' on a
-        server whose ``backend`` is one of `QUICK_SKILL_BACKENDS`, else 'action' (also
+        server whose ``backend`` is one of `INSTANT_BACKENDS`, else 'action' (also
         when the server has no parameter service to ask: goals work on any server)."""
         if self.skill_call == 'auto':
             from ocm_ros.client import RosCallError
@@ -157,7 +155,7 @@ class RosBackend:
                 backend = self.server_backend()
             except RosCallError:
                 backend = None
-            self.skill_call = 'service' if backend in QUICK_SKILL_BACKENDS else 'action'
+            self.skill_call = 'service' if backend in INSTANT_BACKENDS else 'action'
         return self.skill_call
 
     def _new_server_world(self, world_id: str) -> None:
@@ -171,10 +169,11 @@ class RosBackend:
             self.skill_call = self.requested_skill_call
 
     def server_pose_noise_std(self) -> float:
-        """The noise (m) on the positions the skill server reports (asked once, then
-        kept): its ``pose_noise_std``; ``nan`` (unknown) on the ``graph`` backend, whose
-        scenes are the perception node's (a real camera's error is not a parameter) and
-        which compares the sim node's true placement with its own sample itself."""
+        """The noise (m) on the positions the skill server reports (asked once per server
+        world, then kept): its ``pose_noise_std``; ``nan`` (unknown) on the ``graph``
+        backend, whose scenes are the perception node's (a real camera's error is not a
+        parameter) and which compares the sim node's true placement with its own sample
+        itself."""
         if self.pose_noise_std is None:
             from rcl_interfaces.msg import ParameterType
 
