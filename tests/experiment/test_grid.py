@@ -76,3 +76,27 @@ def test_peers_get_the_default_learners_budget_and_overrides():
     half = grid.build_grid(tasks=['d'], seeds=1, budget_scale=0.5, improvements=True,
                            only=['d/ocppo-ocm', 'd/mappo-ocm'])
     assert {s.method: s.episodes for s in half} == {'d/mappo-ocm': 5000, 'd/ocppo-ocm': 1500}
+
+
+def test_eval_every_sets_the_resolution_of_ocppo_and_of_the_peers_alike():
+    """`ocm experiment --eval-every N`: ocppo's and the peers' greedy evaluations at the
+    same interval (their episodes to 95% compare at one resolution); --peer-eval-every
+    still sets the peers' alone."""
+    from ocm_experiment import cli
+
+    def specs(*argv):
+        args = cli.build_parser().parse_args(
+            ['--tasks', 'b', '--seeds', '1', '--improvements', '--peers',
+             '--only', 'b/ocppo-ocm,b/sb3_maskppo-ocm,b/mappo-ocm', *argv])
+        return {s.method: s.overrides_dict for s in grid.build_grid(
+            tasks=['b'], seeds=1, improvements=True, peers=True,
+            only=['b/ocppo-ocm', 'b/sb3_maskppo-ocm', 'b/mappo-ocm'],
+            peer_overrides=cli._peer_overrides(args),
+            learner_overrides=cli._learner_overrides(args))}
+
+    assert specs() == {'b/mappo-ocm': {}, 'b/ocppo-ocm': {}, 'b/sb3_maskppo-ocm': {}}
+    assert specs('--eval-every', '5') == {
+        'b/mappo-ocm': {}, 'b/ocppo-ocm': {'eval_interval': 5},
+        'b/sb3_maskppo-ocm': {'eval_interval': 5}}
+    assert specs('--eval-every', '5', '--peer-eval-every', '0')['b/sb3_maskppo-ocm'] == {
+        'eval_interval': 0}

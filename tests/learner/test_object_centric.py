@@ -68,6 +68,66 @@ def test_shuffling_objects_shuffles_the_object_logits(encoder):
     assert per_skill.std(-1).max() > 1e-6
 
 
+def shift_the_cell_frame(obs, n, offset, ee_quaternion=(0.0, 1.0, 0.0, 0.0)):
+    """The flat token observation with every object and the EE moved by `offset` and the
+    EE turned: what changes when the whole scene is built elsewhere in the cell."""
+    tok, glob = tokens.split_tokens(obs.clone(), n)
+    tok[..., tokens.TOKEN_COLUMNS['position']] += torch.as_tensor(offset)
+    glob[..., tokens.GLOBAL_COLUMNS['ee_position']] += torch.as_tensor(offset)
+    glob[..., tokens.GLOBAL_COLUMNS['ee_quaternion']] = torch.as_tensor(ee_quaternion)
+    return torch.cat([tok.reshape(len(obs), -1), glob], dim=-1)
+
+
+@pytest.mark.parametrize('absolute_positions', [False, True])
+def test_the_default_actor_decides_the_same_in_a_shifted_scene(absolute_positions):
+    """Without the cell-frame columns the logits depend only on where things are relative
+    to the target: moving the whole scene leaves them unchanged. The actor that sees
+    those columns (the earlier default, and checkpoints from before) changes them."""
+    torch.manual_seed(0)
+    task = load_task('d')
+    n = task.n_objects
+    states, _ = random_states(task)
+    obs = torch.as_tensor(np.concatenate([s[0] for s in states]))
+    actor = JointActor(n, 32, absolute_positions=absolute_positions)
+    with torch.no_grad():
+        base = actor.logits(obs)
+        shifted = actor.logits(shift_the_cell_frame(obs, n, (0.12, -0.2, 0.05)))
+    if absolute_positions:
+        assert (shifted - base).abs().max() > 1e-3
+    else:
+        torch.testing.assert_close(shifted, base, rtol=0, atol=0)
+
+
+def test_ocppo_actor_leaves_out_the_cell_frame_and_its_critic_keeps_it():
+    from ocm_learner.algos.ocppo import ObjectCentricPPO
+
+    cfg = OCPPOConfig()
+    assert cfg.actor_absolute_positions is False
+    learner = ObjectCentricPPO(4, cfg)
+    assert not learner.actor.encoder.absolute_positions
+    assert learner.critic.encoder.absolute_positions
+    assert learner.actor.encoder.token_columns.tolist() == [
+        i for i in range(tokens.TOKEN_DIM)
+        if i not in range(*tokens.TOKEN_COLUMNS['position'].indices(tokens.TOKEN_DIM))]
+    seeing = ObjectCentricPPO(4, dataclasses.replace(cfg, actor_absolute_positions=True))
+    assert seeing.actor.encoder.token_columns.tolist() == list(range(tokens.TOKEN_DIM))
+
+
+def test_an_actor_saved_before_the_field_existed_still_loads():
+    """Checkpoint configs without `actor_absolute_positions` hold an actor that saw the
+    cell frame: make_actor builds that shape, so its weights load."""
+    from ocm_learner.algos.ocppo import make_actor
+
+    torch.manual_seed(0)
+    old = JointActor(4, 16, False, 'relu', absolute_positions=True)
+    config = {'hidden_size': 16, 'encoder': 'deepsets', 'activation': 'relu'}
+    loaded = make_actor(4, config)
+    loaded.load_state_dict(old.state_dict())
+    new = make_actor(4, {**config, 'actor_absolute_positions': False})
+    with pytest.raises(RuntimeError):
+        new.load_state_dict(old.state_dict())
+
+
 def test_one_network_serves_any_number_of_objects():
     """The same weights act on 3 objects (task a) and on 8 (task c)."""
     torch.manual_seed(0)

@@ -38,9 +38,13 @@ def build_parser(prog: str = 'ocm experiment') -> argparse.ArgumentParser:
                    help='add stable-baselines3 PPO and sb3-contrib MaskablePPO rows')
     p.add_argument('--peer-n-steps', type=int, default=None,
                    help="rollout length of the peers (default: the libraries' 2048)")
+    p.add_argument('--eval-every', type=int, default=None,
+                   help='greedy evaluation of the ocppo rows and of the peers every this '
+                        "many training episodes: the resolution of 'episodes to 95%%' "
+                        f'(default: {grid.GREEDY_EVAL_INTERVAL})')
     p.add_argument('--peer-eval-every', type=int, default=None,
-                   help='greedy evaluation of the peers every this many training episodes '
-                        f'(default: {grid.GREEDY_EVAL_INTERVAL}, as ocppo; 0 = never)')
+                   help='greedy evaluation of the peers only every this many training '
+                        'episodes (default: --eval-every; 0 = never)')
     p.add_argument('--improvements', action='store_true',
                    help='add our improvement rows: MAPPO+OCM with masking, GAE, combined, '
                         'tuned, and the default learner ocppo+OCM on every task')
@@ -65,13 +69,20 @@ def _split(s: str) -> list[str]:
 
 
 def _peer_overrides(args) -> dict | None:
-    """sb3 settings of the peer rows from ``--peer-n-steps`` / ``--peer-eval-every``."""
+    """sb3 settings of the peer rows from ``--peer-n-steps`` / ``--peer-eval-every`` /
+    ``--eval-every``."""
     ov = {}
     if args.peer_n_steps is not None:
         ov['n_steps'] = args.peer_n_steps
-    if args.peer_eval_every is not None:
-        ov['eval_interval'] = args.peer_eval_every
+    every = args.peer_eval_every if args.peer_eval_every is not None else args.eval_every
+    if every is not None:
+        ov['eval_interval'] = every
     return ov or None
+
+
+def _learner_overrides(args) -> dict | None:
+    """Config overrides of the new learners' rows (ocppo) from ``--eval-every``."""
+    return None if args.eval_every is None else {'eval_interval': args.eval_every}
 
 
 def experiment_main(argv: list[str] | None = None) -> int:
@@ -83,7 +94,7 @@ def experiment_main(argv: list[str] | None = None) -> int:
         tasks=_split(args.tasks), seeds=args.seeds, seed_base=args.seed_base,
         budget_scale=args.budget_scale, episodes=args.episodes, only=_split(args.only) or None,
         peers=args.peers, improvements=args.improvements,
-        peer_overrides=_peer_overrides(args))
+        peer_overrides=_peer_overrides(args), learner_overrides=_learner_overrides(args))
     if not specs:
         print('no runs match the filters', file=sys.stderr)
         return 2

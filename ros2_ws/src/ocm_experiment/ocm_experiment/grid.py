@@ -160,14 +160,16 @@ def build_grid(tasks=TASKS, seeds: int = PAPER_RUNS, seed_base: int = 0,
                budget_scale: float = 1.0, episodes: int | None = None,
                only: list[str] | None = None, peers: bool = False,
                improvements: bool = False,
-               peer_overrides: dict | None = None) -> list[RunSpec]:
+               peer_overrides: dict | None = None,
+               learner_overrides: dict | None = None) -> list[RunSpec]:
     """All runs of the experiment, in a stable order (paper rows, improvements, peers).
 
     ``improvements`` adds the MAPPO improvement rows and the new learners' rows
     (``LEARNER_ROWS``). ``only`` is a list of fnmatch patterns on the method key
     (``'a/*'``, ``'*-ocm'``, ``'b/mappo-linear'``); a run is kept if any pattern matches.
     ``peer_overrides``: sb3 constructor settings of the peers (e.g. ``{'n_steps': 256}``);
-    none = the libraries' defaults.
+    none = the libraries' defaults. ``learner_overrides``: config overrides of the new
+    learners' rows (e.g. ``{'eval_interval': 5}``); none = their defaults.
     """
     specs: list[RunSpec] = []
     seed_list = range(seed_base, seed_base + seeds)
@@ -195,7 +197,7 @@ def build_grid(tasks=TASKS, seeds: int = PAPER_RUNS, seed_base: int = 0,
         for task in tasks:
             for algo, rewards in LEARNER_ROWS.items():
                 for reward in rewards:
-                    add(task, algo, reward)
+                    add(task, algo, reward, overrides=learner_overrides)
     if peers:
         for task in tasks:
             for algo in PEERS:

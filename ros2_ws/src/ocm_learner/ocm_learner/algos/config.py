@@ -188,6 +188,12 @@ class OCPPOConfig:
         choices=('deepsets', 'attention'))
     activation: str = doc_field(
         'relu', "Hidden activation: 'tanh' or 'relu'.", choices=('tanh', 'relu'))
+    actor_absolute_positions: bool = doc_field(
+        False, "Give the actor the cell-frame columns of the observation (the objects' "
+        'positions, the EE pose); off, it decides from the rest (types, residuals to the '
+        'target, to_held_target, flags), which is the same in a shifted scene. The critic '
+        'always sees them. Task b, 20 seeds: 28 episodes to 95% greedy (median) off, '
+        '122 on.')
     eval_interval: int = doc_field(
         25, 'Greedy evaluation every this many training episodes (0 = never; then the '
         'final weights are the final checkpoint).')

@@ -6,7 +6,12 @@ Shapes: B = batch, N = objects (any N: one network serves 2 or 12 objects), T =
 
 - `TokenEncoder`: a shared MLP phi over [token_i, global] -> h_i (B, N, H), optionally
   one residual self-attention layer over the tokens, and a context c = rho([mean_i h_i,
-  max_i h_i, global]) (B, H). Permutation-equivariant in h, invariant in c.
+  max_i h_i, global]) (B, H). Permutation-equivariant in h, invariant in c. The default
+  actor's encoder leaves out the cell-frame columns (object positions, EE pose): which
+  skill on which object follows from where things are relative to the target, and the
+  absolute positions, different in every scene, were noise the actor had to learn to
+  ignore (task b, 20 seeds: a median 28 episodes to 95% greedy success without them,
+  122 with them; docs/learners.md).
 - `JointActor`: "this skill on this object": one logit per (object-bound skill, object)
   from [h_i, c] (move, pick, place: (B, 3, N)) and one logit for `arm_init` from c,
   one softmax over the 1 + 3 N joint actions. Joint index j: 0 = arm_init,
@@ -26,6 +31,14 @@ from .networks import entropy_from_logp, layer_init, masked_log_softmax, mlp, NU
 
 #: Scale of the length columns (m) at the encoder input: cm-scale differences decide.
 LENGTH_SCALE = 10.0
+
+#: Token / global columns in the cell frame: the objects' positions, the EE's pose. An
+#: encoder built with ``absolute_positions=False`` (the default actor's) leaves them out.
+ABSOLUTE_TOKEN_COLUMNS = np.arange(tokens.TOKEN_COLUMNS['position'].start,
+                                   tokens.TOKEN_COLUMNS['position'].stop)
+ABSOLUTE_GLOBAL_COLUMNS = np.concatenate([
+    np.arange(tokens.GLOBAL_COLUMNS[name].start, tokens.GLOBAL_COLUMNS[name].stop)
+    for name in ('ee_position', 'ee_quaternion')])
 
 
 def joint_mask(mask: torch.Tensor) -> torch.Tensor:
@@ -49,34 +62,56 @@ def env_to_joint(skill, obj, n_objects: int) -> np.ndarray:
 
 
 class TokenEncoder(nn.Module):
-    """Set encoder of the token observation: (B, N T + G) -> h (B, N, H), c (B, H)."""
+    """Set encoder of the token observation: (B, N T + G) -> h (B, N, H), c (B, H).
 
-    def __init__(self, hidden: int = 64, attention: bool = True, activation: str = 'relu'):
+    ``absolute_positions=False`` leaves out the columns that say where things are in the
+    cell frame (:data:`ABSOLUTE_TOKEN_COLUMNS`, :data:`ABSOLUTE_GLOBAL_COLUMNS`): the
+    encoder then sees what is where *relative to the target* (residuals,
+    ``to_held_target``), types and flags, and is invariant to moving the whole scene.
+    """
+
+    def __init__(self, hidden: int = 64, attention: bool = True, activation: str = 'relu',
+                 absolute_positions: bool = True):
         super().__init__()
         scale = torch.ones(tokens.TOKEN_DIM)
         scale[torch.as_tensor(tokens.TOKEN_LENGTH_COLUMNS)] = LENGTH_SCALE
         gscale = torch.ones(tokens.GLOBAL_DIM)
         gscale[torch.as_tensor(tokens.GLOBAL_LENGTH_COLUMNS)] = LENGTH_SCALE
-        self.register_buffer('token_scale', scale, persistent=False)
-        self.register_buffer('global_scale', gscale, persistent=False)
+        self.absolute_positions = bool(absolute_positions)
+        keep = _kept_columns(tokens.TOKEN_DIM, () if absolute_positions
+                             else ABSOLUTE_TOKEN_COLUMNS)
+        gkeep = _kept_columns(tokens.GLOBAL_DIM, () if absolute_positions
+                              else ABSOLUTE_GLOBAL_COLUMNS)
+        self.register_buffer('token_columns', keep, persistent=False)
+        self.register_buffer('global_columns', gkeep, persistent=False)
+        self.register_buffer('token_scale', scale[keep], persistent=False)
+        self.register_buffer('global_scale', gscale[gkeep], persistent=False)
         self.hidden = int(hidden)
-        self.phi = mlp((tokens.TOKEN_DIM + tokens.GLOBAL_DIM, hidden, hidden), activation)
+        t, g = len(keep), len(gkeep)
+        self.phi = mlp((t + g, hidden, hidden), activation)
         self.attention = None
         if attention:
             self.attention = nn.MultiheadAttention(hidden, num_heads=1, batch_first=True)
             self.attention_norm = nn.LayerNorm(hidden)
-        self.rho = mlp((2 * hidden + tokens.GLOBAL_DIM, hidden), activation)
+        self.rho = mlp((2 * hidden + g, hidden), activation)
 
     def forward(self, obs: torch.Tensor) -> tuple:
         n = tokens.n_objects_of(obs.shape[-1])
         tok, glob = tokens.split_tokens(obs, n)
-        tok, glob = tok * self.token_scale, glob * self.global_scale
+        tok = tok[..., self.token_columns] * self.token_scale
+        glob = glob[..., self.global_columns] * self.global_scale
         h = self.phi(torch.cat([tok, glob[:, None, :].expand(-1, n, -1)], dim=-1))
         if self.attention is not None:
             a, _ = self.attention(h, h, h, need_weights=False)
             h = self.attention_norm(h + a)
         pooled = torch.cat([h.mean(1), h.max(1).values, glob], dim=-1)
         return h, self.rho(pooled)
+
+
+def _kept_columns(width: int, dropped) -> torch.Tensor:
+    """Indices 0..width-1 without ``dropped`` (int64 tensor)."""
+    drop = set(int(i) for i in np.asarray(dropped, dtype=np.int64).reshape(-1))
+    return torch.tensor([i for i in range(width) if i not in drop], dtype=torch.long)
 
 
 class JointActor(nn.Module):
@@ -86,12 +121,12 @@ class JointActor(nn.Module):
     action_dim = 1
 
     def __init__(self, n_objects: int, hidden: int = 64, attention: bool = True,
-                 activation: str = 'relu'):
+                 activation: str = 'relu', absolute_positions: bool = True):
         super().__init__()
         self.n_objects = int(n_objects)
         self.obs_dim = tokens.observation_size(n_objects)
         self.mask_shape = (NUM_SKILLS, self.n_objects)
-        self.encoder = TokenEncoder(hidden, attention, activation)
+        self.encoder = TokenEncoder(hidden, attention, activation, absolute_positions)
         self.object_head = nn.Sequential(
             mlp((2 * hidden, hidden), activation),
             layer_init(nn.Linear(hidden, NUM_SKILLS - 1), std=0.01))

@@ -30,7 +30,8 @@ class ObjectCentricPPO(PPO):
 
     def __init__(self, n_objects: int, config):
         attention = config.encoder == 'attention'
-        actor = JointActor(n_objects, config.hidden_size, attention, config.activation)
+        actor = JointActor(n_objects, config.hidden_size, attention, config.activation,
+                           config.actor_absolute_positions)
         critic = TokenCritic(config.hidden_size, attention, config.activation,
                              config.value_norm)
         super().__init__(actor, config, critic, critic_schedule='interleaved',
@@ -39,8 +40,10 @@ class ObjectCentricPPO(PPO):
 
 def make_actor(n_objects: int, config_dict: dict) -> JointActor:
     """The `JointActor` of a saved OCPPOConfig dict (for loading checkpoints)."""
+    # Checkpoints written before the field existed hold an actor that saw everything.
     return JointActor(n_objects, int(config_dict['hidden_size']),
-                      config_dict['encoder'] == 'attention', config_dict['activation'])
+                      config_dict['encoder'] == 'attention', config_dict['activation'],
+                      bool(config_dict.get('actor_absolute_positions', True)))
 
 
 class BatchedGreedyEvaluator:
