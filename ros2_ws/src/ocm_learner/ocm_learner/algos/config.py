@@ -192,7 +192,7 @@ class OCPPOConfig:
         False, "Give the actor the cell-frame columns of the observation (the objects' "
         'positions, the EE pose); off, it decides from the rest (types, residuals to the '
         'target, to_held_target, flags), which is the same in a shifted scene. The critic '
-        'always sees them. Task b, 20 seeds: 28 episodes to 95% greedy (median) off, '
+        'always sees them. Task b, seeds 0-19: 39 episodes to 95% greedy (median) off, '
         '122 on.')
     eval_interval: int = doc_field(
         25, 'Greedy evaluation every this many training episodes (0 = never; then the '

@@ -10,7 +10,7 @@ Shapes: B = batch, N = objects (any N: one network serves 2 or 12 objects), T =
   actor's encoder leaves out the cell-frame columns (object positions, EE pose): which
   skill on which object follows from where things are relative to the target, and the
   absolute positions, different in every scene, were noise the actor had to learn to
-  ignore (task b, 20 seeds: a median 28 episodes to 95% greedy success without them,
+  ignore (task b, seeds 0-19: a median 39 episodes to 95% greedy success without them,
   122 with them; docs/learners.md).
 - `JointActor`: "this skill on this object": one logit per (object-bound skill, object)
   from [h_i, c] (move, pick, place: (B, 3, N)) and one logit for `arm_init` from c,
