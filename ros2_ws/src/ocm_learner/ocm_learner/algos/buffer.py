@@ -72,6 +72,8 @@ class RolloutBuffer:
         self.final_values = np.zeros((t, e), np.float32)
         self.masks = None if mask_shape is None else torch.ones(t, e, *mask_shape, dtype=bool)
         self.advantages = self.returns = None
+        #: T + 1 raw env states (the runner fills it when the learner relabels; else None).
+        self.env_states = None
 
     def add(self, t, obs, actions, logprobs, values, rewards, terminated, truncated,
             final_values, masks=None):

@@ -194,6 +194,13 @@ class OCPPOConfig:
         'target, to_held_target, flags), which is the same in a shifted scene. The critic '
         'always sees them. Task b, seeds 0-19: 39 episodes to 95% greedy (median) off, '
         '122 on.')
+    hindsight: bool = doc_field(
+        True, 'Hindsight relabelling by object identity (algos.hindsight): each update also '
+        'learns from the stretches of the rollout that end in a success once objects of '
+        "one class are renamed (the green block on the blue one is task b's yellow cube "
+        'on the red one). Needs the raw states of the batched abstract env; with other '
+        'envs, and on tasks whose target holds the EE or that do not end on success '
+        '(task a), nothing is relabelled.')
     eval_interval: int = doc_field(
         25, 'Greedy evaluation every this many training episodes (0 = never; then the '
         'final weights are the final checkpoint).')

@@ -10,6 +10,12 @@
 - the 'interleaved' critic schedule: every actor minibatch step is followed by a critic
   step on the same minibatch, for `update_epochs` epochs (no separate critic epochs).
 
+- hindsight relabelling by object identity (``hindsight``, `algos.hindsight`): each update
+  also learns from the renamed stretches of the rollout that end in a success, with the
+  current policy's log-probabilities as their behaviour policy (a stretch renamed is not
+  what the policy sampled; the clipped ratio starts at 1 for it) and GAE over the
+  stretch, which ends in a termination.
+
 `BatchedGreedyEvaluator` evaluates the greedy policy on seeded episodes in the batched env:
 the training loop calls it every `eval_interval` episodes and keeps the best weights
 (checkpoints chosen by greedy success, not by training reward).
@@ -18,7 +24,9 @@ the training loop calls it every `eval_interval` episodes and keeps the best wei
 import numpy as np
 import torch
 
-from .object_centric import JointActor, TokenCritic
+from . import hindsight
+from .buffer import compute_advantages
+from .object_centric import env_to_joint, joint_to_env, JointActor, TokenCritic
 from .ppo import PPO
 
 
@@ -36,6 +44,64 @@ class ObjectCentricPPO(PPO):
                              config.value_norm)
         super().__init__(actor, config, critic, critic_schedule='interleaved',
                          value_norm=config.value_norm)
+        #: The runner records the rollout's raw env states for this learner (hindsight).
+        self.wants_env_states = bool(config.hindsight)
+        self.task = self.reward_kind = None  # `bind_env`: the env whose states come
+
+    def bind_env(self, task, reward_kind: str) -> None:
+        """The task (`ocm_core.task.Task`) and reward ('ocm' / 'linear') of the env whose
+        raw states the runner records: what relabelling renames and rewards."""
+        self.task, self.reward_kind = task, reward_kind
+
+    def update(self, buffer) -> dict:
+        """PPO on the rollout plus, with ``hindsight``, its renamed successful stretches.
+        Statistics gain ``hindsight_transitions`` (M, 0 when nothing was relabelled)."""
+        data = buffer.flat()
+        extra = self._relabelled(buffer)
+        if extra is not None:
+            data = {k: torch.cat([data[k], extra[k]]) for k in data}
+        stats = self.update_data(data)
+        stats['hindsight_transitions'] = 0 if extra is None else int(len(extra['obs']))
+        return stats
+
+    @torch.no_grad()
+    def _relabelled(self, buffer) -> dict | None:
+        """The renamed stretches as flat rollout data (`RolloutBuffer.flat`'s keys): the
+        current actor's log-probs, the critic's values, GAE advantages per stretch."""
+        if (not self.config.hindsight or self.task is None
+                or getattr(buffer, 'env_states', None) is None):
+            return None
+        masks = buffer.masks.numpy() if buffer.masks is not None else None
+        found = hindsight.relabel_rollout(
+            self.task, self.reward_kind, buffer.env_states, buffer.actions[..., 0].numpy(),
+            masks, buffer.rewards, buffer.terminated, buffer.truncated, joint_to_env,
+            env_to_joint)
+        if found is None:
+            return None
+        obs = torch.as_tensor(found['obs'], dtype=torch.float32)
+        actions = torch.as_tensor(found['actions'], dtype=torch.long)[:, None]
+        mask = None if found['masks'] is None else torch.as_tensor(found['masks'])
+        logp, _ = self.actor.evaluate(obs, actions, mask)
+        values = self.critic(obs)
+        advantages, returns = [], []
+        start = 0
+        for length in found['lengths']:
+            part = slice(start, start + int(length))
+            ends = np.zeros((int(length), 1), bool)
+            ends[-1] = True   # each stretch ends in its success: a termination
+            adv, ret = compute_advantages(
+                found['rewards'][part, None], values[part].numpy()[:, None], ends,
+                np.zeros_like(ends), np.zeros((int(length), 1), np.float32), np.zeros(1),
+                self.config.gamma, self.config.advantage, self.config.gae_lambda)
+            advantages.append(adv[:, 0])
+            returns.append(ret[:, 0])
+            start += int(length)
+        out = {'obs': obs, 'actions': actions, 'logprobs': logp, 'values': values,
+               'advantages': torch.as_tensor(np.concatenate(advantages)),
+               'returns': torch.as_tensor(np.concatenate(returns))}
+        if mask is not None:
+            out['masks'] = mask
+        return out
 
 
 def make_actor(n_objects: int, config_dict: dict) -> JointActor:

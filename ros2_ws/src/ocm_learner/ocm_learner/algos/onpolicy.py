@@ -76,6 +76,13 @@ class OnPolicyRunner:
         self.ep_reward = np.zeros(n_envs)
         self.ep_length = np.zeros(n_envs, np.int64)
         self.obs = self.mask = None
+        # Raw env states of the rollout, for a learner that relabels them (hindsight):
+        # only from an env that gives them (the batched abstract env's `state_arrays`).
+        source = getattr(vec.unwrapped, 'state_arrays', None)
+        self._state_source = None
+        if source is not None and getattr(learner, 'wants_env_states', False):
+            self._state_source = source
+            learner.bind_env(vec.unwrapped.task, vec.unwrapped.reward_kind)
 
     # -- state ------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -143,13 +150,18 @@ class OnPolicyRunner:
         if cfg.anneal_lr:
             learner.set_lr_fraction(max(0.0, 1.0 - self.episodes / self.budget_episodes))
         t = 0
+        states = [] if self._state_source is not None else None
         while t < cfg.num_steps:
+            if states is not None:
+                states.append(self._state_source())
             mask = self.mask if cfg.mask_actions else None
             actions, logp, values = learner.act(self.obs, mask)
             obs, rew, term, trunc, info = self.vec.step(learner.env_actions(actions))
             term, trunc = np.asarray(term, bool), np.asarray(trunc, bool)
             lost = self._lost_steps(trunc, info)
             if lost.any():  # no transition: the slot t goes to the next real step
+                if states is not None:
+                    states.pop()
                 self._end_lost_episodes(lost, t, info)
                 self.obs = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
                 self.mask = self._mask(info)
@@ -171,6 +183,9 @@ class OnPolicyRunner:
             self.mask = self._mask(info)
             t += 1
         buf.compute(learner.value(self.obs).numpy(), cfg.gamma, cfg.advantage, cfg.gae_lambda)
+        if states is not None:
+            states.append(self._state_source())
+        buf.env_states = states
         stats = learner.update(buf)
         self.updates += 1
         dt = time.perf_counter() - t_start

@@ -133,8 +133,11 @@ class PPO:
 
         Returns the update's statistics (losses, entropy, approx_kl, clipfrac, ...).
         """
+        return self.update_data(buffer.flat())
+
+    def update_data(self, data: dict) -> dict:
+        """`update` on flat rollout data (`RolloutBuffer.flat`'s keys, (M, ...) each)."""
         cfg = self.config
-        data = buffer.flat()
         n = data['obs'].shape[0]
         mb_size = max(1, n // max(1, cfg.num_minibatches))
         masks = data.get('masks') if cfg.mask_actions else None

@@ -166,6 +166,13 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         return {'task': self.task.name, 'reward': self.reward_kind, **arrays,
                 'rngs': [json_state(r.bit_generator.state) for r in self.rngs]}
 
+    def state_arrays(self) -> dict:
+        """Copies of the raw state arrays (``algos.hindsight.STATE_KEYS``: positions,
+        quaternions, EE pose, gripper, held, target; leading axis = sub-env)."""
+        return {'pos': self.pos.copy(), 'quat': self.quat.copy(), 'ee': self.ee.copy(),
+                'eeq': self.eeq.copy(), 'closed': self.closed.copy(),
+                'held': self.held.copy(), 'target': self.target.copy()}
+
     def set_state(self, state: dict) -> None:
         """Restore :meth:`get_state` output (same task, reward and num_envs)."""
         if state['task'] != self.task.name or state['reward'] != self.reward_kind:

@@ -1,0 +1,164 @@
+"""Hindsight relabelling by object identity (ocm_learner.algos.hindsight, issue 12): every
+renamed stretch is a real trajectory of the task that ends in a success, and ocppo
+learns from them."""
+
+import numpy as np
+import pytest
+import torch
+
+from ocm_core.task import load_task
+from ocm_learner.algos import hindsight
+from ocm_learner.algos.config import OCPPOConfig
+from ocm_learner.algos.object_centric import env_to_joint, joint_to_env
+from ocm_learner.algos.ocppo import ObjectCentricPPO
+from ocm_learner.algos.onpolicy import OnPolicyRunner
+from ocm_learner.envs import BatchedAbstractEnv
+
+
+def random_rollout(task, n_envs=8, steps=40, seed=0):
+    """A rollout of uniformly random allowed actions in the batched env, recorded as the
+    runner records it for hindsight (states before each step, then the last one)."""
+    env = BatchedAbstractEnv(task, n_envs, observation='tokens')
+    _, info = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    n = task.n_objects
+    rec = {'states': [], 'actions': [], 'masks': [], 'rewards': [], 'term': [], 'trunc': []}
+    for _ in range(steps):
+        rec['states'].append(env.state_arrays())
+        mask = np.asarray(info['action_mask'], bool)
+        chosen = np.array([np.argwhere(m)[rng.integers(m.sum())] for m in mask])
+        rec['masks'].append(mask.copy())
+        rec['actions'].append(env_to_joint(chosen[:, 0], chosen[:, 1], n))
+        _, reward, term, trunc, info = env.step(chosen)
+        rec['rewards'].append(reward)
+        rec['term'].append(term)
+        rec['trunc'].append(trunc)
+    rec['states'].append(env.state_arrays())
+    return {k: v if k == 'states' else np.stack(v) for k, v in rec.items()}
+
+
+def renamed_plan_rollout(task, n_envs=6, seed=0):
+    """The optimal plan with its first picked object swapped, in its actions, for another
+    of its class that the plan places nothing on (b: the green block for the yellow cube):
+    every episode builds the target with a wrong object, which renaming makes a
+    success."""
+    from ocm_core.planner import optimal_plan
+
+    plan = optimal_plan(task)
+    classes = hindsight.object_classes(task)
+    first = next(o for skill, o in plan if skill == 2)
+    bases = {o for skill, o in plan if skill == 3}
+    other = next(o for o in range(task.n_objects)
+                 if classes[o] == classes[first] and o != first and o not in bases)
+    q = np.arange(task.n_objects)
+    q[[first, other]] = q[[other, first]]
+    env = BatchedAbstractEnv(task, n_envs, observation='tokens')
+    _, info = env.reset(seed=seed)
+    n = task.n_objects
+    rec = {'states': [], 'actions': [], 'masks': [], 'rewards': [], 'term': [], 'trunc': []}
+    for skill, obj in plan:
+        rec['states'].append(env.state_arrays())
+        mask = np.asarray(info['action_mask'], bool)
+        assert mask[:, skill, q[obj]].all()
+        chosen = np.tile([skill, q[obj]], (n_envs, 1))
+        rec['masks'].append(mask.copy())
+        rec['actions'].append(env_to_joint(chosen[:, 0], chosen[:, 1], n))
+        _, reward, term, trunc, info = env.step(chosen)
+        rec['rewards'].append(reward)
+        rec['term'].append(term)
+        rec['trunc'].append(trunc)
+    rec['states'].append(env.state_arrays())
+    assert not np.stack(rec['term']).any()   # the real task is not done
+    return {k: v if k == 'states' else np.stack(v) for k, v in rec.items()}
+
+
+def relabel(task, rec):
+    return hindsight.relabel_rollout(task, 'ocm', rec['states'], rec['actions'], rec['masks'],
+                                     rec['rewards'], rec['term'], rec['trunc'], joint_to_env,
+                                     env_to_joint)
+
+
+@pytest.mark.parametrize('name, play', [('b', 'random'), ('b', 'plan'), ('c', 'plan'),
+                                        ('d', 'plan')])
+def test_every_renamed_stretch_replays_in_the_env_and_ends_in_its_success(name, play):
+    """Put the renamed first state of each stretch into a fresh env and take the renamed
+    actions: the env shows the relabelled observations and masks, pays the relabelled
+    rewards, and ends the last step in a success. The renaming is never the identity."""
+    task = load_task(name)
+    n = task.n_objects
+    rec = random_rollout(task, steps=60) if play == 'random' else renamed_plan_rollout(task)
+    found = relabel(task, rec)
+    assert found is not None, 'nothing matched a renamed target'
+    if play == 'plan':   # each episode built the target with two objects swapped
+        assert len(found['lengths']) == rec['rewards'].shape[1]
+    row = 0
+    for (e, first, last), p in zip(found['stretches'], found['renamings']):
+        assert not np.array_equal(p, np.arange(n))
+        assert sorted(p.tolist()) == list(range(n))
+        start = rec['states'][first]
+        env = BatchedAbstractEnv(task, 1, observation='tokens', autoreset=False)
+        env.reset(seed=0)
+        pos, quat, held = hindsight.rename_states(p[None], start['pos'][e:e + 1],
+                                                  start['quat'][e:e + 1],
+                                                  start['held'][e:e + 1])
+        env.pos, env.quat, env.held = pos.copy(), quat.copy(), held.copy()
+        env.ee, env.eeq = start['ee'][e:e + 1].copy(), start['eeq'][e:e + 1].copy()
+        env.closed, env.target = start['closed'][e:e + 1].copy(), start['target'][e:e + 1]
+        obs, mask = env._obs(), env._shape_mask(env._mask())
+        for k in range(last - first + 1):
+            np.testing.assert_allclose(obs[0], found['obs'][row], atol=1e-6)
+            assert np.array_equal(mask[0], found['masks'][row])
+            action = joint_to_env(np.array([found['actions'][row]]), n)
+            obs, reward, term, trunc, info = env.step(action)
+            mask = info['action_mask'] if 'action_mask' in info else None
+            assert reward[0] == pytest.approx(found['rewards'][row], abs=1e-9)
+            ends = last - first == k
+            assert bool(term[0]) == ends
+            if ends:
+                assert bool(info['final_info']['success'][0])
+            row += 1
+    assert row == len(found['obs']) == found['lengths'].sum()
+
+
+def test_the_renamed_stretches_hold_real_failures_only():
+    """A stretch is found only where the real episode had not succeeded yet: the renamed
+    scene matches, the real one does not (or it would have ended the episode there)."""
+    task = load_task('b')
+    rec = random_rollout(task, seed=1, steps=60)
+    found = relabel(task, rec)
+    assert found is not None
+    for e, first, last in found['stretches']:
+        assert not rec['term'][first:last + 1, e].any()
+
+
+def test_relabelling_does_not_apply_to_a_target_with_the_ee():
+    assert not hindsight.applies_to(load_task('a'))
+    assert all(hindsight.applies_to(load_task(t)) for t in 'bcd')
+    task = load_task('a')
+    assert relabel(task, random_rollout(task, steps=10)) is None
+
+
+@pytest.mark.parametrize('enabled', [True, False])
+def test_ocppo_learns_from_relabelled_stretches_only_when_asked(enabled):
+    torch.manual_seed(0)
+    task = load_task('b')
+    cfg = OCPPOConfig(num_envs=4, num_steps=20, hindsight=enabled, total_episodes=40)
+    env = BatchedAbstractEnv(task, 4, observation='tokens')
+    learner = ObjectCentricPPO(task.n_objects, cfg)
+    updates = []
+
+    class Log:
+        def episode(self, row):
+            pass
+
+        def update(self, row):
+            updates.append(row)
+
+    runner = OnPolicyRunner(learner, env, cfg, Log(), 0, 40)
+    runner.reset()
+    runner.run(lambda: runner.updates >= 3)
+    relabelled = sum(u['hindsight_transitions'] for u in updates)
+    if enabled:
+        assert learner.task is task and relabelled > 0
+    else:
+        assert learner.task is None and relabelled == 0
