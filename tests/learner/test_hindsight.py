@@ -69,6 +69,24 @@ def renamed_plan_rollout(task, n_envs=6, seed=0):
         rec['trunc'].append(trunc)
     rec['states'].append(env.state_arrays())
     assert not np.stack(rec['term']).any()   # the real task is not done
+    return {k: v if k == 'states' else np.stack(v) for k, v in rec.items()}, env
+
+
+def continue_rollout(env, actions, n):
+    """Record a further rollout of fixed (skill, object) actions from where `env` is."""
+    rec = {'states': [], 'actions': [], 'masks': [], 'rewards': [], 'term': [], 'trunc': []}
+    info_mask = env._shape_mask(env._mask())
+    for skill, obj in actions:
+        rec['states'].append(env.state_arrays())
+        chosen = np.tile([skill, obj], (env.num_envs, 1))
+        rec['masks'].append(np.asarray(info_mask, bool).copy())
+        rec['actions'].append(env_to_joint(chosen[:, 0], chosen[:, 1], n))
+        _, reward, term, trunc, info = env.step(chosen)
+        info_mask = info['action_mask']
+        rec['rewards'].append(reward)
+        rec['term'].append(term)
+        rec['trunc'].append(trunc)
+    rec['states'].append(env.state_arrays())
     return {k: v if k == 'states' else np.stack(v) for k, v in rec.items()}
 
 
@@ -86,7 +104,7 @@ def test_every_renamed_stretch_replays_in_the_env_and_ends_in_its_success(name, 
     rewards, and ends the last step in a success. The renaming is never the identity."""
     task = load_task(name)
     n = task.n_objects
-    rec = random_rollout(task, steps=60) if play == 'random' else renamed_plan_rollout(task)
+    rec = random_rollout(task, steps=60) if play == 'random' else renamed_plan_rollout(task)[0]
     found = relabel(task, rec)
     assert found is not None, 'nothing matched a renamed target'
     if play == 'plan':   # each episode built the target with two objects swapped
@@ -120,15 +138,30 @@ def test_every_renamed_stretch_replays_in_the_env_and_ends_in_its_success(name, 
     assert row == len(found['obs']) == found['lengths'].sum()
 
 
-def test_the_renamed_stretches_hold_real_failures_only():
-    """A stretch is found only where the real episode had not succeeded yet: the renamed
-    scene matches, the real one does not (or it would have ended the episode there)."""
+def test_the_renamed_stretches_hold_no_step_that_ended_an_episode():
+    """A stretch is found only where the real episode went on: the renamed scene matches,
+    the real one does not (it would have ended the episode), and the state after a step
+    that ended an episode (by the step limit) is the next episode's, never searched."""
     task = load_task('b')
     rec = random_rollout(task, seed=1, steps=60)
+    assert rec['trunc'].any()
     found = relabel(task, rec)
     assert found is not None
     for e, first, last in found['stretches']:
         assert not rec['term'][first:last + 1, e].any()
+        assert not rec['trunc'][first:last + 1, e].any()
+
+
+def test_an_episode_already_in_a_renamed_success_gives_nothing_in_the_next_rollout():
+    """The swapped plan ends one rollout in a renamed success and the episode goes on.
+    The next rollout starts in that state: a step that keeps it (arm_init) is no
+    transition into a success, and relabelling it as one made the critic learn a reward
+    out of a terminal state. It used to give one-step stretches paying r_final."""
+    task = load_task('b')
+    first, env = renamed_plan_rollout(task)
+    assert relabel(task, first) is not None
+    then = continue_rollout(env, [(0, 0), (0, 0)], task.n_objects)
+    assert relabel(task, then) is None
 
 
 def test_relabelling_does_not_apply_to_a_target_with_the_ee():
@@ -162,3 +195,44 @@ def test_ocppo_learns_from_relabelled_stretches_only_when_asked(enabled):
         assert learner.task is task and relabelled > 0
     else:
         assert learner.task is None and relabelled == 0
+
+
+def test_the_relabelled_data_has_gae_returns_that_end_in_the_success_reward():
+    """Each stretch ends in a termination: its last return target is its last reward
+    (GAE: r - V + V), and the advantages are the stretch's own, not zeros."""
+    task = load_task('b')
+    rec, _ = renamed_plan_rollout(task)
+    cfg = OCPPOConfig(num_envs=rec['rewards'].shape[1], num_steps=rec['rewards'].shape[0])
+    learner = ObjectCentricPPO(task.n_objects, cfg)
+    learner.bind_env(task, 'ocm')
+
+    class Buffer:
+        env_states = rec['states']
+        actions = torch.as_tensor(rec['actions'])[..., None]
+        masks = torch.as_tensor(rec['masks'])
+        rewards, terminated, truncated = rec['rewards'], rec['term'], rec['trunc']
+
+    data = learner._relabelled(Buffer())
+    found = relabel(task, rec)
+    ends = np.cumsum(found['lengths']) - 1
+    torch.testing.assert_close(data['returns'][ends],
+                               torch.as_tensor(found['rewards'][ends], dtype=torch.float32))
+    values = learner.critic(data['obs']).detach()
+    torch.testing.assert_close(data['values'], values)
+    torch.testing.assert_close(data['advantages'][ends], data['returns'][ends] - values[ends])
+    assert data['advantages'].abs().min() > 0
+
+
+def test_an_env_without_raw_states_trains_without_hindsight_and_says_so():
+    """The sync vector env over ManipulationEnv (the physics backend's, any backend's
+    with vectorization 'sync') has no raw state arrays: the runner warns and the
+    learner relabels nothing."""
+    from ocm_learner.envs import make_vec_env
+
+    task = load_task('b')
+    cfg = OCPPOConfig(num_envs=1, num_steps=4, vectorization='sync')
+    vec = make_vec_env('b', 1, 0, observation='tokens')
+    learner = ObjectCentricPPO(task.n_objects, cfg)
+    with pytest.warns(RuntimeWarning, match='hindsight relabelling needs'):
+        OnPolicyRunner(learner, vec, cfg, None, 0, 4)
+    assert learner.task is None

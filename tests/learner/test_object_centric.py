@@ -272,3 +272,37 @@ def test_rollouts_hold_whole_episodes_unless_the_task_keeps_running_after_succes
     for task, steps in (('b', 20), ('c', 40), ('d', 40)):
         assert resolve_config(task, None, 'ocm').num_steps == steps
     assert resolve_config('a', None, 'ocm', overrides={'num_steps': 40}).num_steps == 40
+
+
+def test_a_run_saved_before_the_new_fields_resumes_as_it_was_trained(tmp_path):
+    """A checkpoint whose config predates `actor_absolute_positions` and `hindsight`
+    resumes with the actor it holds (one that saw the cell frame) and without hindsight.
+    It used to be read with today's defaults: the weights did not fit the smaller actor
+    (size mismatch) and config.yaml already said otherwise."""
+    import yaml
+
+    from ocm_learner.algos.checkpoint import load_checkpoint, save_checkpoint
+
+    old = {'actor_absolute_positions': True, 'hindsight': False, 'eval_interval': 10,
+           'eval_episodes': 10}
+    run = tmp_path / 'run'
+    calls = {'n': 0}
+
+    def stop():
+        calls['n'] += 1
+        return calls['n'] > 2
+    with pytest.raises(KeyboardInterrupt):
+        run_training('b', None, 'ocm', 0, run, episodes=30, overrides=old, progress=False,
+                     should_stop=stop)
+    latest = run / 'checkpoints' / 'latest.pt'
+    state = load_checkpoint(latest)
+    for key in ('actor_absolute_positions', 'hindsight'):
+        del state['config'][key]      # as written before the fields existed
+    save_checkpoint(latest, state)
+    run_training('b', None, 'ocm', 0, run, episodes=30, progress=False)
+    saved = yaml.safe_load((run / 'config.yaml').read_text())
+    config = saved.get('config', saved)
+    assert config['actor_absolute_positions'] is True and config['hindsight'] is False
+    final = load_checkpoint(run / 'checkpoints' / 'final.pt')
+    assert final['learner']['actor']['encoder.phi.0.weight'].shape[1] == (
+        tokens.TOKEN_DIM + tokens.GLOBAL_DIM)

@@ -412,15 +412,25 @@ def config_to_dict(config) -> dict:
     return out
 
 
+#: Fields added to a config after runs were saved with it -> the value that run had,
+#: per algorithm: a saved config without the field is read with it, so a run resumes as
+#: it was trained (its checkpoint's actor saw the cell frame; no hindsight) instead of
+#: with today's defaults.
+LEGACY_DEFAULTS = {'ocppo': {'actor_absolute_positions': True, 'hindsight': False}}
+
+
 def config_from_dict(algo: str, data: dict):
-    """Inverse of `config_to_dict` (ignores unknown keys from older versions)."""
+    """Inverse of `config_to_dict` (ignores unknown keys from older versions; fields the
+    saved config predates get their `LEGACY_DEFAULTS` value)."""
     cls = CONFIGS[algo]
     names = {f.name for f in dataclasses.fields(cls)}
-    return make_config(algo, {k: v for k, v in data.items() if k in names})
+    values = {**LEGACY_DEFAULTS.get(algo, {}), **data}
+    return make_config(algo, {k: v for k, v in values.items() if k in names})
 
 
 __all__ = [
-    'A3CConfig', 'BOUNDS', 'Bound', 'CONFIGS', 'DEFAULT_ALGO', 'MAPPOConfig', 'OCPPOConfig',
+    'A3CConfig', 'BOUNDS', 'Bound', 'CONFIGS', 'DEFAULT_ALGO', 'LEGACY_DEFAULTS',
+    'MAPPOConfig', 'OCPPOConfig',
     'PAPER_ALGO', 'PAPER_EPISODES', 'PPOConfig', 'check_batch', 'coerce_value',
     'config_from_dict', 'config_to_dict', 'default_rollout_steps', 'describe', 'make_config',
     'paper_episodes', 'parse_assignments',

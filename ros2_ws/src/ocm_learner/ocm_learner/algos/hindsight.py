@@ -7,8 +7,12 @@ the precondition table and the transitions of `ocm_core.markov` depend on positi
 sizes and holes only. Renaming objects of one class therefore maps a real trajectory
 onto a real trajectory of the same task: the same actions on the renamed objects, the
 same outcomes, the same action masks with their columns renamed, and rewards that the
-task's own reward function gives the renamed scenes. The target configuration compares
-relative vectors only (docs/tasks.md), so the episode's target stays as it was.
+task's own reward function gives the renamed scenes. The episode's target (its
+instantiated poses) stays as it was: the renamed scenes are judged against it by the
+task's reward function, so their rewards and their termination are what the env gives
+those scenes with that target. (For anchors other than the reference, such as task c's
+holed cubes, that target may not be the one the env would have drawn for the renamed
+first scene; the transitions are still the env's.)
 
 `relabel_rollout` finds, for every stretch of an episode in a rollout, the first step
 after which some renaming (not the identity) makes the scene match the target, and
@@ -161,6 +165,12 @@ def relabel_rollout(task, reward_kind: str, states: list, joint_actions, masks, 
     for e in range(e_len):
         start = 0
         for t in range(t_len):
+            if (found[t, e, 0] >= 0 and start <= t
+                    and _matched_under(task, reward_fn, stacked, start, e, found[t, e])):
+                # The stretch would start in a renamed success: the episode had already
+                # matched the renamed target before this rollout, and a transition out of
+                # a terminal state is none the env can give. Nothing to relabel here.
+                start = t_len
             if found[t, e, 0] >= 0 and start <= t:
                 stretch = np.arange(start, t + 1)
                 p = np.broadcast_to(found[t, e], (len(stretch), n))
@@ -184,6 +194,14 @@ def relabel_rollout(task, reward_kind: str, states: list, joint_actions, masks, 
             'masks': None if masks is None else np.concatenate(new_masks),
             'rewards': np.concatenate(new_rewards), 'lengths': np.asarray(lengths),
             'stretches': np.asarray(where, dtype=np.int64), 'renamings': np.stack(used)}
+
+
+def _matched_under(task, reward_fn, stacked, t, e, p) -> bool:
+    """Whether the state before step t of env e, renamed by p (N,), matches its target."""
+    s = {k: v[t:t + 1, e] for k, v in stacked.items()}
+    pos, quat, held = rename_states(p[None], s['pos'], s['quat'], s['held'])
+    return bool(_reward_terms(task, reward_fn, s['target'], pos, quat, s['ee'], s['eeq'],
+                              held, s['closed']).matched[0])
 
 
 def _renamed_obs(task, stacked, stretch, e, p):

@@ -16,6 +16,7 @@ episode's first step. The episode gets its metrics row when it had at least one 
 """
 
 import time
+import warnings
 
 import numpy as np
 import torch
@@ -80,9 +81,14 @@ class OnPolicyRunner:
         # only from an env that gives them (the batched abstract env's `state_arrays`).
         source = getattr(vec.unwrapped, 'state_arrays', None)
         self._state_source = None
-        if source is not None and getattr(learner, 'wants_env_states', False):
-            self._state_source = source
-            learner.bind_env(vec.unwrapped.task, vec.unwrapped.reward_kind)
+        if getattr(learner, 'wants_env_states', False):
+            if source is None:
+                warnings.warn('hindsight relabelling needs the raw states of the batched '
+                              "abstract env (vectorization 'batched', backend 'abstract'); "
+                              'this run trains without it', RuntimeWarning, stacklevel=2)
+            else:
+                self._state_source = source
+                learner.bind_env(vec.unwrapped.task, vec.unwrapped.reward_kind)
 
     # -- state ------------------------------------------------------------------------------
     def reset(self) -> None:
