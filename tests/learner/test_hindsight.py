@@ -15,21 +15,20 @@ from ocm_learner.algos.onpolicy import OnPolicyRunner
 from ocm_learner.envs import BatchedAbstractEnv
 
 
-def random_rollout(task, n_envs=8, steps=40, seed=0):
-    """A rollout of uniformly random allowed actions in the batched env, recorded as the
-    runner records it for hindsight (states before each step, then the last one)."""
-    env = BatchedAbstractEnv(task, n_envs, observation='tokens')
-    _, info = env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    n = task.n_objects
+def record(env, choose, steps):
+    """Record `steps` steps of `env` from where it is, as the runner records a rollout for
+    hindsight (the state before each step, then the one after the last). `choose(t,
+    mask)` gives the (E, 2) (skill, object) actions from the (E, 4, N) mask."""
+    n = env.n_objects
+    mask = env._shape_mask(env._mask())
     rec = {'states': [], 'actions': [], 'masks': [], 'rewards': [], 'term': [], 'trunc': []}
-    for _ in range(steps):
+    for t in range(steps):
         rec['states'].append(env.state_arrays())
-        mask = np.asarray(info['action_mask'], bool)
-        chosen = np.array([np.argwhere(m)[rng.integers(m.sum())] for m in mask])
-        rec['masks'].append(mask.copy())
+        chosen = choose(t, np.asarray(mask, bool))
+        rec['masks'].append(np.asarray(mask, bool).copy())
         rec['actions'].append(env_to_joint(chosen[:, 0], chosen[:, 1], n))
         _, reward, term, trunc, info = env.step(chosen)
+        mask = info['action_mask']
         rec['rewards'].append(reward)
         rec['term'].append(term)
         rec['trunc'].append(trunc)
@@ -37,11 +36,20 @@ def random_rollout(task, n_envs=8, steps=40, seed=0):
     return {k: v if k == 'states' else np.stack(v) for k, v in rec.items()}
 
 
+def random_rollout(task, n_envs=8, steps=40, seed=0):
+    """A rollout of uniformly random allowed actions in the batched env."""
+    env = BatchedAbstractEnv(task, n_envs, observation='tokens')
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    return record(env, lambda t, mask: np.array(
+        [np.argwhere(m)[rng.integers(m.sum())] for m in mask]), steps)
+
+
 def renamed_plan_rollout(task, n_envs=6, seed=0):
     """The optimal plan with its first picked object swapped, in its actions, for another
     of its class that the plan places nothing on (b: the green block for the yellow cube):
     every episode builds the target with a wrong object, which renaming makes a
-    success."""
+    success. Returns (the recorded rollout, the env where it ended)."""
     from ocm_core.planner import optimal_plan
 
     plan = optimal_plan(task)
@@ -53,41 +61,15 @@ def renamed_plan_rollout(task, n_envs=6, seed=0):
     q = np.arange(task.n_objects)
     q[[first, other]] = q[[other, first]]
     env = BatchedAbstractEnv(task, n_envs, observation='tokens')
-    _, info = env.reset(seed=seed)
-    n = task.n_objects
-    rec = {'states': [], 'actions': [], 'masks': [], 'rewards': [], 'term': [], 'trunc': []}
-    for skill, obj in plan:
-        rec['states'].append(env.state_arrays())
-        mask = np.asarray(info['action_mask'], bool)
+    env.reset(seed=seed)
+
+    def choose(t, mask):
+        skill, obj = plan[t]
         assert mask[:, skill, q[obj]].all()
-        chosen = np.tile([skill, q[obj]], (n_envs, 1))
-        rec['masks'].append(mask.copy())
-        rec['actions'].append(env_to_joint(chosen[:, 0], chosen[:, 1], n))
-        _, reward, term, trunc, info = env.step(chosen)
-        rec['rewards'].append(reward)
-        rec['term'].append(term)
-        rec['trunc'].append(trunc)
-    rec['states'].append(env.state_arrays())
-    assert not np.stack(rec['term']).any()   # the real task is not done
-    return {k: v if k == 'states' else np.stack(v) for k, v in rec.items()}, env
-
-
-def continue_rollout(env, actions, n):
-    """Record a further rollout of fixed (skill, object) actions from where `env` is."""
-    rec = {'states': [], 'actions': [], 'masks': [], 'rewards': [], 'term': [], 'trunc': []}
-    info_mask = env._shape_mask(env._mask())
-    for skill, obj in actions:
-        rec['states'].append(env.state_arrays())
-        chosen = np.tile([skill, obj], (env.num_envs, 1))
-        rec['masks'].append(np.asarray(info_mask, bool).copy())
-        rec['actions'].append(env_to_joint(chosen[:, 0], chosen[:, 1], n))
-        _, reward, term, trunc, info = env.step(chosen)
-        info_mask = info['action_mask']
-        rec['rewards'].append(reward)
-        rec['term'].append(term)
-        rec['trunc'].append(trunc)
-    rec['states'].append(env.state_arrays())
-    return {k: v if k == 'states' else np.stack(v) for k, v in rec.items()}
+        return np.tile([skill, q[obj]], (n_envs, 1))
+    rec = record(env, choose, len(plan))
+    assert not rec['term'].any()   # the real task is not done
+    return rec, env
 
 
 def relabel(task, rec):
@@ -160,7 +142,7 @@ def test_an_episode_already_in_a_renamed_success_gives_nothing_in_the_next_rollo
     task = load_task('b')
     first, env = renamed_plan_rollout(task)
     assert relabel(task, first) is not None
-    then = continue_rollout(env, [(0, 0), (0, 0)], task.n_objects)
+    then = record(env, lambda t, mask: np.zeros((env.num_envs, 2), np.int64), 2)
     assert relabel(task, then) is None
 
 
