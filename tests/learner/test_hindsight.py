@@ -74,8 +74,7 @@ def renamed_plan_rollout(task, n_envs=6, seed=0):
 
 def relabel(task, rec):
     return hindsight.relabel_rollout(task, 'ocm', rec['states'], rec['actions'], rec['masks'],
-                                     rec['rewards'], rec['term'], rec['trunc'], joint_to_env,
-                                     env_to_joint)
+                                     rec['rewards'], rec['term'], rec['trunc'])
 
 
 @pytest.mark.parametrize('name, play', [('b', 'random'), ('b', 'plan'), ('c', 'plan'),

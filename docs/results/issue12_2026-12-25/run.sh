@@ -3,7 +3,7 @@
 # (AMD EPYC with AVX-512, 2 cores); the commit is written into each TAG.txt.
 # usage: run.sh TAG TASK EPISODES "SEEDS" [extra args]; writes TAG.txt / TAG.json here.
 cd "$(dirname "$0")/../../.." && source scripts/env.sh >/dev/null 2>&1
-out=docs/results/issue12_2026-12-25
+out=${OUT:-docs/results/issue12_2026-12-25}
 tag=$1; task=$2; episodes=$3; seeds=$4; shift 4
 {
   echo "# $(date -Is) start; uptime: $(uptime)"

@@ -5,7 +5,7 @@
 # seeded episodes (seed 1000000) in the abstract env and in physics (the PyBullet UR5).
 # usage: transfer.sh TASK EPISODES PHYSICS_EPISODES [--set ...]
 cd "$(dirname "$0")/../../.." && source scripts/env.sh >/dev/null 2>&1
-out=docs/results/issue12_2026-12-25/transfer
+out=${OUT:-docs/results/issue12_2026-12-25}/transfer
 mkdir -p $out
 task=$1; episodes=$2; phys=$3; shift 3
 run=${TMPDIR:-/tmp}/ocm_issue12_transfer/${task}_ocppo_s0

@@ -5,7 +5,7 @@
 # (seeds 10000.., the training's evaluation scenes) and on 100 held-out ones (20000..).
 # usage: user_tasks.sh SEED TASK...   (TASK: a name under docs/examples/tasks/)
 cd "$(dirname "$0")/../../.." && source scripts/env.sh >/dev/null 2>&1
-out=docs/results/issue12_2026-12-25/user_tasks
+out=${OUT:-docs/results/issue12_2026-12-25}/user_tasks
 mkdir -p $out
 seed=$1; shift
 for task in "$@"; do

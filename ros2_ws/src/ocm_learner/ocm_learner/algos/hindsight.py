@@ -31,6 +31,8 @@ from ocm_core.markov import reward_terms
 from ocm_core.reward import make_reward_fn
 from ocm_core.tokens import task_token_observations
 
+from .object_centric import env_to_joint, joint_to_env
+
 #: Raw state arrays a relabelling needs, as `BatchedAbstractEnv.state_arrays` gives them.
 STATE_KEYS = ('pos', 'quat', 'ee', 'eeq', 'closed', 'held', 'target')
 
@@ -62,7 +64,7 @@ def renamings(task, reward_fn, pos, quat, ee, eeq, closed, held, target) -> np.n
     """
     b, n = pos.shape[:2]
     members = np.asarray(task.member_indices)
-    classes = object_classes(task)
+    classes = object_classes(task)   # a few dozen objects at most: cheap to redo
     out = np.full((b, n), -1, dtype=np.int64)
     ref = int(members[0])
     offsets = target[:, 1:, :3] - target[:, :1, :3]                      # (B, K-1, 3)
@@ -130,15 +132,15 @@ def _reward_terms(task, reward_fn, target, pos, quat, ee, eeq, held, closed):
 
 
 def relabel_rollout(task, reward_kind: str, states: list, joint_actions, masks, rewards,
-                    terminated, truncated, joint_to_env, env_to_joint) -> dict | None:
+                    terminated, truncated) -> dict | None:
     """The renamed stretches of one rollout that end in a success.
 
     states: T + 1 dicts of `STATE_KEYS` arrays (E, ...): the state before each step, then
     the one after the last step. joint_actions (T, E) int, masks (T, E, 4, N) bool or
     None, rewards / terminated / truncated (T, E). A stretch is a run of steps of one env
     within one episode; the state after an episode's last step is not kept (the env
-    reset), so that step is not searched. ``joint_to_env`` / ``env_to_joint`` convert
-    the actor's joint indices (`object_centric`).
+    reset), so that step is not searched. Actions are the actor's joint indices
+    (`object_centric.joint_to_env`).
 
     Returns None when nothing was found, else a dict: ``obs`` (M, D) float32 tokens,
     ``actions`` (M,) joint indices, ``masks`` (M, 4, N) or None, ``rewards`` (M,),

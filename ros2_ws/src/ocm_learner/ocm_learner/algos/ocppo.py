@@ -26,7 +26,7 @@ import torch
 
 from . import hindsight
 from .buffer import compute_advantages
-from .object_centric import env_to_joint, joint_to_env, JointActor, TokenCritic
+from .object_centric import JointActor, TokenCritic
 from .ppo import PPO
 
 
@@ -74,8 +74,7 @@ class ObjectCentricPPO(PPO):
         masks = buffer.masks.numpy() if buffer.masks is not None else None
         found = hindsight.relabel_rollout(
             self.task, self.reward_kind, buffer.env_states, buffer.actions[..., 0].numpy(),
-            masks, buffer.rewards, buffer.terminated, buffer.truncated, joint_to_env,
-            env_to_joint)
+            masks, buffer.rewards, buffer.terminated, buffer.truncated)
         if found is None:
             return None
         obs = torch.as_tensor(found['obs'], dtype=torch.float32)
