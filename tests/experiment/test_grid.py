@@ -100,3 +100,17 @@ def test_eval_every_sets_the_resolution_of_ocppo_and_of_the_peers_alike():
         'b/sb3_maskppo-ocm': {'eval_interval': 5}}
     assert specs('--eval-every', '5', '--peer-eval-every', '0')['b/sb3_maskppo-ocm'] == {
         'eval_interval': 0}
+
+
+@pytest.mark.parametrize('value', ['-5', '1000000000000', 'nan', 'x' * 100_000])
+@pytest.mark.parametrize('option', ['--eval-every', '--peer-eval-every'])
+def test_a_bad_evaluation_interval_is_refused_when_the_command_is_parsed(option, value,
+                                                                         capsys):
+    """It used to be taken, listed by --dry-run, and refused only inside each run."""
+    from ocm_experiment import cli
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.build_parser().parse_args([option, value])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert option in err and len(err) < 2000

@@ -12,6 +12,22 @@ from . import grid
 from .metrics import EVAL_EPISODES, RANDOM_EPISODES
 from .runner import core_budget, DEFAULT_BACKEND, is_complete, run_grid
 
+#: Largest greedy-evaluation interval (episodes) the options take: the learners' bound.
+MAX_EVAL_INTERVAL = 1_000_000
+
+
+def _eval_interval(text: str) -> int:
+    """An evaluation interval in episodes, 0..MAX_EVAL_INTERVAL (argparse type): refused
+    here, with the option's name, rather than later in every run's child process."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'expects a whole number of episodes, got {text!r:.40}') from None
+    if not 0 <= value <= MAX_EVAL_INTERVAL:
+        raise argparse.ArgumentTypeError(f'must be 0..{MAX_EVAL_INTERVAL}, got {value}')
+    return value
+
 
 def build_parser(prog: str = 'ocm experiment') -> argparse.ArgumentParser:
     """The argument parser of the experiment command."""
@@ -38,11 +54,11 @@ def build_parser(prog: str = 'ocm experiment') -> argparse.ArgumentParser:
                    help='add stable-baselines3 PPO and sb3-contrib MaskablePPO rows')
     p.add_argument('--peer-n-steps', type=int, default=None,
                    help="rollout length of the peers (default: the libraries' 2048)")
-    p.add_argument('--eval-every', type=int, default=None,
+    p.add_argument('--eval-every', type=_eval_interval, default=None,
                    help='greedy evaluation of the ocppo rows and of the peers every this '
                         "many training episodes: the resolution of 'episodes to 95%%' "
                         f'(default: {grid.GREEDY_EVAL_INTERVAL})')
-    p.add_argument('--peer-eval-every', type=int, default=None,
+    p.add_argument('--peer-eval-every', type=_eval_interval, default=None,
                    help='greedy evaluation of the peers only every this many training '
                         'episodes (default: --eval-every; 0 = never)')
     p.add_argument('--improvements', action='store_true',
