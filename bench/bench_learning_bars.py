@@ -10,7 +10,12 @@ weights), and the wall time split into env steps, forward passes while acting, t
 
     source scripts/env.sh
     python bench/bench_learning_bars.py --task b --seeds 0 1 2 [--episodes 400] \\
-        [--eval-every 10] [--set key=value ...] [--until-target]
+        [--eval-every 10] [--set key=value ...] [--until-target] \\
+        [--start-after pick:green_block,place:red_cube]
+
+``--start-after`` also evaluates the final weights on the same 100 scenes after those
+scripted actions (the example puts a distractor onto task b's red cube, a state that
+training rarely starts from).
 
 Bars (issue 12): episodes to 95% <= 22 (a), 124 (b), 774 (c), 1844 (d); d in <= 60 s.
 """
@@ -47,7 +52,24 @@ def _timed(obj, name, bucket):
     setattr(obj, name, wrapper)
 
 
-def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
+def parse_start(task, text: str) -> list:
+    """'pick:green_block,place:red_cube' -> [(2, index of green_block), (3, ...)]."""
+    from ocm_core.markov import SKILLS
+    from ocm_core.task import load_task
+
+    ids = list(load_task(task).object_ids)
+    out = []
+    for item in filter(None, text.split(',')):
+        skill, _, obj = item.partition(':')
+        if skill not in SKILLS or obj not in ids:
+            raise SystemExit(f'--start-after: {item!r} is not skill:object with a skill of '
+                             f'{SKILLS} and an object of {ids}')
+        out.append((SKILLS.index(skill), ids.index(obj)))
+    return out
+
+
+def run_seed(task, seed, episodes, eval_every, target, overrides, until_target,
+             start_after=None):
     import torch
 
     from ocm_learner.algos.ocppo import BatchedGreedyEvaluator, ObjectCentricPPO
@@ -92,6 +114,10 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
     runner.run(lambda: until_target and reached is not None, on_update)
     wall = time.perf_counter() - t0
     final = evaluator.success(learner.actor)
+    final_scripted = None
+    if start_after:
+        evaluator.start_after(start_after)
+        final_scripted = evaluator.success(learner.actor)
     vec.close()
     try:  # docs/metrics.md; the learning time is relative to the run's own curve
         from ocm_experiment.metrics import paper_learning_time
@@ -103,6 +129,7 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target):
             'train_success_last100': (sum(log.success[-100:]) / len(log.success[-100:])
                                       if log.success else None),
             'reached': reached, 'best': best, 'final': final,
+            'final_scripted_start': final_scripted,
             'episodes': runner.episodes, 'wall': wall, 'env': t_env[0], 'forward': t_fwd[0],
             'update': t_upd[0], 'eval': t_eval[0], 'curve': curve}
 
@@ -158,16 +185,19 @@ def main(argv=None):
                         help='also write the per-seed rows and the summary as JSON')
     parser.add_argument('--set', dest='sets', action='append', default=[],
                         metavar='KEY=VALUE')
+    parser.add_argument('--start-after', default=None, metavar='SKILL:OBJECT,...',
+                        help='also evaluate the final weights after these scripted actions')
     args = parser.parse_args(argv)
     from ocm_learner.algos.config import parse_assignments
 
     overrides = parse_assignments(args.sets)
+    start_after = parse_start(args.task, args.start_after) if args.start_after else None
     print(f'machine: {machine()}; commit {commit()}', flush=True)
     rows = []
     with tempfile.TemporaryDirectory():
         for seed in args.seeds:
             r = run_seed(args.task, seed, args.episodes, args.eval_every, args.target,
-                         overrides, args.until_target)
+                         overrides, args.until_target, start_after)
             rows.append(r)
             other = r['wall'] - r['env'] - r['forward'] - r['update'] - r['eval']
             print(f"task {args.task} seed {seed} (num_envs {r['num_envs']}, num_steps "
@@ -178,6 +208,9 @@ def main(argv=None):
                   f"(env {r['env']:.1f}, forward {r['forward']:.1f}, update "
                   f"{r['update']:.1f}, eval {r['eval']:.1f}, other {other:.1f})", flush=True)
             print('   curve: ' + ' '.join(f'{e}:{s:.2f}' for e, s in r['curve']), flush=True)
+            if start_after:
+                print(f"   final greedy success after --start-after {args.start_after}: "
+                      f"{r['final_scripted_start']:.2f}", flush=True)
     reached = [r['reached'] if r['reached'] is not None else float('inf') for r in rows]
     learn = [r['learning_time'] for r in rows if r['learning_time'] is not None]
     walls = [r['wall'] for r in rows]
@@ -200,6 +233,12 @@ def main(argv=None):
           f"{summary['learning_time_max']}); best greedy success {summary['best_median']:.2f},"
           f" last {summary['final_median']:.2f}; wall {summary['wall_median']:.1f} s (min "
           f"{min(walls):.1f}, max {max(walls):.1f})")
+    if start_after:
+        scripted = [r['final_scripted_start'] for r in rows]
+        summary['final_scripted_start_median'] = statistics.median(scripted)
+        print(f'final greedy success after --start-after {args.start_after}: median '
+              f'{statistics.median(scripted):.2f} (min {min(scripted):.2f}, max '
+              f'{max(scripted):.2f})')
     if args.json:
         import json
 

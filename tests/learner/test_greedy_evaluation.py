@@ -130,3 +130,42 @@ def test_an_actor_that_writes_into_its_inputs_does_not_change_later_evaluations(
     before = evaluator.success(actor)
     evaluator.success(InputMutatingActor(evaluator.env.n_objects, 1))
     assert evaluator.success(actor) == before > 0.0
+
+
+class PlanActor:
+    """Plays a fixed list of (skill, object) actions, one per step, in every episode."""
+
+    def __init__(self, n_objects: int, plan):
+        self.n_objects, self.plan, self.t = n_objects, list(plan), 0
+
+    def act(self, obs, mask, deterministic=True):
+        skill, obj = self.plan[min(self.t, len(self.plan) - 1)]
+        self.t += 1
+        joint = 0 if skill == 0 else 1 + (skill - 1) * self.n_objects + obj
+        return torch.full((len(obs), 1), joint, dtype=torch.int64), None
+
+    def env_actions(self, actions):
+        return joint_to_env(actions.numpy()[:, 0], self.n_objects)
+
+
+def test_an_evaluation_can_start_after_scripted_actions():
+    """`start_after` (bench_learning_bars --start-after): with a distractor put onto task
+    b's red cube first, the plain plan (pick yellow, place on red) is refused at the place,
+    and the plan that first moves the distractor away succeeds in every episode. A
+    scripted action that ends an episode is refused."""
+    from ocm_core.task import load_task
+
+    task = load_task('b')
+    red, yellow, green, blue = (task.object_ids.index(i) for i in
+                                ('red_cube', 'yellow_cube', 'green_block', 'blue_block'))
+    pick, place = 2, 3
+    evaluator = BatchedGreedyEvaluator('b', 8, 500)
+    plain = [(pick, yellow), (place, red)]
+    assert evaluator.success(PlanActor(task.n_objects, plain)) == 1.0
+    evaluator.start_after([(pick, green), (place, red)])
+    assert evaluator.success(PlanActor(task.n_objects, plain)) == 0.0
+    unblock = [(pick, green), (place, blue), (pick, yellow), (place, red)]
+    assert evaluator.success(PlanActor(task.n_objects, unblock)) == 1.0
+    assert evaluator.success(PlanActor(task.n_objects, unblock)) == 1.0  # from the same start
+    with pytest.raises(ValueError, match='ends an episode'):
+        BatchedGreedyEvaluator('b', 8, 500).start_after(plain)

@@ -152,6 +152,19 @@ def test_relabelling_does_not_apply_to_a_target_with_the_ee():
     assert relabel(task, random_rollout(task, steps=10)) is None
 
 
+class UpdateLog:
+    """The runner's logger: keeps the update rows."""
+
+    def __init__(self):
+        self.updates = []
+
+    def episode(self, row):
+        pass
+
+    def update(self, row):
+        self.updates.append(row)
+
+
 @pytest.mark.parametrize('enabled', [True, False])
 def test_ocppo_learns_from_relabelled_stretches_only_when_asked(enabled):
     torch.manual_seed(0)
@@ -159,19 +172,11 @@ def test_ocppo_learns_from_relabelled_stretches_only_when_asked(enabled):
     cfg = OCPPOConfig(num_envs=4, num_steps=20, hindsight=enabled, total_episodes=40)
     env = BatchedAbstractEnv(task, 4, observation='tokens')
     learner = ObjectCentricPPO(task.n_objects, cfg)
-    updates = []
-
-    class Log:
-        def episode(self, row):
-            pass
-
-        def update(self, row):
-            updates.append(row)
-
-    runner = OnPolicyRunner(learner, env, cfg, Log(), 0, 40)
+    log = UpdateLog()
+    runner = OnPolicyRunner(learner, env, cfg, log, 0, 40)
     runner.reset()
     runner.run(lambda: runner.updates >= 3)
-    relabelled = sum(u['hindsight_transitions'] for u in updates)
+    relabelled = sum(u['hindsight_transitions'] for u in log.updates)
     if enabled:
         assert learner.task is task and relabelled > 0
     else:
@@ -204,16 +209,55 @@ def test_the_relabelled_data_has_gae_returns_that_end_in_the_success_reward():
     assert data['advantages'].abs().min() > 0
 
 
-def test_an_env_without_raw_states_trains_without_hindsight_and_says_so():
-    """The sync vector env over ManipulationEnv (the physics backend's, any backend's
-    with vectorization 'sync') has no raw state arrays: the runner warns and the
-    learner relabels nothing."""
+def train_updates(vectorization: str, updates: int = 4, seed: int = 3):
+    """ocppo on task b for `updates` updates with the given vectorization: (the update
+    rows, the actor's weights)."""
     from ocm_learner.envs import make_vec_env
+    from ocm_learner.seeding import seed_everything
+
+    task = load_task('b')
+    cfg = OCPPOConfig(num_envs=4, num_steps=20, vectorization=vectorization)
+    seed_everything(seed)
+    vec = make_vec_env('b', cfg.num_envs, seed, vectorization=vectorization,
+                       observation='tokens')
+    learner = ObjectCentricPPO(task.n_objects, cfg)
+    log = UpdateLog()
+    runner = OnPolicyRunner(learner, vec, cfg, log, seed, 10_000)
+    runner.reset()
+    runner.run(lambda: runner.updates >= updates)
+    vec.close()
+    return log.updates, learner.actor.state_dict()
+
+
+def test_the_sync_env_relabels_as_the_batched_env_does():
+    """Hindsight over the sync vector env of ManipulationEnv (what the learner node trains
+    through over the ROS graph, and any backend with vectorization 'sync') relabels the
+    same stretches as over the batched env: the same seed gives the same updates and the
+    same weights. Before, the sync env had no raw states and trained without it."""
+    batched, w_batched = train_updates('batched')
+    sync, w_sync = train_updates('sync')
+    found = [row['hindsight_transitions'] for row in sync]
+    assert found == [row['hindsight_transitions'] for row in batched]
+    assert sum(found) > 0
+    for key in ('approx_kl', 'clipfrac', 'explained_variance'):
+        assert [row[key] for row in sync] == [row[key] for row in batched], key
+    for name, value in w_batched.items():
+        torch.testing.assert_close(w_sync[name], value, rtol=0, atol=0)
+
+
+def test_an_env_without_raw_states_trains_without_hindsight_and_says_so():
+    """A vector env that cannot give the raw states (here gymnasium's SyncVectorEnv
+    without our wrapper): the runner warns and the learner relabels nothing."""
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    from ocm_learner.envs import make_env
 
     task = load_task('b')
     cfg = OCPPOConfig(num_envs=1, num_steps=4, vectorization='sync')
-    vec = make_vec_env('b', 1, 0, observation='tokens')
+    vec = SyncVectorEnv([lambda: make_env('b', observation='tokens')],
+                        autoreset_mode=AutoresetMode.SAME_STEP)
     learner = ObjectCentricPPO(task.n_objects, cfg)
     with pytest.warns(RuntimeWarning, match='hindsight relabelling needs'):
         OnPolicyRunner(learner, vec, cfg, None, 0, 4)
     assert learner.task is None
+    vec.close()

@@ -155,7 +155,10 @@ class OCPPOConfig:
     advantage: str = doc_field(
         'gae', "'gae': GAE(gamma, lambda) (default); 'paper_mc': return - V (eq. 11).",
         choices=('paper_mc', 'gae'))
-    gae_lambda: float = doc_field(0.95, 'GAE lambda.')
+    gae_lambda: float = doc_field(
+        0.7, 'GAE lambda (0.95 before 2026-12-25: task b, seeds 0-39, a median 21 episodes '
+        'to 95% greedy success against 12 at 0.7; c and d alike or better; '
+        'docs/learners.md).')
     num_envs: int | None = doc_field(
         None, 'Parallel episodes of the (batched) vector env used for rollouts; None = 4 per '
         'object the target places relative to another (task b: 4, c and d: 12), at most 16.')
@@ -198,9 +201,10 @@ class OCPPOConfig:
         True, 'Hindsight relabelling by object identity (algos.hindsight): each update also '
         'learns from the stretches of the rollout that end in a success once objects of '
         "one class are renamed (the green block on the blue one is task b's yellow cube "
-        'on the red one). Needs the raw states of the batched abstract env; with other '
-        'envs, and on tasks whose target holds the EE or that do not end on success '
-        '(task a), nothing is relabelled.')
+        'on the red one). Needs the raw states of the env (`state_arrays`: the batched '
+        'and the sync envs of make_vec_env, any backend, the ROS graph included); on '
+        'tasks whose target holds the EE or that do not end on success (task a) nothing '
+        'is relabelled.')
     eval_interval: int = doc_field(
         25, 'Greedy evaluation every this many training episodes (0 = never; then the '
         'final weights are the final checkpoint).')

@@ -22,6 +22,13 @@ the object of k's class nearest to where k's target vector from r points; the re
 is kept only when the task's reward function says the renamed scene is matched (the one
 success rule, `markov.reward_terms`).
 
+The states come from the env's ``state_arrays`` (the batched env's arrays, or each
+`ManipulationEnv`'s perceived scene stacked by `envs.vector.SeededVectorEnv`). On the
+abstract backend, in process or over the ROS graph, a renamed stretch is exactly what the
+env would give. On the physics backend the scenes are measured ones and the renamed
+masks, rewards and success are those of the rules and the reward function on them: what
+the robot would most likely have met, not a replay of the simulation.
+
 Shapes: T steps, E envs, N objects, K target members, B states.
 """
 
@@ -33,7 +40,7 @@ from ocm_core.tokens import task_token_observations
 
 from .object_centric import env_to_joint, joint_to_env
 
-#: Raw state arrays a relabelling needs, as `BatchedAbstractEnv.state_arrays` gives them.
+#: Raw state arrays a relabelling needs, as the envs' ``state_arrays`` give them.
 STATE_KEYS = ('pos', 'quat', 'ee', 'eeq', 'closed', 'held', 'target')
 
 

@@ -142,6 +142,21 @@ class BatchedGreedyEvaluator:
         self._first_state = self.env.get_state()
         self.steps_run = 0  # env steps of the last evaluation
 
+    def start_after(self, actions) -> None:
+        """Start every later evaluation where these scripted (skill, object) actions,
+        taken in every episode, leave it (for example a distractor put onto a target
+        object first). ValueError if one of them ends an episode."""
+        env = self.env
+        env.set_state(self._first_state)
+        for skill, obj in actions:
+            batch = np.tile(np.array([[int(skill), int(obj)]]), (env.num_envs, 1))
+            obs, _, term, trunc, info = env.step(batch)
+            if np.any(term) or np.any(trunc):
+                raise ValueError(f'the scripted action ({skill}, {obj}) ends an episode')
+        self._first_obs = obs.copy()
+        self._first_mask = np.asarray(info['action_mask'], dtype=bool).copy()
+        self._first_state = env.get_state()
+
     @torch.no_grad()
     def success(self, actor) -> float:
         """Fraction of the episodes that the greedy policy of `actor` completes."""

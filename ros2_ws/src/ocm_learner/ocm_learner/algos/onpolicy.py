@@ -78,17 +78,18 @@ class OnPolicyRunner:
         self.ep_length = np.zeros(n_envs, np.int64)
         self.obs = self.mask = None
         # Raw env states of the rollout, for a learner that relabels them (hindsight):
-        # only from an env that gives them (the batched abstract env's `state_arrays`).
-        source = getattr(vec.unwrapped, 'state_arrays', None)
+        # only from an env that gives them (`state_arrays` of `make_vec_env`'s envs, batched
+        # or sync over any backend).
+        source = getattr(vec, 'state_arrays', None)
         self._state_source = None
         if getattr(learner, 'wants_env_states', False):
-            if source is None:
-                warnings.warn('hindsight relabelling needs the raw states of the batched '
-                              "abstract env (vectorization 'batched', backend 'abstract'); "
-                              'this run trains without it', RuntimeWarning, stacklevel=2)
+            if source is None or not hasattr(vec, 'env_identity'):
+                warnings.warn('hindsight relabelling needs the raw states of the env '
+                              "(`state_arrays`, as make_vec_env's envs have); this run "
+                              'trains without it', RuntimeWarning, stacklevel=2)
             else:
                 self._state_source = source
-                learner.bind_env(vec.unwrapped.task, vec.unwrapped.reward_kind)
+                learner.bind_env(*vec.env_identity)
 
     # -- state ------------------------------------------------------------------------------
     def reset(self) -> None:

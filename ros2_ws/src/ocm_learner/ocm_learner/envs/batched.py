@@ -166,6 +166,11 @@ class BatchedAbstractEnv(gym.vector.VectorEnv):
         return {'task': self.task.name, 'reward': self.reward_kind, **arrays,
                 'rngs': [json_state(r.bit_generator.state) for r in self.rngs]}
 
+    @property
+    def env_identity(self) -> tuple:
+        """(task, reward kind): what hindsight renames and rewards."""
+        return self.task, self.reward_kind
+
     def state_arrays(self) -> dict:
         """Copies of the raw state arrays (``algos.hindsight.STATE_KEYS``: positions,
         quaternions, EE pose, gripper, held, target; leading axis = sub-env)."""

@@ -250,6 +250,22 @@ class ManipulationEnv(gym.Env):
         self.backend.close()
 
     # -- masks, state ---------------------------------------------------------------------
+    def state_arrays(self) -> dict:
+        """Copies of the perceived scene and the episode's target as the raw arrays of
+        ``algos.hindsight.STATE_KEYS`` (one env: no leading axis), the ones the
+        observation is computed from. The batched env's ``state_arrays`` stacks the same
+        per sub-env; `vector.SeededVectorEnv` stacks these."""
+        scene = self.scene
+        if scene is None or self.target is None:
+            raise RuntimeError('state_arrays() before reset()')
+        return {'pos': np.array(scene.positions, dtype=np.float64),
+                'quat': np.array(scene.quaternions, dtype=np.float64),
+                'ee': np.array(scene.ee_position, dtype=np.float64),
+                'eeq': np.array(scene.ee_quaternion, dtype=np.float64),
+                'closed': bool(scene.gripper_closed),
+                'held': -1 if scene.held is None else int(scene.held),
+                'target': np.array(self.target.poses, dtype=np.float64)}
+
     def action_mask(self) -> np.ndarray:
         """bool (4, N) of the current (perceived) scene."""
         own = getattr(self.backend, 'action_mask', None)  # a cached table (abstract)

@@ -25,6 +25,23 @@ class SeededVectorEnv(VectorWrapper):
     def call(self, name, *args, **kwargs):
         return self.env.call(name, *args, **kwargs)
 
+    def state_arrays(self) -> dict:
+        """The sub-envs' raw states (``algos.hindsight.STATE_KEYS``, leading axis = sub-env):
+        the batched env's own, or those of each `ManipulationEnv` stacked."""
+        own = getattr(self.env.unwrapped, 'state_arrays', None)
+        if own is not None:
+            return own()
+        per_env = self.env.call('state_arrays')
+        return {k: np.stack([np.asarray(s[k]) for s in per_env]) for k in per_env[0]}
+
+    @property
+    def env_identity(self) -> tuple:
+        """(task, reward kind) of the sub-envs (all alike): what hindsight renames."""
+        own = getattr(self.env.unwrapped, 'env_identity', None)
+        if own is not None:
+            return own
+        return self.env.get_attr('task')[0], self.env.get_attr('reward_kind')[0]
+
     def action_masks(self):
         """bool (num_envs, 4, N) masks of the sub-envs ((num_envs, 4 N) for flat envs)."""
         if hasattr(self.env, 'action_masks'):
