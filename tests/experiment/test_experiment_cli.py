@@ -96,3 +96,50 @@ def test_failed_runs_exit_1_and_report_only(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / 'runs' / 'b' / 'mappo-ocm' / 'seed0' / 'DONE').exists()
     assert experiment_main(argv) == 0
     assert '| b | mappo | ocm | 30 | 2 |' in (tmp_path / 'table.md').read_text()
+
+
+def test_a_rerun_with_other_settings_is_refused_not_mixed_in(tmp_path, capsys):
+    """The run id says task, algo, reward and seed, not the budget or the overrides: a
+    second grid into the same results folder with another --episodes or --eval-every
+    used to skip the complete runs (or resume the interrupted ones) trained with the first
+    settings and report them as the second's. Now it is refused with the runs and
+    settings that differ, and nothing is trained or overwritten; the same settings
+    still skip."""
+    from ocm_experiment import runner
+
+    base = ['--results', str(tmp_path), '--seeds', '1', '--backend', 'fake_backend',
+            '--peers', '--only', 'b/sb3_maskppo-ocm', '--no-plots']
+    assert experiment_main(base + ['--episodes', '40', '--eval-every', '5']) == 0
+    run_dir = tmp_path / 'runs' / 'b' / 'sb3_maskppo-ocm' / 'seed0'
+    saved = (run_dir / runner.SPEC_FILE).read_text()
+    metrics = (run_dir / 'metrics.csv').read_bytes() if (run_dir / 'metrics.csv').exists() \
+        else None
+    capsys.readouterr()
+    for other in (['--episodes', '60', '--eval-every', '5'],
+                  ['--episodes', '40', '--eval-every', '10'],
+                  ['--episodes', '40', '--eval-every', '5', '--peer-n-steps', '64']):
+        assert experiment_main(base + other) == 2
+        err = capsys.readouterr().err
+        assert 'b/sb3_maskppo-ocm/seed0' in err and 'other settings' in err
+        assert (run_dir / runner.SPEC_FILE).read_text() == saved
+        if metrics is not None:
+            assert (run_dir / 'metrics.csv').read_bytes() == metrics
+    assert experiment_main(base + ['--episodes', '40', '--eval-every', '5', '--dry-run']) == 0
+    assert 'complete' in capsys.readouterr().out
+    assert experiment_main(base + ['--episodes', '40', '--eval-every', '10', '--dry-run']) == 0
+    assert 'conflict' in capsys.readouterr().out
+    assert experiment_main(base + ['--episodes', '40', '--eval-every', '5']) == 0
+    assert 'skipping' in capsys.readouterr().out
+
+
+def test_a_run_folder_with_a_bad_spec_file_is_refused(tmp_path, capsys):
+    from ocm_experiment import runner
+
+    base = ['--results', str(tmp_path), '--seeds', '1', '--backend', 'fake_backend',
+            '--peers', '--only', 'b/sb3_maskppo-ocm', '--no-plots', '--episodes', '40']
+    run_dir = tmp_path / 'runs' / 'b' / 'sb3_maskppo-ocm' / 'seed0'
+    run_dir.mkdir(parents=True)
+    for text in ('{not json', '[1, 2]', 'x' * 100_000):
+        (run_dir / runner.SPEC_FILE).write_text(text)
+        assert experiment_main(base) == 2
+        assert 'b/sb3_maskppo-ocm/seed0' in capsys.readouterr().err

@@ -10,7 +10,14 @@ import time
 
 from . import grid
 from .metrics import EVAL_EPISODES, RANDOM_EPISODES
-from .runner import core_budget, DEFAULT_BACKEND, is_complete, run_grid
+from .runner import (
+    core_budget,
+    DEFAULT_BACKEND,
+    is_complete,
+    run_grid,
+    spec_conflict,
+    SpecMismatchError,
+)
 
 #: Largest greedy-evaluation interval (episodes) the options take: the learners' bound.
 MAX_EVAL_INTERVAL = 1_000_000
@@ -117,6 +124,8 @@ def experiment_main(argv: list[str] | None = None) -> int:
     if args.dry_run:
         for s in specs:
             state = 'complete' if is_complete(args.results, s) else 'pending'
+            if spec_conflict(args.results, s):
+                state = 'conflict (other settings)'
             print(f'{s.run_id:40s} episodes={s.episodes:<6d} {state}'
                   + (f' overrides={s.overrides_dict}' if s.overrides else ''))
         print(f'{len(specs)} run(s)')
@@ -124,9 +133,13 @@ def experiment_main(argv: list[str] | None = None) -> int:
     rc = 0
     if not args.report_only:
         t0 = time.time()
-        summary = run_grid(specs, args.results, workers=args.workers, backend=args.backend,
-                           eval_episodes=args.eval_episodes,
-                           random_episodes=args.random_episodes)
+        try:
+            summary = run_grid(specs, args.results, workers=args.workers,
+                               backend=args.backend, eval_episodes=args.eval_episodes,
+                               random_episodes=args.random_episodes)
+        except SpecMismatchError as exc:
+            print(f'ocm experiment: {exc}', file=sys.stderr)
+            return 2
         print(f'grid: {len(summary.finished)} finished, {len(summary.skipped)} skipped, '
               f'{len(summary.failed)} failed in {time.time() - t0:.0f} s')
         for name, why in summary.failed.items():

@@ -8,7 +8,10 @@ The scheduler keeps the sum of the running jobs' core costs within the budget
 sends each running child SIGTERM, which the child turns into ``KeyboardInterrupt`` so the
 learner can stop cleanly; an interrupted run resumes from ``checkpoints/latest.pt`` on the
 next invocation. A run is *complete* when its run folder has ``DONE`` and its evaluation
-file exists; complete runs are skipped.
+file exists; complete runs are skipped. Each run folder holds the ``spec.json`` of the
+run it was made for (episodes, config overrides such as ``--eval-every`` or the peers'
+``n_steps``): a grid that asks for the same run id with other settings is refused
+(:class:`SpecMismatchError`) instead of skipping or resuming a run trained otherwise.
 
 The training, evaluation and reference computations come from a *backend* module (default
 :mod:`ocm_experiment.backend`) with the functions ``train(spec, run_dir, progress)``,
@@ -71,6 +74,56 @@ def reference_path_of(results: Path, task: str, reward: str) -> Path:
 def log_path_of(results: Path, name: str) -> Path:
     """Child log file of a job."""
     return Path(results) / 'logs' / f'{name.replace("/", "__")}.log'
+
+
+SPEC_FILE = 'spec.json'
+"""File of a run folder that records the `RunSpec` it was made for."""
+
+
+class SpecMismatchError(ValueError):
+    """Run folders of the results folder were made for other settings than the grid's."""
+
+
+def spec_record(spec: RunSpec) -> dict:
+    """The settings of a run as JSON-ready data (what ``spec.json`` holds)."""
+    return json.loads(json.dumps({
+        'task': spec.task, 'algo': spec.algo, 'reward': spec.reward, 'seed': spec.seed,
+        'episodes': spec.episodes, 'variant': spec.variant,
+        'overrides': dict(spec.overrides)}))
+
+
+def spec_conflict(results: Path, spec: RunSpec) -> str | None:
+    """Why the run folder of ``spec`` belongs to other settings, or None (no folder, no
+    ``spec.json`` (written before it existed) or the same settings)."""
+    path = run_dir_of(results, spec) / SPEC_FILE
+    try:
+        saved = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        return f'{spec.run_id}: unreadable {SPEC_FILE} ({exc.__class__.__name__})'
+    wanted = spec_record(spec)
+    if not isinstance(saved, dict):
+        return f'{spec.run_id}: {SPEC_FILE} is not a JSON object'
+    differ = [f'{k} {saved.get(k)!r} there, {wanted[k]!r} asked' for k in wanted
+              if saved.get(k) != wanted[k]]
+    return f'{spec.run_id}: ' + '; '.join(differ) if differ else None
+
+
+def check_specs(results: Path, specs: list[RunSpec]) -> None:
+    """SpecMismatchError listing every run folder of ``specs`` made for other settings."""
+    conflicts = [c for c in (spec_conflict(results, s) for s in specs) if c]
+    if conflicts:
+        shown = conflicts[:10] + ([f'... and {len(conflicts) - 10} more']
+                                  if len(conflicts) > 10 else [])
+        raise SpecMismatchError(
+            f'{len(conflicts)} run folder(s) under {results} were made with other settings '
+            '(use another --results folder, or delete those runs):\n  ' + '\n  '.join(shown))
+
+
+def write_spec(results: Path, spec: RunSpec) -> None:
+    """Record the settings of ``spec`` in its run folder (created if needed)."""
+    write_json_atomic(run_dir_of(results, spec) / SPEC_FILE, spec_record(spec))
 
 
 def is_trained(results: Path, spec: RunSpec) -> bool:
@@ -227,7 +280,11 @@ def run_grid(specs: list[RunSpec], results: Path, workers: int | None = None,
     results.mkdir(parents=True, exist_ok=True)
     budget = core_budget(workers)
     backend_mod = importlib.import_module(backend)
+    check_specs(results, specs)
     pending, skipped = plan_jobs(specs, results, budget, backend_mod, random_episodes)
+    for job in pending:
+        if job.spec is not None:
+            write_spec(results, job.spec)
     summary = RunnerSummary(skipped=skipped)
     total = len(pending)
     if skipped:
