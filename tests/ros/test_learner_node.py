@@ -27,6 +27,8 @@ pytestmark = pytest.mark.ros
 TASK = 'b'
 SEED = 0
 EPISODES = 6
+#: Episodes of the ocppo run over the graph: enough updates for relabelled stretches.
+OCPPO_EPISODES = 12
 #: Small rollouts: several updates within the budget.
 OVERRIDES = 'num_steps=16;num_minibatches=2;update_epochs=2;critic_epochs=2'
 OVERRIDES_DICT = {'num_steps': 16, 'num_minibatches': 2, 'update_epochs': 2,
@@ -103,9 +105,9 @@ def _in_process(run_dir: Path, algo='mappo'):
                         make_vec_env=episode_seeded_vec_env())
 
 
-def _assert_same_run(graph_dir: Path, local_dir: Path) -> None:
+def _assert_same_run(graph_dir: Path, local_dir: Path, episodes: int = EPISODES) -> None:
     graph_rows, local_rows = _rows(graph_dir / 'metrics.csv'), _rows(local_dir / 'metrics.csv')
-    assert len(graph_rows) == EPISODES
+    assert len(graph_rows) == episodes
     assert graph_rows == local_rows
     assert _rows(graph_dir / 'updates.csv') == _rows(local_dir / 'updates.csv')
     _assert_same_tensors(_final_learner(graph_dir), _final_learner(local_dir))
@@ -127,6 +129,32 @@ def test_training_over_the_graph_gives_the_in_process_transitions(launch, ros_se
     assert 'Traceback' not in log, log
     _in_process(tmp_path / 'local')
     _assert_same_run(graph_dir, tmp_path / 'local')
+
+
+def test_the_default_learner_trains_over_the_graph_as_in_process(launch, ros_session,
+                                                                 tmp_path):
+    """ocppo (./ocm train's default learner) over the abstract graph: the same transitions,
+    updates and weights as in process, hindsight relabelling included (the sync env's
+    raw states are the perceived scenes). Before, the node took mappo and ppo only."""
+    _start_graph(launch, ros_session)
+    graph_dir = tmp_path / 'graph'
+    overrides = 'num_steps=20;update_epochs=2;eval_interval=0'
+    proc = _learner(launch, f'task:={TASK}', f'seed:={SEED}', 'algo:=ocppo',
+                    f'episodes:={OCPPO_EPISODES}', f'run_dir:={graph_dir}',
+                    f'overrides:={overrides}')
+    code = _wait_exit(proc)
+    assert code == 0, proc.output()[-4000:]
+    from ocm_learner.learner_node import episode_seeded_vec_env
+    from ocm_learner.train import run_training
+
+    local = tmp_path / 'local'
+    run_training(TASK, 'ocppo', 'ocm', SEED, local, episodes=OCPPO_EPISODES,
+                 overrides={'num_steps': 20, 'update_epochs': 2, 'eval_interval': 0,
+                            'num_envs': 1, 'vectorization': 'sync'},
+                 resume=False, progress=False, make_vec_env=episode_seeded_vec_env())
+    _assert_same_run(graph_dir, local, OCPPO_EPISODES)
+    updates = _rows(graph_dir / 'updates.csv')
+    assert sum(int(float(u['hindsight_transitions'])) for u in updates) > 0
 
 
 def test_a_stopped_training_resumes_on_the_same_curve(launch, ros_session, tmp_path):
@@ -320,6 +348,18 @@ def test_a_bad_overrides_parameter_is_refused(text, message):
 
     with pytest.raises(ValueError, match=message):
         parse_overrides(text)
+
+
+def test_the_default_learner_trains_over_the_graph_in_the_sync_env():
+    """ocppo's default vectorization (the batched in-process env) cannot reach a skill
+    server: over the graph it is 'sync', and 'batched' is refused."""
+    from ocm_learner.learner_node import GRAPH_ALGOS, parse_overrides
+
+    assert 'ocppo' in GRAPH_ALGOS
+    assert parse_overrides('', 'ocppo') == {'num_envs': 1, 'vectorization': 'sync'}
+    assert parse_overrides('', 'mappo') == {'num_envs': 1}
+    with pytest.raises(ValueError, match="vectorization must be 'sync'"):
+        parse_overrides('vectorization=batched', 'ocppo')
 
 
 #: A learner node whose stop request is set by a signal handler every 2 ms while the main

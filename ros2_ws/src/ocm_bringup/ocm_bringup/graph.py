@@ -154,7 +154,7 @@ GRAPH_ARGUMENTS = {
                        'skill_server or sim_node'),
     'seed': ('0', 'seed of the first placement and of the learner'),
     'reward': ('ocm', 'ocm or linear'),
-    'algo': ('mappo', 'mappo or ppo (train)'),
+    'algo': ('mappo', 'mappo, ppo or ocppo (train)'),
     'episodes': ('0', "train: budget (0: the paper's); deploy: episodes (0: 10)"),
     'run_dir': ('runs/learner_node', 'run folder (train)'),
     'checkpoint': ('', 'checkpoint file or run folder (deploy)'),
@@ -629,7 +629,7 @@ def training_budget(config: GraphConfig) -> int:
 
     return int(resolve_config(config.task, config.algo, config.reward,
                               config.episodes or None,
-                              parse_overrides(config.overrides)).total_episodes)
+                              parse_overrides(config.overrides, config.algo)).total_episodes)
 
 
 @contextlib.contextmanager
@@ -738,7 +738,9 @@ def _graph_main(argv: list[str]) -> int:
                         'and perception_node as on the physics graph)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--reward', default='ocm', choices=('ocm', 'linear'))
-    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo'))
+    parser.add_argument('--algo', default='mappo', choices=('mappo', 'ppo', 'ocppo'),
+                        help="train: the paper's manipulation-set PPO (mappo, default), "
+                        'plain ppo, or ocppo (the default learner of ./ocm train)')
     parser.add_argument('--episodes', type=int, default=0,
                         help="train: budget (0: the paper's); deploy: episodes (0: 10)")
     parser.add_argument('--run-dir', default='runs/learner_node', help='train: run folder')

@@ -95,7 +95,7 @@ REWARD_TOLERANCE = 1e-6
 REPLAY_TOLERANCE_M = 1e-3
 
 #: Algorithms that run over one skill server (A3C forks workers that would share the arm).
-GRAPH_ALGOS = ('mappo', 'ppo')
+GRAPH_ALGOS = ('mappo', 'ppo', 'ocppo')
 
 
 class WorldChangedError(RuntimeError):
@@ -413,15 +413,19 @@ def episode_seeded_vec_env(make_backend=None, on_episode=None, env_class=Episode
     run_training passes, e.g. 'abstract'); ``env_kwargs`` go to ``env_class``. One
     sub-env only: a skill server has one world.
     """
-    def factory(task, num_envs, seed, reward, flat, backend):
+    def factory(task, num_envs, seed, reward, flat, backend, vectorization='sync',
+                observation='paper'):
         if num_envs != 1:
             raise ValueError(f'training over one skill server needs num_envs = 1, got '
                              f'{num_envs}')
+        if vectorization != 'sync':
+            raise ValueError(f"training over one skill server needs vectorization 'sync', "
+                             f'got {vectorization!r}')
 
         def make():
             chosen = backend if make_backend is None else make_backend(task)
             env = env_class(task, backend=chosen, reward=reward, on_episode=on_episode,
-                            **env_kwargs)
+                            observation=observation, **env_kwargs)
             return FlatActionWrapper(env) if flat else env
         return sync_vec_env([make], seed)
     return factory
@@ -470,9 +474,10 @@ class LearnerNodeConfig:
         'restarted server).', choices=SKILL_CALLS, read_only=True)
 
 
-def parse_overrides(text: str) -> dict:
+def parse_overrides(text: str, algo: str = 'mappo') -> dict:
     """The ``overrides`` parameter, ``key=value`` pairs separated by ``;`` (the values of
-    ``./ocm train --set``), as a dict with num_envs = 1; ValueError when malformed."""
+    ``./ocm train --set``), as a dict with num_envs = 1 (and, for the default learner,
+    vectorization 'sync': one env over the graph); ValueError when malformed."""
     from ocm_learner.algos.config import coerce_value, parse_assignments
 
     out = parse_assignments(filter(None, (part.strip() for part in text.split(';'))),
@@ -483,6 +488,13 @@ def parse_overrides(text: str) -> dict:
         raise ValueError(f'parameter overrides: {err}') from None
     if envs != 1:
         raise ValueError('parameter overrides: num_envs must be 1 over one skill server')
+    from ocm_learner.train import TOKEN_ALGOS
+
+    if algo in TOKEN_ALGOS:
+        if out.get('vectorization', 'sync') != 'sync':
+            raise ValueError("parameter overrides: vectorization must be 'sync' over the "
+                             'graph (the batched env has no skill server)')
+        out['vectorization'] = 'sync'
     return {**out, 'num_envs': 1}
 
 
@@ -498,7 +510,7 @@ class LearnerNode(Node):
         super().__init__('learner_node')
         self.config = declare_config(self, LearnerNodeConfig)
         self.task = load_task(self.config.task)  # ValueError / FileNotFoundError: exit 2
-        self.overrides = parse_overrides(self.config.overrides)
+        self.overrides = parse_overrides(self.config.overrides, self.config.algo)
         if self.config.mode == 'train':
             from ocm_learner.train import resolve_config
             resolve_config(self.config.task, self.config.algo, self.config.reward,
@@ -695,11 +707,12 @@ class LearnerNode(Node):
 class _GraphEnv(RosManipulationEnv):
     """The env `episode_seeded_vec_env` builds for a `LearnerNode` (backend from it)."""
 
-    def __init__(self, task, backend, reward, on_episode, node: LearnerNode):
+    def __init__(self, task, backend, reward, on_episode, node: LearnerNode,
+                 observation: str = 'paper'):
         super().__init__(task, node.make_backend(task), node.skills, reward=reward,
                          on_episode=on_episode, recover=node.recover,
                          max_lost_in_a_row=node.config.max_lost_in_a_row,
-                         on_step=node.report_step)
+                         on_step=node.report_step, observation=observation)
 
 
 def main(args=None) -> None:

@@ -15,7 +15,9 @@ METRIC_COLUMNS = ('episode', 'global_step', 'episode_reward', 'episode_length', 
                   'wall_time')
 UPDATE_COLUMNS = ('update', 'global_step', 'episodes', 'policy_loss', 'value_loss', 'entropy',
                   'approx_kl', 'clipfrac', 'explained_variance', 'steps_per_second',
-                  'learning_rate', 'wall_time')
+                  'learning_rate', 'wall_time', 'hindsight_transitions')
+#: Update columns charted in TensorBoard (losses/<name>).
+CHARTED_UPDATE_COLUMNS = tuple(c for c in UPDATE_COLUMNS[3:] if c != 'wall_time')
 
 
 def _truncate_csv(path: Path, columns, keep_rows: int) -> None:
@@ -86,7 +88,7 @@ class RunLogger:
     def update(self, row: dict) -> None:
         self._uw.writerow([_fmt(row.get(c, float('nan'))) for c in UPDATE_COLUMNS])
         if self.tb is not None:
-            for key in UPDATE_COLUMNS[3:-1]:
+            for key in CHARTED_UPDATE_COLUMNS:
                 value = row.get(key)
                 if value is not None and not (isinstance(value, float) and math.isnan(value)):
                     self.tb.add_scalar(f'losses/{key}', value, row['global_step'])
