@@ -139,7 +139,47 @@ def test_a_run_folder_with_a_bad_spec_file_is_refused(tmp_path, capsys):
             '--peers', '--only', 'b/sb3_maskppo-ocm', '--no-plots', '--episodes', '40']
     run_dir = tmp_path / 'runs' / 'b' / 'sb3_maskppo-ocm' / 'seed0'
     run_dir.mkdir(parents=True)
+    spec = run_dir / runner.SPEC_FILE
     for text in ('{not json', '[1, 2]', 'x' * 100_000):
-        (run_dir / runner.SPEC_FILE).write_text(text)
+        spec.write_text(text)
         assert experiment_main(base) == 2
         assert 'b/sb3_maskppo-ocm/seed0' in capsys.readouterr().err
+    # A link to an endless device: refused unread (reading it raised MemoryError).
+    spec.unlink()
+    spec.symlink_to('/dev/zero')
+    assert experiment_main(base + ['--dry-run']) == 0
+    assert 'conflict' in capsys.readouterr().out
+    assert experiment_main(base) == 2
+    assert 'not a small regular file' in capsys.readouterr().err
+
+
+def test_a_report_of_runs_made_with_other_settings_is_refused(tmp_path, capsys):
+    """--report-only labelled runs of 40 episodes with the 60 asked for."""
+    base = ['--results', str(tmp_path), '--seeds', '1', '--backend', 'fake_backend',
+            '--peers', '--only', 'b/sb3_maskppo-ocm', '--no-plots']
+    assert experiment_main(base + ['--episodes', '40']) == 0
+    capsys.readouterr()
+    assert experiment_main(base + ['--episodes', '60', '--report-only']) == 2
+    assert 'other settings' in capsys.readouterr().err
+    assert experiment_main(base + ['--episodes', '40', '--report-only']) == 0
+
+
+def test_a_run_folder_from_before_spec_files_is_not_stamped_with_new_settings(tmp_path):
+    """A run folder without spec.json (made before the file existed) has unknown
+    settings: resuming it must not write this grid's settings into it as if they were
+    its own (they were written, and the next grid took them as the truth)."""
+    import os
+
+    from ocm_experiment import runner
+
+    base = ['--results', str(tmp_path), '--seeds', '1', '--backend', 'fake_backend',
+            '--peers', '--only', 'b/sb3_maskppo-ocm', '--no-plots']
+    os.environ['FAKE_FAIL_AT'] = '20'
+    try:
+        assert experiment_main(base + ['--episodes', '40']) == 1
+    finally:
+        del os.environ['FAKE_FAIL_AT']
+    run_dir = tmp_path / 'runs' / 'b' / 'sb3_maskppo-ocm' / 'seed0'
+    (run_dir / runner.SPEC_FILE).unlink()  # as a folder of an older version
+    assert experiment_main(base + ['--episodes', '60']) == 0
+    assert not (run_dir / runner.SPEC_FILE).exists()

@@ -63,3 +63,27 @@ def test_rng_state_round_trip_through_weights_only(tmp_path):
     seed_everything(99)
     set_rng_state(load_checkpoint(tmp_path / 'rng.pt')['rng'])
     assert (random.random(), np.random.rand(), torch.rand(1).item()) == expected
+
+
+def test_a_resumed_run_keeps_updates_csv_rectangular_after_a_column_was_added(tmp_path):
+    """updates.csv of a run begun before `hindsight_transitions` existed: on resume its
+    kept rows get an empty cell, so the header and every row have the same width (a
+    DictReader gave None for the new column on the old rows)."""
+    import csv
+
+    from ocm_learner.algos.logger import RunLogger, UPDATE_COLUMNS
+
+    old_columns = UPDATE_COLUMNS[:-1]
+    with open(tmp_path / 'updates.csv', 'w', newline='') as fh:
+        writer = csv.writer(fh)
+        writer.writerow(old_columns)
+        for k in range(3):
+            writer.writerow([k + 1] + ['0.5'] * (len(old_columns) - 1))
+    logger = RunLogger(tmp_path, updates_done=2, tensorboard=False)
+    logger.update({c: 1.0 for c in UPDATE_COLUMNS})
+    logger.close()
+    with open(tmp_path / 'updates.csv', newline='') as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == list(UPDATE_COLUMNS)
+    assert [len(r) for r in rows] == [len(UPDATE_COLUMNS)] * 4
+    assert [r[-1] for r in rows[1:]] == ['', '', '1.0']

@@ -167,5 +167,10 @@ def test_an_evaluation_can_start_after_scripted_actions():
     unblock = [(pick, green), (place, blue), (pick, yellow), (place, red)]
     assert evaluator.success(PlanActor(task.n_objects, unblock)) == 1.0
     assert evaluator.success(PlanActor(task.n_objects, unblock)) == 1.0  # from the same start
+    # A second call replaces the script (it used to add to it), and [] restores the scenes.
+    evaluator.start_after([(pick, green), (place, red)])
+    assert evaluator.success(PlanActor(task.n_objects, unblock)) == 1.0
+    evaluator.start_after([])
+    assert evaluator.success(PlanActor(task.n_objects, plain)) == 1.0
     with pytest.raises(ValueError, match='ends an episode'):
         BatchedGreedyEvaluator('b', 8, 500).start_after(plain)

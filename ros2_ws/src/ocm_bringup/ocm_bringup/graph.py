@@ -99,7 +99,8 @@ class GraphConfig:
     algo: str = 'mappo'
     """Learner of train mode: 'mappo' or 'ppo'."""
     episodes: int = 0
-    """Train: episode budget (0: the paper's); deploy: episodes to run (0: 10)."""
+    """Train: episode budget (0: the learner's default, the paper's for mappo and ppo);
+    deploy: episodes to run (0: 10)."""
     run_dir: str = 'runs/learner_node'
     """Run folder of train mode (resumed when unfinished)."""
     checkpoint: str = ''
@@ -155,7 +156,7 @@ GRAPH_ARGUMENTS = {
     'seed': ('0', 'seed of the first placement and of the learner'),
     'reward': ('ocm', 'ocm or linear'),
     'algo': ('mappo', 'mappo, ppo or ocppo (train)'),
-    'episodes': ('0', "train: budget (0: the paper's); deploy: episodes (0: 10)"),
+    'episodes': ('0', "train: budget (0: the learner's default); deploy: episodes (0: 10)"),
     'run_dir': ('runs/learner_node', 'run folder (train)'),
     'checkpoint': ('', 'checkpoint file or run folder (deploy)'),
     'overrides': ('', "learner config overrides, key=value separated by ';'"),
@@ -742,7 +743,8 @@ def _graph_main(argv: list[str]) -> int:
                         help="train: the paper's manipulation-set PPO (mappo, default), "
                         'plain ppo, or ocppo (the default learner of ./ocm train)')
     parser.add_argument('--episodes', type=int, default=0,
-                        help="train: budget (0: the paper's); deploy: episodes (0: 10)")
+                        help="train: budget (0: the learner's default); deploy: episodes "
+                        '(0: 10)')
     parser.add_argument('--run-dir', default='runs/learner_node', help='train: run folder')
     parser.add_argument('--checkpoint', default='', help='deploy: checkpoint or run folder')
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',

@@ -11,6 +11,7 @@ import time
 from . import grid
 from .metrics import EVAL_EPISODES, RANDOM_EPISODES
 from .runner import (
+    check_specs,
     core_budget,
     DEFAULT_BACKEND,
     is_complete,
@@ -131,7 +132,13 @@ def experiment_main(argv: list[str] | None = None) -> int:
         print(f'{len(specs)} run(s)')
         return 0
     rc = 0
-    if not args.report_only:
+    if args.report_only:
+        try:  # a report of runs made with other settings would carry this grid's labels
+            check_specs(args.results, specs)
+        except SpecMismatchError as exc:
+            print(f'ocm experiment: {exc}', file=sys.stderr)
+            return 2
+    else:
         t0 = time.time()
         try:
             summary = run_grid(specs, args.results, workers=args.workers,

@@ -32,6 +32,7 @@ from multiprocessing.connection import wait as mp_wait
 import os
 from pathlib import Path
 import signal
+import stat
 import sys
 import time
 import traceback
@@ -79,6 +80,9 @@ def log_path_of(results: Path, name: str) -> Path:
 SPEC_FILE = 'spec.json'
 """File of a run folder that records the `RunSpec` it was made for."""
 
+MAX_SPEC_BYTES = 65_536
+"""Largest ``spec.json`` read; a larger one is refused unread."""
+
 
 class SpecMismatchError(ValueError):
     """Run folders of the results folder were made for other settings than the grid's."""
@@ -97,9 +101,16 @@ def spec_conflict(results: Path, spec: RunSpec) -> str | None:
     ``spec.json`` (written before it existed) or the same settings)."""
     path = run_dir_of(results, spec) / SPEC_FILE
     try:
-        saved = json.loads(path.read_text())
+        info = path.lstat()
     except FileNotFoundError:
         return None
+    except OSError as exc:
+        return f'{spec.run_id}: unreadable {SPEC_FILE} ({exc.__class__.__name__})'
+    # A spec is a few hundred bytes; a link, a device or a huge file is no spec of ours.
+    if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_SPEC_BYTES:
+        return f'{spec.run_id}: {SPEC_FILE} is not a small regular file'
+    try:
+        saved = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         return f'{spec.run_id}: unreadable {SPEC_FILE} ({exc.__class__.__name__})'
     wanted = spec_record(spec)
@@ -283,7 +294,9 @@ def run_grid(specs: list[RunSpec], results: Path, workers: int | None = None,
     check_specs(results, specs)
     pending, skipped = plan_jobs(specs, results, budget, backend_mod, random_episodes)
     for job in pending:
-        if job.spec is not None:
+        # A run folder from before spec.json keeps no record: its settings are unknown,
+        # so it is not stamped with this grid's.
+        if job.spec is not None and not run_dir_of(results, job.spec).exists():
             write_spec(results, job.spec)
     summary = RunnerSummary(skipped=skipped)
     total = len(pending)

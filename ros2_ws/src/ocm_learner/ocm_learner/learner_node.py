@@ -447,7 +447,8 @@ class LearnerNodeConfig:
     seed: int = doc_field(0, 'Seed of the learner and of the first episode.', low=0,
                           high=MAX_SEED, read_only=True)
     episodes: int = doc_field(0, "Episode budget (train) or episodes to run (deploy); 0: the "
-                              "paper's budget (train), 10 (deploy).", low=0, high=10**7,
+                              "learner's default budget (train; the paper's for mappo and "
+                              "ppo), 10 (deploy).", low=0, high=10**7,
                               read_only=True)
     run_dir: str = doc_field('runs/learner_node', 'Run folder of train mode (as ./ocm train); '
                              'an unfinished run in it is resumed.', read_only=True)

@@ -30,7 +30,9 @@ def _truncate_csv(path: Path, columns, keep_rows: int) -> None:
             for row in reader:
                 if len(rows) >= keep_rows:
                     break
-                rows.append(row)
+                # Rows of a run begun before a column was added: empty cells for it, so
+                # every row has the header's width.
+                rows.append(row + [''] * (len(columns) - len(row)))
     # Atomic: an interrupt while rewriting must not lose the curve.
     tmp = path.with_name(path.name + '.tmp')
     with open(tmp, 'w', newline='') as fh:

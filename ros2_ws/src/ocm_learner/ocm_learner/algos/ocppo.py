@@ -140,14 +140,19 @@ class BatchedGreedyEvaluator:
         self._first_obs, first_info = self.env.reset(seed=int(seed))
         self._first_mask = np.asarray(first_info['action_mask'], dtype=bool).copy()
         self._first_state = self.env.get_state()
+        self._seeded = (self._first_obs.copy(), self._first_mask.copy(), self._first_state)
         self.steps_run = 0  # env steps of the last evaluation
 
     def start_after(self, actions) -> None:
         """Start every later evaluation where these scripted (skill, object) actions,
-        taken in every episode, leave it (for example a distractor put onto a target
-        object first). ValueError if one of them ends an episode."""
+        taken in every seeded episode from its first scene, leave it (for example a
+        distractor put onto a target object first); a later call replaces, not extends,
+        the script, and ``start_after([])`` restores the seeded scenes. The scripted
+        steps count toward the episodes' step limit. ValueError if one ends an episode."""
         env = self.env
-        env.set_state(self._first_state)
+        obs, mask, state = self._seeded
+        env.set_state(state)
+        info = {'action_mask': mask}
         for skill, obj in actions:
             batch = np.tile(np.array([[int(skill), int(obj)]]), (env.num_envs, 1))
             obs, _, term, trunc, info = env.step(batch)

@@ -110,14 +110,32 @@ class OnPolicyRunner:
             'updates': self.updates, 'elapsed': self.elapsed + self._since(),
             'ep_reward': self.ep_reward.tolist(), 'ep_length': self.ep_length.tolist(),
             'obs': self.obs.clone(), 'mask': self.mask.clone(),
-            'env_states': sub_env_states(self.vec),
+            'env_states': self._env_states(),
         }
+
+    def _env_states(self):
+        """The sub-envs' states, or None when their world cannot be saved (physics: the
+        simulator holds more than the scene); a resume then starts new episodes."""
+        try:
+            return sub_env_states(self.vec)
+        except NotImplementedError:
+            return None
 
     def load_state_dict(self, state: dict) -> None:
         self.global_step, self.episodes = state['global_step'], state['episodes']
         self.updates, self.elapsed = state['updates'], state['elapsed']
         self.ep_reward = np.asarray(state['ep_reward'], np.float64)
         self.ep_length = np.asarray(state['ep_length'], np.int64)
+        if state['env_states'] is None:
+            # The episodes under way could not be saved: start new ones, and count none
+            # of the lost ones' steps (their rows were never written).
+            warnings.warn('the env state was not saved with the checkpoint (a physics '
+                          'backend): training resumes with new episodes', RuntimeWarning,
+                          stacklevel=2)
+            self.ep_reward[:] = 0.0
+            self.ep_length[:] = 0
+            self.reset()
+            return
         self.obs, self.mask = state['obs'].clone(), state['mask'].clone()
         self.vec.reset(seed=self.seed)  # builds the sub-envs' internals, then overwrite
         set_sub_env_states(self.vec, state['env_states'])
