@@ -232,6 +232,27 @@ def test_default_learner_learns_task_b(tmp_path):
     assert ckpt['algo'] == 'ocppo' and policy.observation == 'tokens'
 
 
+def test_the_default_learner_keeps_what_it_learned(tmp_path):
+    """Task b, seed 118 (this machine's curve): by episode 87 every training episode was
+    the same 2-step success, the per-minibatch normalised advantages were noise, and the
+    next update moved the policy far (approx_kl 0.96). Its greedy success fell from 1.0
+    to 0.0 and stayed there: the last weights solved nothing, only the best checkpoint
+    did. With target_kl the update stops early, and the last weights keep the task."""
+    import csv
+
+    run = run_training('b', None, 'ocm', 118, tmp_path / 'run', episodes=200,
+                       overrides={'eval_interval': 20}, progress=False)
+    with open(run / 'evals.csv', newline='') as fh:
+        curve = [float(r['greedy_success']) for r in csv.DictReader(fh)]
+    assert max(curve) >= 0.95
+    assert min(curve[curve.index(max(curve)):]) >= 0.9, curve
+    last = evaluate_checkpoint(run / 'checkpoints' / 'latest.pt', episodes=100)
+    assert last.success_rate >= 0.95
+    with open(run / 'updates.csv', newline='') as fh:
+        kls = [float(r['approx_kl']) for r in csv.DictReader(fh)]
+    assert max(kls) < 0.5, kls
+
+
 def test_default_learner_resumes_on_the_same_curve(tmp_path):
     over = {'eval_interval': 10, 'eval_episodes': 20}
     whole = run_training('b', None, 'ocm', 1, tmp_path / 'a', episodes=40, overrides=over,
