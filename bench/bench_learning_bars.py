@@ -6,7 +6,8 @@ seeded episodes (seeds 10000..10099, the batched abstract env); the script print
 seed and as the median, the episode count at which that success first reached
 `--target` (95%), the final greedy success (of the best checkpoint and of the last
 weights), and the wall time split into env steps, forward passes while acting, the update
-(forward + backward over the minibatches) and the evaluations.
+(forward + backward + optimiser steps over the minibatches), the hindsight relabelling
+done at the start of each update, and the evaluations.
 
     source scripts/env.sh
     python bench/bench_learning_bars.py --task b --seeds 0 1 2 [--episodes 400] \\
@@ -84,11 +85,13 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target,
                         vectorization=cfg.vectorization, observation='tokens')
     n_objects = int(vec.single_action_space.nvec[1])
     learner = ObjectCentricPPO(n_objects, cfg)
-    t_env, t_fwd, t_upd, t_eval = [0.0], [0.0], [0.0], [0.0]
+    t_env, t_fwd, t_upd, t_eval, t_her = [0.0], [0.0], [0.0], [0.0], [0.0]
     _timed(vec, 'step', t_env)
     _timed(learner, 'act', t_fwd)
     _timed(learner, 'value', t_fwd)
     _timed(learner, 'update', t_upd)
+    if hasattr(learner, '_relabelled'):  # inside update: its share is reported apart
+        _timed(learner, '_relabelled', t_her)
     log = _RewardLogger()
     runner = OnPolicyRunner(learner, vec, cfg, log, seed, cfg.total_episodes)
     runner.reset()
@@ -131,7 +134,8 @@ def run_seed(task, seed, episodes, eval_every, target, overrides, until_target,
             'reached': reached, 'best': best, 'final': final,
             'final_scripted_start': final_scripted,
             'episodes': runner.episodes, 'wall': wall, 'env': t_env[0], 'forward': t_fwd[0],
-            'update': t_upd[0], 'eval': t_eval[0], 'curve': curve}
+            'update': t_upd[0] - t_her[0], 'hindsight': t_her[0], 'eval': t_eval[0],
+            'curve': curve}
 
 
 def machine() -> str:
@@ -199,14 +203,16 @@ def main(argv=None):
             r = run_seed(args.task, seed, args.episodes, args.eval_every, args.target,
                          overrides, args.until_target, start_after)
             rows.append(r)
-            other = r['wall'] - r['env'] - r['forward'] - r['update'] - r['eval']
+            other = (r['wall'] - r['env'] - r['forward'] - r['update'] - r['hindsight']
+                     - r['eval'])
             print(f"task {args.task} seed {seed} (num_envs {r['num_envs']}, num_steps "
                   f"{r['num_steps']}): episodes to {args.target:.0%} "
                   f"{r['reached']}; paper-style learning time {r['learning_time']}; greedy "
                   f"success best {r['best']:.2f} last "
                   f"{r['final']:.2f} after {r['episodes']} episodes; wall {r['wall']:.1f} s "
                   f"(env {r['env']:.1f}, forward {r['forward']:.1f}, update "
-                  f"{r['update']:.1f}, eval {r['eval']:.1f}, other {other:.1f})", flush=True)
+                  f"{r['update']:.1f}, hindsight {r['hindsight']:.1f}, eval {r['eval']:.1f}, "
+                  f"other {other:.1f})", flush=True)
             print('   curve: ' + ' '.join(f'{e}:{s:.2f}' for e, s in r['curve']), flush=True)
             if start_after:
                 print(f"   final greedy success after --start-after {args.start_after}: "
