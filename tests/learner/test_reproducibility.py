@@ -99,3 +99,35 @@ def test_resume_keeps_the_budget_unless_given(tmp_path):
                      progress=False, should_stop=stop_after(1))
     run_training('a', 'ppo', 'ocm', 0, run_dir, progress=False)  # no budget: keep 10
     assert len(rows(run_dir / 'metrics.csv')) == 10
+
+
+def test_a_run_resumes_with_its_own_config_when_a_default_changed_since(tmp_path):
+    """A run begun before a default changed (here target_kl, None until 2026-12-25),
+    resumed with the overrides it was started with: it goes on with its saved value.
+    It was refused ("config differs from the checkpoint in ['target_kl']"), so every
+    unfinished row of a rerun `ocm experiment --eval-every N` failed after an upgrade.
+    An override that contradicts the checkpoint is still refused."""
+    import yaml
+
+    from ocm_learner.train import ConfigError, run_training
+
+    run = tmp_path / 'run'
+    calls = []
+
+    def stop_after_two_updates():
+        calls.append(1)
+        return len(calls) > 2
+
+    started = {'eval_interval': 10, 'target_kl': None}
+    with pytest.raises(TrainingInterrupted):
+        run_training('b', 'ocppo', 'ocm', 0, run, episodes=40, overrides=started,
+                     progress=False, should_stop=stop_after_two_updates,
+                     handle_signals=False)
+    run_training('b', 'ocppo', 'ocm', 0, run, episodes=40, overrides={'eval_interval': 10},
+                 progress=False)
+    saved = yaml.safe_load((run / 'config.yaml').read_text())
+    assert saved['config']['target_kl'] is None and (run / 'DONE').exists()
+    (run / 'DONE').unlink()
+    with pytest.raises(ConfigError, match='eval_interval'):
+        run_training('b', 'ocppo', 'ocm', 0, run, episodes=40,
+                     overrides={'eval_interval': 20}, progress=False)

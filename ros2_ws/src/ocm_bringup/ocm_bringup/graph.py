@@ -97,7 +97,7 @@ class GraphConfig:
     reward: str = 'ocm'
     """Reward of the reward node and the learner: 'ocm' or 'linear'."""
     algo: str = 'mappo'
-    """Learner of train mode: 'mappo' or 'ppo'."""
+    """Learner of train mode: 'mappo' (the paper's, default), 'ppo' or 'ocppo'."""
     episodes: int = 0
     """Train: episode budget (0: the learner's default, the paper's for mappo and ppo);
     deploy: episodes to run (0: 10)."""

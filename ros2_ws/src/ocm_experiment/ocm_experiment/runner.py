@@ -24,6 +24,7 @@ Tests pass a fake backend by module name.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import errno
 import importlib
 import inspect
 import json
@@ -100,18 +101,28 @@ def spec_conflict(results: Path, spec: RunSpec) -> str | None:
     """Why the run folder of ``spec`` belongs to other settings, or None (no folder, no
     ``spec.json`` (written before it existed) or the same settings)."""
     path = run_dir_of(results, spec) / SPEC_FILE
+    not_ours = f'{spec.run_id}: {SPEC_FILE} is not a small regular file'
     try:
-        info = path.lstat()
+        # No link followed, and the checks are on the file that is then read.
+        fd = os.open(path, os.O_RDONLY | getattr(os, 'O_NOFOLLOW', 0) | os.O_NONBLOCK)
     except FileNotFoundError:
         return None
     except OSError as exc:
-        return f'{spec.run_id}: unreadable {SPEC_FILE} ({exc.__class__.__name__})'
-    # A spec is a few hundred bytes; a link, a device or a huge file is no spec of ours.
-    if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_SPEC_BYTES:
-        return f'{spec.run_id}: {SPEC_FILE} is not a small regular file'
+        return not_ours if exc.errno == errno.ELOOP else (
+            f'{spec.run_id}: unreadable {SPEC_FILE} ({exc.__class__.__name__})')
     try:
-        saved = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
+        info = os.fstat(fd)
+        # A spec is a few hundred bytes; a device or a huge file is no spec of ours.
+        if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_SPEC_BYTES:
+            return not_ours
+        data = os.read(fd, MAX_SPEC_BYTES + 1)
+    except OSError as exc:
+        return f'{spec.run_id}: unreadable {SPEC_FILE} ({exc.__class__.__name__})'
+    finally:
+        os.close(fd)
+    try:
+        saved = json.loads(data.decode('utf-8'))
+    except ValueError as exc:
         return f'{spec.run_id}: unreadable {SPEC_FILE} ({exc.__class__.__name__})'
     wanted = spec_record(spec)
     if not isinstance(saved, dict):

@@ -285,9 +285,13 @@ def run_training(task: str, algo: str, reward: str, seed: int, run_dir, episodes
         except ValueError as err:
             raise ConfigError(f'{latest}: its config is not valid any more: {err}; use '
                               'another run dir or resume=False') from None
-        diff = [f.name for f in dataclasses.fields(saved) if f.name not in _BUDGET_KEYS
-                and getattr(saved, f.name) != getattr(config, f.name)]
-        if diff and overrides:
+        # The run resumes with the config it was trained with. Overrides given again must
+        # agree with it; the fields they leave out keep their saved values, also where
+        # today's defaults differ (a default changed since the run began).
+        given = set(overrides or {}) - set(_BUDGET_KEYS)
+        diff = sorted(f.name for f in dataclasses.fields(saved) if f.name in given
+                      and getattr(saved, f.name) != getattr(config, f.name))
+        if diff:
             raise ConfigError(f'config differs from the checkpoint in {diff}; use another '
                               'run dir or resume=False')
         explicit = set(overrides or {}) | ({'total_episodes'} if episodes is not None else set())

@@ -178,7 +178,7 @@ class OCPPOConfig:
         False, 'Clip the value update around the rollout values (PPO2 style).')
     max_grad_norm: float = doc_field(0.5, 'Global gradient-norm clip per network (<= 0 disables).')
     target_kl: float | None = doc_field(
-        0.05, 'Stop the actor epochs of an update when an epoch\'s mean approx_kl exceeds '
+        0.05, "Stop the actor epochs of an update when an epoch's mean approx_kl exceeds "
         'this (None = never). Without it, once every episode of a rollout succeeded alike, '
         'the normalised advantages were noise and one update could move the policy far '
         '(task b, seed 118: approx_kl 0.96, greedy success 1.0 -> 0.0 for good).')

@@ -127,14 +127,17 @@ class OnPolicyRunner:
         self.ep_reward = np.asarray(state['ep_reward'], np.float64)
         self.ep_length = np.asarray(state['ep_length'], np.int64)
         if state['env_states'] is None:
-            # The episodes under way could not be saved: start new ones, and count none
-            # of the lost ones' steps (their rows were never written).
+            # The episodes under way could not be saved: start new ones, from scenes the
+            # run has not begun with (seed + episodes so far). Their steps so far stay in
+            # global_step; no metrics row was written for them.
             warnings.warn('the env state was not saved with the checkpoint (a physics '
                           'backend): training resumes with new episodes', RuntimeWarning,
                           stacklevel=2)
             self.ep_reward[:] = 0.0
             self.ep_length[:] = 0
-            self.reset()
+            obs, info = self.vec.reset(seed=self.seed + self.episodes)
+            self.obs = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+            self.mask = self._mask(info)
             return
         self.obs, self.mask = state['obs'].clone(), state['mask'].clone()
         self.vec.reset(seed=self.seed)  # builds the sub-envs' internals, then overwrite
