@@ -72,9 +72,11 @@ def main(argv=None) -> int:
         if args.executor != 'node':
             factory = {'events': 'from rclpy.experimental import EventsExecutor as E',
                        'single': 'from rclpy.executors import SingleThreadedExecutor as E'}
-            cmd = [sys.executable, '-c', 'import rclpy.executors as x; '
+            # run_node builds its executor with node_runtime.quick_inline_executor (a
+            # MultiThreadedExecutor subclass, so rclpy's class itself must stay).
+            cmd = [sys.executable, '-c', 'import ocm_ros.node_runtime as x; '
                    f'{factory[args.executor]}; '
-                   'x.MultiThreadedExecutor = lambda num_threads=0: E(); '
+                   'x.quick_inline_executor = lambda num_threads=0, context=None: E(); '
                    'from ocm_skills.skill_server_node import main; main()']
         cmd += ['--ros-args',
                '-p', 'backend:=abstract', '-p', 'task:=b']

@@ -43,11 +43,15 @@ def explained_variance(y_pred: torch.Tensor, y_true: torch.Tensor) -> float:
     return float(1 - torch.var(y_true - y_pred) / var_y)
 
 
-def _minibatches(n: int, size: int):
-    """Index tensors (<= size,) of one epoch: a fresh permutation of range(n) in chunks."""
-    perm = torch.randperm(n)
-    for start in range(0, n, size):
-        yield perm[start:start + size]
+def _minibatches(n: int, count: int):
+    """Index tensors of one epoch: a fresh permutation of range(n) in ``count`` chunks
+    (min(count, n) of them) whose sizes differ by at most 1.
+
+    Not chunks of n // count and a remainder: with hindsight the rollout's size varies,
+    and an odd one made a third, 1-sample minibatch per epoch, a full actor step on one
+    unnormalised advantage that also weighed a third in the epoch's mean approx_kl.
+    """
+    yield from torch.tensor_split(torch.randperm(n), max(1, min(int(count), n)))
 
 
 def _mean(values: list) -> float:
@@ -139,7 +143,6 @@ class PPO:
         """`update` on flat rollout data (`RolloutBuffer.flat`'s keys, (M, ...) each)."""
         cfg = self.config
         n = data['obs'].shape[0]
-        mb_size = max(1, n // max(1, cfg.num_minibatches))
         masks = data.get('masks') if cfg.mask_actions else None
         targets, old_values = self._critic_targets(data)
         interleaved = self.critic_schedule == 'interleaved'
@@ -147,7 +150,7 @@ class PPO:
         actor_on = True
         for _ in range(cfg.update_epochs):
             epoch_kls = []
-            for idx in _minibatches(n, mb_size):
+            for idx in _minibatches(n, cfg.num_minibatches):
                 if actor_on:
                     pg_loss, entropy, kl, clipfrac = self._actor_step(data, idx, masks)
                     pg_losses.append(pg_loss)
@@ -166,7 +169,7 @@ class PPO:
                     break
         if not interleaved:
             for _ in range(cfg.critic_epochs):
-                for idx in _minibatches(n, mb_size):
+                for idx in _minibatches(n, cfg.num_minibatches):
                     v_losses.append(self._critic_step(data['obs'][idx], targets[idx],
                                                       old_values[idx]))
         with torch.no_grad():
