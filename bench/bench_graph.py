@@ -29,7 +29,7 @@ printed next to the wall-clock times.
 
     source scripts/env.sh && python bench/bench_graph.py [--calls 1000] \\
         [--reward-calls 10000] [--executor events|single|multi] \\
-        [--server-param NAME:=VALUE]
+        [--server-param NAME:=VALUE] [--without-reward]
 """
 from __future__ import annotations
 
@@ -148,6 +148,10 @@ def main(argv=None) -> int:
                         help="who owns the abstract world: the skill server's abstract "
                         'backend, or sim_node backend:=abstract behind perception_node '
                         '(skill server backend graph_abstract)')
+    parser.add_argument('--without-reward', action='store_true',
+                        help='a bound, not the learner: the graph steps skip their '
+                        "ComputeReward (the core's reward stands in), to see what the "
+                        'skill call and the env cost alone')
     parser.add_argument('--server-param', action='append', default=[],
                         help='extra skill-server parameter, e.g. result_timeout_s:=1.0')
     args = parser.parse_args(argv)
@@ -233,9 +237,16 @@ def main(argv=None) -> int:
                 'ExecuteSkill via services')
             server_rss1 = rss_kb(server.pid)
 
-            graph_env = RosManipulationEnv(TASK, RosBackend(TASK, lean), lean)
-            goal_env = RosManipulationEnv(TASK, RosBackend(TASK, lean, skill_call='action'),
-                                          lean)
+            env_class = RosManipulationEnv
+            if args.without_reward:
+                class env_class(RosManipulationEnv):  # noqa: N801 - a bench's stand-in
+                    def _start_scoring(self, scene):
+                        pass
+
+                    def score(self, reward, info):
+                        return float(info['base_reward']) + float(info['penalty'])
+            graph_env = env_class(TASK, RosBackend(TASK, lean), lean)
+            goal_env = env_class(TASK, RosBackend(TASK, lean, skill_call='action'), lean)
             local_env = ManipulationEnv(TASK, backend='abstract')
             step_times(graph_env, 20)  # warm-up
             step_times(goal_env, 20)
@@ -265,6 +276,9 @@ def main(argv=None) -> int:
                 device.stop()
     load_after = os.getloadavg()
 
+    if args.without_reward:
+        print('--without-reward: the graph steps below make no ComputeReward call (a '
+              "bound, not the learner node's step)")
     print(f'bench_graph: abstract backend (world: {args.abstract_world}), task {TASK}, '
           f'{args.calls} calls each, client '
           f'executor {args.executor}, skill server params {args.server_param or "default"}; '

@@ -129,6 +129,9 @@ def main(argv=None) -> int:
                 print(spy.output()[-400:])
             session.close()
             server.stop()
+    callback_cpu = None
+    if args.only != 'goal' and not args.server_file:
+        callback_cpu = run_skill_callback_cpu(lease.domain_id, args.calls)
     after = os.getloadavg()
     print(f'profile_skill_server: domain {lease.domain_id}, {args.calls} calls each, '
           f'executor {args.executor}, server {args.server_file or "installed"}, params '
@@ -138,7 +141,47 @@ def main(argv=None) -> int:
           f'{"client CPU ms":>15}')
     for name, p50, p99, mean, scpu, ccpu in rows:
         print(f'{name:<28}{p50:>8.2f}{p99:>8.2f}{mean:>9.2f}{scpu:>15.2f}{ccpu:>15.2f}')
+    if callback_cpu is not None:
+        print(f'the RunSkill callback alone, called in this process (no executor, no DDS, '
+              f'its log line off): '
+              f'{callback_cpu * 1e3:.2f} ms CPU per call; the rest of the server CPU above '
+              'is rclpy (wait set, take, response, the ocm/scene publish)')
     return 0
+
+
+def run_skill_callback_cpu(domain_id: int, calls: int) -> float:
+    """CPU seconds per call of the skill server's RunSkill callback, on a node built in
+    this process (its own context, same parameters) and called directly: what a call
+    costs before any executor or transport."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.logging import LoggingSeverity
+    from rclpy.parameter import Parameter
+
+    from ocm_interfaces.srv import RunSkill
+    from ocm_skills.skill_server_node import SkillServerNode
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = SkillServerNode(context=context, parameter_overrides=[
+        Parameter('task', value='b'), Parameter('backend', value='abstract')])
+    # Its INFO line per skill would flood this output (warnings still print).
+    node.get_logger().set_level(LoggingSeverity.WARN)
+    objects = ('red_cube', 'yellow_cube')
+
+    def call(i):
+        node._on_run_skill(RunSkill.Request(skill='move', object_id=objects[i % 2]),
+                           RunSkill.Response())
+    try:
+        for i in range(100):
+            call(i)
+        cpu0 = time.process_time()
+        for i in range(calls):
+            call(i)
+        return (time.process_time() - cpu0) / calls
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 if __name__ == '__main__':

@@ -34,6 +34,10 @@ EPISODES = 14
 OVERRIDES = 'num_steps=16;num_minibatches=2;update_epochs=2;critic_epochs=2'
 OVERRIDES_DICT = {'num_steps': 16, 'num_minibatches': 2, 'update_epochs': 2,
                   'critic_epochs': 2, 'num_envs': 1}
+#: ocppo (interleaved critic steps) has no critic_epochs.
+OCPPO_OVERRIDES = 'num_steps=16;num_minibatches=2;update_epochs=2'
+OCPPO_OVERRIDES_DICT = {'num_steps': 16, 'num_minibatches': 2, 'update_epochs': 2,
+                        'num_envs': 1, 'vectorization': 'sync'}
 #: The issue's bound on noticing a killed peer.
 NOTICE_BOUND_S = 5.0
 #: Columns that measure the wall clock, not the learning.
@@ -151,9 +155,13 @@ def _start_graph(launch, ros_session):
     return peers
 
 
-def _learner(launch, run_dir: Path, overrides: str = OVERRIDES, skill_call: str = 'auto'):
+def _learner(launch, run_dir: Path, overrides: str | None = None, skill_call: str = 'auto',
+             algo: str = 'mappo'):
+    if overrides is None:
+        overrides = OCPPO_OVERRIDES if algo == 'ocppo' else OVERRIDES
     params = (f'task:={TASK}', f'seed:={SEED}', f'episodes:={EPISODES}',
-              f'run_dir:={run_dir}', f'overrides:={overrides}', f'skill_call:={skill_call}')
+              f'run_dir:={run_dir}', f'overrides:={overrides}', f'skill_call:={skill_call}',
+              f'algo:={algo}')
     args = ['--ros-args']
     for param in params:
         args += ['-p', param]
@@ -248,7 +256,7 @@ class StepWatch:
 
 
 def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path,
-                           skill_call: str = 'auto'):
+                           skill_call: str = 'auto', algo: str = 'mappo'):
     """Train, freeze ``peer`` a few steps into an episode (`StepWatch`) so that the
     learner waits on it, kill it with SIGKILL and restart it; until one kill lands inside
     an episode (a kill during a reset has no episode to end)."""
@@ -258,7 +266,7 @@ def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path,
     reports = _episode_reports(ros_session)
     steps = StepWatch(ros_session)
     run_dir = tmp_path / 'graph'
-    learner = _learner(launch, run_dir, skill_call=skill_call)
+    learner = _learner(launch, run_dir, skill_call=skill_call, algo=algo)
     assert ros_session.wait_for(lambda: len(reports) >= 2 or not learner.alive(), 120.0)
     truncated = []
     for _attempt in range(3):
@@ -310,13 +318,16 @@ def _kill_peer_mid_episode(launch, ros_session, peer: str, tmp_path,
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('skill_call', ['auto', 'action'])
+@pytest.mark.parametrize('skill_call, algo', [('auto', 'mappo'), ('action', 'mappo'),
+                                              ('auto', 'ocppo')])
 def test_kill_9_of_the_skill_server_truncates_the_episode_and_training_goes_on(
-        launch, ros_session, tmp_path, skill_call):
+        launch, ros_session, tmp_path, skill_call, algo):
     """On an abstract server 'auto' sends RunSkill calls; 'action' sends goals through
-    the action's services, the physics learner's path: both notice the kill."""
+    the action's services, the physics learner's path: both notice the kill. ocppo, the
+    default learner of ./ocm train, records the rollout's env states for hindsight: the
+    lost step's is dropped with it."""
     truncated, log = _kill_peer_mid_episode(launch, ros_session, 'skill_server', tmp_path,
-                                            skill_call)
+                                            skill_call, algo)
     assert 'server died' in truncated[0]['lost'] or 'WorldChangedError' in \
         truncated[0]['lost'], truncated
 
@@ -329,10 +340,11 @@ def test_kill_9_of_the_reward_node_truncates_the_episode_and_training_goes_on(
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('algo', ['mappo', 'ocppo'])
 def test_kill_9_of_the_learner_resumes_from_the_checkpoint_on_the_same_curve(
-        launch, ros_session, tmp_path):
+        launch, ros_session, tmp_path, algo):
     """Rows written after the last checkpoint are dropped and written again identically:
-    the curve is the uninterrupted one, each episode once."""
+    the curve is the uninterrupted one, each episode once (ocppo: hindsight included)."""
     from ocm_learner.algos.checkpoint import load_checkpoint
     from ocm_learner.learner_node import episode_seeded_vec_env
     from ocm_learner.train import run_training
@@ -340,8 +352,8 @@ def test_kill_9_of_the_learner_resumes_from_the_checkpoint_on_the_same_curve(
     _start_graph(launch, ros_session)
     reports = _episode_reports(ros_session)
     run_dir = tmp_path / 'graph'
-    overrides = f'{OVERRIDES};checkpoint_interval=2'
-    learner = _learner(launch, run_dir, overrides)
+    overrides = f'{OCPPO_OVERRIDES if algo == "ocppo" else OVERRIDES};checkpoint_interval=2'
+    learner = _learner(launch, run_dir, overrides, algo=algo)
     latest = run_dir / 'checkpoints' / 'latest.pt'
     ahead = None
     deadline = time.monotonic() + 120.0
@@ -360,13 +372,15 @@ def test_kill_9_of_the_learner_resumes_from_the_checkpoint_on_the_same_curve(
     assert ahead is not None, 'the learner never had rows past its checkpoint'
     learner.popen.wait(10.0)
     assert not (run_dir / 'DONE').exists()
-    resumed = _learner(launch, run_dir, overrides)
+    resumed = _learner(launch, run_dir, overrides, algo=algo)
     assert _wait_exit(resumed) == 0, resumed.output()[-4000:]
     assert 'Traceback' not in resumed.output()
     graph_rows = _assert_whole_curve(run_dir)
     local = tmp_path / 'local'
-    run_training(TASK, 'mappo', 'ocm', SEED, local, episodes=EPISODES,
-                 overrides={**OVERRIDES_DICT, 'checkpoint_interval': 2}, resume=False,
+    run_training(TASK, algo, 'ocm', SEED, local, episodes=EPISODES,
+                 overrides={**(OCPPO_OVERRIDES_DICT if algo == 'ocppo' else OVERRIDES_DICT),
+                            'checkpoint_interval': 2},
+                 resume=False,
                  progress=False, make_vec_env=episode_seeded_vec_env())
     assert graph_rows == _rows(local / 'metrics.csv'), ahead
     assert _rows(run_dir / 'updates.csv') == _rows(local / 'updates.csv')

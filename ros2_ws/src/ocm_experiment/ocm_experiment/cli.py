@@ -132,21 +132,16 @@ def experiment_main(argv: list[str] | None = None) -> int:
         print(f'{len(specs)} run(s)')
         return 0
     rc = 0
-    if args.report_only:
-        try:  # a report of runs made with other settings would carry this grid's labels
-            check_specs(args.results, specs)
-        except SpecMismatchError as exc:
-            print(f'ocm experiment: {exc}', file=sys.stderr)
-            return 2
-    else:
-        t0 = time.time()
-        try:
-            summary = run_grid(specs, args.results, workers=args.workers,
-                               backend=args.backend, eval_episodes=args.eval_episodes,
-                               random_episodes=args.random_episodes)
-        except SpecMismatchError as exc:
-            print(f'ocm experiment: {exc}', file=sys.stderr)
-            return 2
+    t0 = time.time()
+    try:  # a report of runs made with other settings would carry this grid's labels
+        check_specs(args.results, specs)
+        summary = None if args.report_only else run_grid(
+            specs, args.results, workers=args.workers, backend=args.backend,
+            eval_episodes=args.eval_episodes, random_episodes=args.random_episodes)
+    except SpecMismatchError as exc:
+        print(f'ocm experiment: {exc}', file=sys.stderr)
+        return 2
+    if summary is not None:
         print(f'grid: {len(summary.finished)} finished, {len(summary.skipped)} skipped, '
               f'{len(summary.failed)} failed in {time.time() - t0:.0f} s')
         for name, why in summary.failed.items():

@@ -92,8 +92,10 @@ class OnPolicyRunner:
                 learner.bind_env(*vec.env_identity)
 
     # -- state ------------------------------------------------------------------------------
-    def reset(self) -> None:
-        obs, info = self.vec.reset(seed=self.seed)
+    def reset(self, seed: int | None = None) -> None:
+        """New episodes in every sub-env, the vector env reset with ``seed`` (default: the
+        run's seed)."""
+        obs, info = self.vec.reset(seed=self.seed if seed is None else seed)
         self.obs = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
         self.mask = self._mask(info)
 
@@ -135,9 +137,7 @@ class OnPolicyRunner:
                           stacklevel=2)
             self.ep_reward[:] = 0.0
             self.ep_length[:] = 0
-            obs, info = self.vec.reset(seed=self.seed + self.episodes)
-            self.obs = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
-            self.mask = self._mask(info)
+            self.reset(seed=self.seed + self.episodes)
             return
         self.obs, self.mask = state['obs'].clone(), state['mask'].clone()
         self.vec.reset(seed=self.seed)  # builds the sub-envs' internals, then overwrite
