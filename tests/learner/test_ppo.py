@@ -271,24 +271,3 @@ def test_a_checkpoint_whose_config_is_out_of_range_is_a_config_error(tmp_path):
     (run / 'DONE').unlink()  # as a stopped run leaves it
     with pytest.raises(ConfigError, match='gamma'):
         run_training('b', 'mappo', 'ocm', 0, run, episodes=4, progress=False)
-
-
-@pytest.mark.parametrize('n', [33, 32, 7])
-def test_an_epoch_is_num_minibatches_steps_of_near_equal_size(n):
-    """An odd rollout (hindsight makes sizes vary) is 2 minibatches of 17 and 16, not
-    16 + 16 + a 1-sample step on one raw advantage (which also weighed a third in the
-    epoch's mean approx_kl, the target_kl stop)."""
-    cfg = MAPPOConfig(num_envs=1, num_steps=n, update_epochs=3, critic_epochs=2,
-                      num_minibatches=2)
-    torch.manual_seed(0)
-    learner = MAPPO(10, 3, cfg)
-    data = _rollout(learner, steps=n, envs=1).flat()
-    actor_sizes, critic_sizes = [], []
-    actor_step, critic_step = learner._actor_step, learner._critic_step
-    learner._actor_step = lambda d, idx, m: actor_sizes.append(len(idx)) or actor_step(d, idx, m)
-    learner._critic_step = lambda o, t, v: critic_sizes.append(len(o)) or critic_step(o, t, v)
-    learner.update_data(data)
-    halves = sorted({n // 2, n - n // 2})
-    assert len(actor_sizes) == 2 * cfg.update_epochs  # target_kl is None for MAPPO
-    assert sorted(set(actor_sizes)) == halves
-    assert len(critic_sizes) == 2 * cfg.critic_epochs and sorted(set(critic_sizes)) == halves

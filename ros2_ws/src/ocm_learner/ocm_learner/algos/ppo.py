@@ -43,15 +43,17 @@ def explained_variance(y_pred: torch.Tensor, y_true: torch.Tensor) -> float:
     return float(1 - torch.var(y_true - y_pred) / var_y)
 
 
-def _minibatches(n: int, count: int):
-    """Index tensors of one epoch: a fresh permutation of range(n) in ``count`` chunks
-    (min(count, n) of them) whose sizes differ by at most 1.
+def _minibatches(n: int, size: int):
+    """Index tensors (<= size,) of one epoch: a fresh permutation of range(n) in chunks.
 
-    Not chunks of n // count and a remainder: with hindsight the rollout's size varies,
-    and an odd one made a third, 1-sample minibatch per epoch, a full actor step on one
-    unnormalised advantage that also weighed a third in the epoch's mean approx_kl.
+    An odd rollout (ocppo's hindsight makes sizes vary) ends in a 1-sample chunk: one more
+    actor step, on an unnormalised advantage. Near-equal chunks instead were measured
+    and not kept: ocppo on task b then needed 12 episodes instead of 9 (seeds 100-124;
+    docs/learners.md, "2026-12-25, evening").
     """
-    yield from torch.tensor_split(torch.randperm(n), max(1, min(int(count), n)))
+    perm = torch.randperm(n)
+    for start in range(0, n, size):
+        yield perm[start:start + size]
 
 
 def _mean(values: list) -> float:
@@ -143,6 +145,7 @@ class PPO:
         """`update` on flat rollout data (`RolloutBuffer.flat`'s keys, (M, ...) each)."""
         cfg = self.config
         n = data['obs'].shape[0]
+        mb_size = max(1, n // max(1, cfg.num_minibatches))
         masks = data.get('masks') if cfg.mask_actions else None
         targets, old_values = self._critic_targets(data)
         interleaved = self.critic_schedule == 'interleaved'
@@ -150,7 +153,7 @@ class PPO:
         actor_on = True
         for _ in range(cfg.update_epochs):
             epoch_kls = []
-            for idx in _minibatches(n, cfg.num_minibatches):
+            for idx in _minibatches(n, mb_size):
                 if actor_on:
                     pg_loss, entropy, kl, clipfrac = self._actor_step(data, idx, masks)
                     pg_losses.append(pg_loss)
@@ -169,7 +172,7 @@ class PPO:
                     break
         if not interleaved:
             for _ in range(cfg.critic_epochs):
-                for idx in _minibatches(n, cfg.num_minibatches):
+                for idx in _minibatches(n, mb_size):
                     v_losses.append(self._critic_step(data['obs'][idx], targets[idx],
                                                       old_values[idx]))
         with torch.no_grad():

@@ -1,0 +1,39 @@
+task: b
+algo: ocppo
+reward: ocm
+seed: 100
+config:
+  learning_rate: 0.003
+  critic_learning_rate: null
+  anneal_lr: false
+  gamma: 0.99
+  advantage: gae
+  gae_lambda: 0.7
+  num_envs: 4
+  num_steps: 20
+  update_epochs: 8
+  num_minibatches: 2
+  clip_coef: 0.2
+  norm_adv: true
+  ent_coef: 0.01
+  vf_coef: 0.5
+  clip_vloss: false
+  max_grad_norm: 0.5
+  target_kl: 0.05
+  mask_actions: true
+  value_norm: true
+  hidden_size: 64
+  encoder: deepsets
+  activation: relu
+  actor_absolute_positions: false
+  hindsight: true
+  eval_interval: 5
+  eval_episodes: 100
+  eval_seed: 10000
+  stop_success: null
+  total_episodes: 200
+  total_timesteps: null
+  checkpoint_interval: 10
+  torch_threads: 1
+  backend: abstract
+  vectorization: batched
