@@ -300,17 +300,22 @@ def main(argv=None) -> int:
     l50, l99 = percentiles_ms(local_steps)
     g_mean, l_mean = np.mean(graph_steps) * 1e3, np.mean(local_steps) * 1e3
     met = g_mean <= l_mean + STEP_EXTRA_MS
-    ok &= met
     kind = 'RunSkill calls' if graph_call == 'service' else 'goals'
-    print(f'{"learner step over the graph":<34}{g50:>9.2f}{g99:>9.2f}{g_mean:>9.2f}'
-          f'   skills as {kind} (skill_call auto, as the learner node sends them)')
+    if args.without_reward:  # not the learner's step: no verdict on the bar
+        verdict = 'no ComputeReward: a bound, not judged'
+        step_name, how = 'step over the graph, no reward', 'no ComputeReward'
+    else:
+        ok &= met
+        verdict = f'bar +{STEP_EXTRA_MS:g} ms: {"met" if met else "MISSED"}'
+        step_name, how = 'learner step over the graph', 'as the learner node sends them'
+    print(f'{step_name:<34}{g50:>9.2f}{g99:>9.2f}{g_mean:>9.2f}'
+          f'   skills as {kind} (skill_call auto, {how})')
     a50, a99 = percentiles_ms(goal_steps)
     a_mean = np.mean(goal_steps) * 1e3
     print(f'{"  the same, skills as goals":<34}{a50:>9.2f}{a99:>9.2f}{a_mean:>9.2f}'
           f'   graph mean {a_mean - l_mean:+.2f} ms (not a bar: skill_call:=action)')
     print(f'{"same step in-process (abstract)":<34}{l50:>9.3f}{l99:>9.3f}{l_mean:>9.3f}'
-          f'   graph mean {g_mean - l_mean:+.2f} ms ({g_mean / l_mean:.0f}x), bar '
-          f'+{STEP_EXTRA_MS:g} ms: {"met" if met else "MISSED"}')
+          f'   graph mean {g_mean - l_mean:+.2f} ms ({g_mean / l_mean:.0f}x), {verdict}')
     for name, calls, before, after in (
             ('reward node', args.reward_calls, reward_rss0, reward_rss1),
             ('skill server', 3 * args.calls, server_rss0, server_rss1)):

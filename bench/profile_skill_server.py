@@ -70,14 +70,20 @@ def main(argv=None) -> int:
         if args.server_file:
             cmd = [sys.executable, args.server_file]
         if args.executor != 'node':
-            factory = {'events': 'from rclpy.experimental import EventsExecutor as E',
-                       'single': 'from rclpy.executors import SingleThreadedExecutor as E'}
+            factory = {'events': 'from rclpy.experimental import EventsExecutor as B',
+                       'single': 'from rclpy.executors import SingleThreadedExecutor as B'}
             # run_node builds its executor with node_runtime.quick_inline_executor (a
-            # MultiThreadedExecutor subclass, so rclpy's class itself must stay).
-            cmd = [sys.executable, '-c', 'import ocm_ros.node_runtime as x; '
-                   f'{factory[args.executor]}; '
-                   'x.quick_inline_executor = lambda num_threads=0, context=None: E(); '
-                   'from ocm_skills.skill_server_node import main; main()']
+            # MultiThreadedExecutor subclass, so rclpy's class itself must stay) and sets
+            # its ``inline`` attribute, which the pybind EventsExecutor has no room for
+            # (rclpy's EventsExecutor is a function returning it): a proxy holds it.
+            cmd = [sys.executable, '-c', 'import ocm_ros.node_runtime as x\n'
+                   f'{factory[args.executor]}\n'
+                   'class E:\n'
+                   '    def __init__(self):\n        self._executor = B()\n'
+                   '    def __getattr__(self, name):\n'
+                   '        return getattr(self._executor, name)\n'
+                   'x.quick_inline_executor = lambda num_threads=0, context=None: E()\n'
+                   'from ocm_skills.skill_server_node import main\nmain()']
         cmd += ['--ros-args',
                '-p', 'backend:=abstract', '-p', 'task:=b']
         cmd += [a for p in args.server_param for a in ('-p', p)]
@@ -129,9 +135,9 @@ def main(argv=None) -> int:
                 print(spy.output()[-400:])
             session.close()
             server.stop()
-    callback_cpu = None
-    if args.only != 'goal' and not args.server_file:
-        callback_cpu = run_skill_callback_cpu(lease.domain_id, args.calls)
+        callback_cpu = None
+        if args.only != 'goal' and not args.server_file:  # on the domain still leased
+            callback_cpu = run_skill_callback_cpu(lease.domain_id, args.calls)
     after = os.getloadavg()
     print(f'profile_skill_server: domain {lease.domain_id}, {args.calls} calls each, '
           f'executor {args.executor}, server {args.server_file or "installed"}, params '
@@ -142,17 +148,18 @@ def main(argv=None) -> int:
     for name, p50, p99, mean, scpu, ccpu in rows:
         print(f'{name:<28}{p50:>8.2f}{p99:>8.2f}{mean:>9.2f}{scpu:>15.2f}{ccpu:>15.2f}')
     if callback_cpu is not None:
-        print(f'the RunSkill callback alone, called in this process (no executor, no DDS, '
-              f'its log line off): '
-              f'{callback_cpu * 1e3:.2f} ms CPU per call; the rest of the server CPU above '
-              'is rclpy (wait set, take, response, the ocm/scene publish)')
+        print(f'the RunSkill callback alone, called in this process (no executor, no '
+              f'request or response on the wire; its ocm/scene publish included, its log '
+              f'line off): {callback_cpu * 1e3:.2f} ms CPU per call; the rest of the server '
+              'CPU above is rclpy (wait set, take, response)')
     return 0
 
 
 def run_skill_callback_cpu(domain_id: int, calls: int) -> float:
     """CPU seconds per call of the skill server's RunSkill callback, on a node built in
-    this process (its own context, same parameters) and called directly: what a call
-    costs before any executor or transport."""
+    this process (its own context on the leased domain, same parameters) and called
+    directly: what a call costs before any executor, take or response (the scene it
+    publishes on ocm/scene is counted)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.logging import LoggingSeverity

@@ -183,3 +183,21 @@ def test_a_run_folder_from_before_spec_files_is_not_stamped_with_new_settings(tm
     (run_dir / runner.SPEC_FILE).unlink()  # as a folder of an older version
     assert experiment_main(base + ['--episodes', '60']) == 0
     assert not (run_dir / runner.SPEC_FILE).exists()
+
+
+@pytest.mark.parametrize('kind', ['file', 'dangling link'])
+def test_a_results_path_that_is_no_folder_is_refused_with_a_clear_error(tmp_path, capsys,
+                                                                       kind):
+    """Before: a traceback (FileExistsError) for a file, and, once the specs were checked
+    first, a misleading 'made with other settings'."""
+    target = tmp_path / 'results'
+    if kind == 'file':
+        target.write_text('not a folder')
+    else:
+        target.symlink_to(tmp_path / 'missing')
+    argv = ['--results', str(target), '--seeds', '1', '--episodes', '4', '--backend',
+            'fake_backend', '--peers', '--only', 'b/sb3_maskppo-ocm', '--no-plots']
+    assert experiment_main(argv) == 2
+    assert 'is not a folder' in capsys.readouterr().err
+    assert experiment_main(argv + ['--report-only']) == 2
+    assert target.is_symlink() or target.read_text() == 'not a folder'  # left as it was

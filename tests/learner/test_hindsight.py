@@ -261,3 +261,15 @@ def test_an_env_without_raw_states_trains_without_hindsight_and_says_so():
         OnPolicyRunner(learner, vec, cfg, None, 0, 4)
     assert learner.task is None
     vec.close()
+
+
+@pytest.mark.parametrize('extra', [-1, 1])
+def test_states_that_do_not_fit_the_steps_are_refused(extra):
+    """T steps need T + 1 states; one too many (e.g. a lost step's state not dropped)
+    would relabel every later step against the state of the step before."""
+    task = load_task('b')
+    rec = random_rollout(task, steps=20)
+    states = rec['states'][:extra] if extra < 0 else rec['states'] + rec['states'][-1:]
+    with pytest.raises(ValueError, match='states for 20 steps'):
+        hindsight.relabel_rollout(task, 'ocm', states, rec['actions'], rec['masks'],
+                                  rec['rewards'], rec['term'], rec['trunc'])

@@ -324,8 +324,9 @@ def test_kill_9_of_the_skill_server_truncates_the_episode_and_training_goes_on(
         launch, ros_session, tmp_path, skill_call, algo):
     """On an abstract server 'auto' sends RunSkill calls; 'action' sends goals through
     the action's services, the physics learner's path: both notice the kill. ocppo, the
-    default learner of ./ocm train, records the rollout's env states for hindsight: the
-    lost step's is dropped with it."""
+    default learner of ./ocm train, records the rollout's env states for hindsight: a
+    lost step's state left in would shift them by one, which relabel_rollout refuses
+    (the node would fail)."""
     truncated, log = _kill_peer_mid_episode(launch, ros_session, 'skill_server', tmp_path,
                                             skill_call, algo)
     assert 'server died' in truncated[0]['lost'] or 'WorldChangedError' in \

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 import shlex
 import sys
 import time
+
+from ocm_core.limits import clip_text
 
 from . import grid
 from .metrics import EVAL_EPISODES, RANDOM_EPISODES
@@ -121,6 +124,10 @@ def experiment_main(argv: list[str] | None = None) -> int:
         peer_overrides=_peer_overrides(args), learner_overrides=_learner_overrides(args))
     if not specs:
         print('no runs match the filters', file=sys.stderr)
+        return 2
+    if os.path.lexists(args.results) and not os.path.isdir(args.results):
+        print(f'ocm experiment: --results {clip_text(str(args.results))} is not a folder',
+              file=sys.stderr)
         return 2
     if args.dry_run:
         for s in specs:

@@ -158,6 +158,9 @@ def relabel_rollout(task, reward_kind: str, states: list, joint_actions, masks, 
     if not applies_to(task):
         return None
     t_len, e_len = np.shape(rewards)
+    if len(states) != t_len + 1:  # e.g. a lost step's state left in: shifted by one
+        raise ValueError(f'relabel_rollout: {len(states)} states for {t_len} steps '
+                         f'(needs {t_len + 1}: before each step and after the last)')
     n = task.n_objects
     reward_fn = make_reward_fn(reward_kind, task, np.zeros((len(task.member_indices), 7)))
     ended = np.asarray(terminated, bool) | np.asarray(truncated, bool)
