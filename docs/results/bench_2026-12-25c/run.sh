@@ -17,3 +17,5 @@ for ex in node single events; do
     python bench/profile_skill_server.py --calls 1000 --only run --executor $ex; } \
     > $out/profile_skill_server_$ex.txt 2>&1
 done
+{ stamp; echo "# python bench/bench_rclpy_floor.py"; python bench/bench_rclpy_floor.py; } \
+  > $out/bench_rclpy_floor.txt 2>&1
