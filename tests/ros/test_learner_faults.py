@@ -31,13 +31,11 @@ from harness.processes import wait_for_service, wait_until
 TASK = 'b'
 SEED = 0
 EPISODES = 14
-OVERRIDES = 'num_steps=16;num_minibatches=2;update_epochs=2;critic_epochs=2'
-OVERRIDES_DICT = {'num_steps': 16, 'num_minibatches': 2, 'update_epochs': 2,
-                  'critic_epochs': 2, 'num_envs': 1}
-#: ocppo (interleaved critic steps) has no critic_epochs.
-OCPPO_OVERRIDES = 'num_steps=16;num_minibatches=2;update_epochs=2'
-OCPPO_OVERRIDES_DICT = {'num_steps': 16, 'num_minibatches': 2, 'update_epochs': 2,
-                        'num_envs': 1, 'vectorization': 'sync'}
+#: The learner node's ``overrides`` parameter per algorithm (ocppo, whose critic steps
+#: interleave with the actor's, has no critic_epochs). In-process runs take the node's
+#: own reading of it, `learner_node.parse_overrides` (num_envs 1, ocppo's sync env).
+OVERRIDES = {'mappo': 'num_steps=16;num_minibatches=2;update_epochs=2;critic_epochs=2',
+             'ocppo': 'num_steps=16;num_minibatches=2;update_epochs=2'}
 #: The issue's bound on noticing a killed peer.
 NOTICE_BOUND_S = 5.0
 #: Columns that measure the wall clock, not the learning.
@@ -80,14 +78,15 @@ def _losing_env_class(lose_at: set[int], journal: list):
 def test_a_lost_step_is_not_stored_and_truncates_its_episode(tmp_path):
     from ocm_learner.algos.logger import RunLogger
     from ocm_learner.algos.onpolicy import OnPolicyRunner
-    from ocm_learner.learner_node import episode_seeded_vec_env
+    from ocm_learner.learner_node import episode_seeded_vec_env, parse_overrides
     from ocm_learner.train import make_learner, resolve_config
 
     journal: list = []
     # Step 2 is lost after one real step of its episode, step 3 at its episode's first
     # step, step 8 after four (task b takes more steps than that untrained).
     env_class = _losing_env_class({2, 3, 8}, journal)
-    config = resolve_config(TASK, 'mappo', 'ocm', 50, dict(OVERRIDES_DICT))
+    config = resolve_config(TASK, 'mappo', 'ocm', 50,
+                            parse_overrides(OVERRIDES['mappo'], 'mappo'))
     vec = episode_seeded_vec_env(env_class=env_class)(TASK, 1, SEED, 'ocm', False,
                                                      'abstract')
     learner = make_learner('mappo', int(np.prod(vec.single_observation_space.shape)),
@@ -158,7 +157,7 @@ def _start_graph(launch, ros_session):
 def _learner(launch, run_dir: Path, overrides: str | None = None, skill_call: str = 'auto',
              algo: str = 'mappo'):
     if overrides is None:
-        overrides = OCPPO_OVERRIDES if algo == 'ocppo' else OVERRIDES
+        overrides = OVERRIDES[algo]
     params = (f'task:={TASK}', f'seed:={SEED}', f'episodes:={EPISODES}',
               f'run_dir:={run_dir}', f'overrides:={overrides}', f'skill_call:={skill_call}',
               f'algo:={algo}')
@@ -347,13 +346,13 @@ def test_kill_9_of_the_learner_resumes_from_the_checkpoint_on_the_same_curve(
     """Rows written after the last checkpoint are dropped and written again identically:
     the curve is the uninterrupted one, each episode once (ocppo: hindsight included)."""
     from ocm_learner.algos.checkpoint import load_checkpoint
-    from ocm_learner.learner_node import episode_seeded_vec_env
+    from ocm_learner.learner_node import episode_seeded_vec_env, parse_overrides
     from ocm_learner.train import run_training
 
     _start_graph(launch, ros_session)
     reports = _episode_reports(ros_session)
     run_dir = tmp_path / 'graph'
-    overrides = f'{OCPPO_OVERRIDES if algo == "ocppo" else OVERRIDES};checkpoint_interval=2'
+    overrides = f'{OVERRIDES[algo]};checkpoint_interval=2'
     learner = _learner(launch, run_dir, overrides, algo=algo)
     latest = run_dir / 'checkpoints' / 'latest.pt'
     ahead = None
@@ -379,10 +378,8 @@ def test_kill_9_of_the_learner_resumes_from_the_checkpoint_on_the_same_curve(
     graph_rows = _assert_whole_curve(run_dir)
     local = tmp_path / 'local'
     run_training(TASK, algo, 'ocm', SEED, local, episodes=EPISODES,
-                 overrides={**(OCPPO_OVERRIDES_DICT if algo == 'ocppo' else OVERRIDES_DICT),
-                            'checkpoint_interval': 2},
-                 resume=False,
-                 progress=False, make_vec_env=episode_seeded_vec_env())
+                 overrides=parse_overrides(overrides, algo), resume=False, progress=False,
+                 make_vec_env=episode_seeded_vec_env())
     assert graph_rows == _rows(local / 'metrics.csv'), ahead
     assert _rows(run_dir / 'updates.csv') == _rows(local / 'updates.csv')
 
